@@ -11,7 +11,32 @@ import os
 import tempfile
 from pathlib import Path
 
-__all__ = ["atomic_path", "atomic_write_text", "check_input_file"]
+__all__ = ["atomic_path", "atomic_write_text", "check_input_file", "refuse_inputs", "json_default"]
+
+
+def refuse_inputs(path, inputs, error) -> None:
+    """Raise ``error`` when ``path`` is one of ``inputs`` (the same path, a
+    symbolic link to it or a hard link to it): no input is ever overwritten."""
+    path = Path(path)
+    for inp in inputs:
+        inp = Path(inp)
+        same = path.resolve() == inp.resolve()
+        if not same and path.exists() and inp.exists():
+            with contextlib.suppress(OSError):
+                same = os.path.samefile(path, inp)
+        if same:
+            raise error(f"{path}: refusing to write onto an input file ({inp})")
+
+
+def json_default(obj):
+    """``json.dumps(default=...)`` for numpy scalars and arrays."""
+    import numpy as np
+
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
 
 
 def check_input_file(path: Path) -> None:

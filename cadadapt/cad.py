@@ -352,14 +352,13 @@ class CadModel:
         adapted grid's intersection vertices are the new intersection).
         Component names are written as XCAF face names.
         """
-        from ._io import atomic_path
+        from ._io import atomic_path, refuse_inputs
         from .errors import GridWriteError
 
         target = Path(path)
         if target.suffix.lower() not in STEP_SUFFIXES:
             raise GridWriteError(f"{path}: the deformed CAD is written as STEP (.step or .stp)")
-        if any(target.resolve() == Path(p).resolve() for p in inputs):
-            raise GridWriteError(f"{path}: refusing to write onto an input file")
+        refuse_inputs(target, inputs, GridWriteError)
         surfaces = {i: _occt.bspline_surface(self.faces[i]) for i in getattr(self, "deformed_faces", [])}
         with atomic_path(target) as tmp:
             _occt.write_step_with_surfaces(self._shape, surfaces, self.components, str(tmp),

@@ -15,6 +15,7 @@ import warnings
 from pathlib import Path
 
 from . import __version__
+from ._io import atomic_write_text, json_default, refuse_inputs
 from .errors import AdaptationInvalid, UserInputError
 
 log = logging.getLogger("cadadapt")
@@ -137,23 +138,10 @@ def _positive_int(text):
 
 
 def _write_json(path, data, inputs):
-    from ._io import atomic_write_text
     from .errors import GridWriteError
 
-    target = Path(path).resolve()
-    if any(target == Path(p).resolve() for p in inputs):
-        raise GridWriteError(f"{path}: refusing to write onto an input file")
-    atomic_write_text(target, json.dumps(data, indent=2, default=_json_default) + "\n")
-
-
-def _json_default(obj):
-    import numpy as np
-
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
+    refuse_inputs(path, inputs, GridWriteError)
+    atomic_write_text(path, json.dumps(data, indent=2, default=json_default) + "\n")
 
 
 def _cmd_mesh(args) -> int:
@@ -166,7 +154,7 @@ def _cmd_mesh(args) -> int:
     save_grid(grid, args.output, inputs=[args.cad])
     stats = grid._cadadapt_stats
     if args.json:
-        sys.stdout.write(json.dumps(stats, indent=2, default=_json_default) + "\n")
+        sys.stdout.write(json.dumps(stats, indent=2, default=json_default) + "\n")
     else:
         sys.stdout.write(f"{args.output}: {stats['n_vertices']:,} vertices, {stats['n_triangles']:,} triangles, "
                          f"max CAD deviation {stats['max_cad_deviation_over_L']:.1e} L, {stats['seconds']:.1f} s\n")
@@ -186,7 +174,7 @@ def _cmd_associate(args) -> int:
         _write_json(args.report, rep, inputs)
     save_grid(out, args.output, inputs=inputs)
     if args.json:
-        sys.stdout.write(json.dumps(rep, indent=2, default=_json_default) + "\n")
+        sys.stdout.write(json.dumps(rep, indent=2, default=json_default) + "\n")
     else:
         sys.stdout.write(f"{args.output}: {rep['n_vertices']:,} vertices associated, {rep['n_on_two_faces']:,} on two "
                          f"faces, {rep['n_off_cad']} on no face, max distance {rep['max_distance_over_L']:.1e} L, "
@@ -213,7 +201,7 @@ def _cmd_adapt(args) -> int:
     if args.cad_out:
         res.cad.save_step(args.cad_out, inputs=inputs)
     if args.json:
-        sys.stdout.write(json.dumps(res.report, indent=2, default=_json_default) + "\n")
+        sys.stdout.write(json.dumps(res.report, indent=2, default=json_default) + "\n")
     else:
         r = res.report
         sys.stdout.write(f"{args.output}: {'valid' if r['valid'] else 'NOT valid'}; CAD deviation "

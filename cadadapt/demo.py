@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._io import atomic_write_text
+from ._io import atomic_write_text, json_default
 
 log = logging.getLogger(__name__)
 
@@ -133,7 +133,7 @@ def run_demo(out_dir="cadadapt_demo", *, coarse: bool = False, vertices: int | N
     save_grid(grid, out / "grid_baseline.vtu")
     save_grid(res.grid, out / "grid_nurbs.vtu")
     report = res.report
-    atomic_write_text(out / "report_nurbs.json", json.dumps(report, indent=2, default=_json_default) + "\n")
+    atomic_write_text(out / "report_nurbs.json", json.dumps(report, indent=2, default=json_default) + "\n")
     summary = {
         "model": str(path), "n_faces": cad.n_faces, "components": cad.components, "model_size": cad.size,
         "n_vertices": int(grid.n_points), "mesh_seconds": mesh_stats["seconds"],
@@ -144,19 +144,11 @@ def run_demo(out_dir="cadadapt_demo", *, coarse: bool = False, vertices: int | N
         "pictures": sorted(pics),
         "total_seconds": time.perf_counter() - t0,
     }
-    atomic_write_text(out / "demo.json", json.dumps(summary, indent=2, default=_json_default) + "\n")
+    atomic_write_text(out / "demo.json", json.dumps(summary, indent=2, default=json_default) + "\n")
     atomic_write_text(out / "index.html", _html(summary, report))
     bar.update()
     bar.close()
     return summary
-
-
-def _json_default(obj):
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    raise TypeError(type(obj).__name__)
 
 
 def _html(s: dict, r: dict) -> str:

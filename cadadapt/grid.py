@@ -91,7 +91,7 @@ from pathlib import Path
 import numpy as np
 
 from ._arrays import as_vertex_face_ids, as_vertex_uv
-from ._io import atomic_path, check_input_file
+from ._io import atomic_path, check_input_file, refuse_inputs
 from .errors import GridReadError, GridWriteError
 
 log = logging.getLogger(__name__)
@@ -1440,14 +1440,7 @@ def save_grid(grid, path, *, inputs=(), binary: bool = True, msh_version: str = 
     """
     path = Path(path)
     fmt = _format_of(path, GridWriteError)
-    for inp in inputs:
-        inp = Path(inp)
-        same = path.resolve() == inp.resolve()
-        if not same and path.exists() and inp.exists():
-            with contextlib.suppress(OSError):
-                same = os.path.samefile(path, inp)
-        if same:
-            raise GridWriteError(f"{path}: refusing to write onto an input file ({inp})")
+    refuse_inputs(path, inputs, GridWriteError)
     if path.is_dir():
         raise GridWriteError(f"{path}: is a folder, not a file")
     if msh_version not in ("4.1", "2.2"):
@@ -1727,16 +1720,7 @@ def _write_msh22(out, tmp, path, types, conn, offs, binary):
     names = _gmsh_names(out)
     with open(tmp, "wb") as fh:
         w = _MshOut(fh, binary)
-        w.text(f"$MeshFormat\n2.2 {int(binary)} 8\n")
-        if binary:
-            np.array([1], dtype=np.int32).tofile(fh)
-            w.text("\n")
-        w.text("$EndMeshFormat\n")
-        if names:
-            w.text(f"$PhysicalNames\n{len(names)}\n")
-            for nm, (tag, dim) in names.items():
-                w.text(f'{int(dim)} {int(tag)} "{nm}"\n')
-            w.text("$EndPhysicalNames\n")
+        _msh_head(w, fh, "2.2", binary, names)
         w.text(f"$Nodes\n{n}\n")
         w.table([np.arange(1, n + 1), points], ["%d", "%.17g"], [np.int32, np.float64])
         w.text(f"\n$EndNodes\n$Elements\n{m}\n" if binary else f"$EndNodes\n$Elements\n{m}\n")
@@ -1765,6 +1749,21 @@ def _gmsh_names(out) -> dict:
     if names is None or dim_tags is None or len(names) != len(dim_tags):
         return {}
     return {str(nm): np.array([int(dt[1]), int(dt[0])]) for nm, dt in zip(names, np.asarray(dim_tags).reshape(-1, 2))}
+
+
+def _msh_head(w, fh, version: str, binary: bool, names: dict) -> None:
+    """$MeshFormat (with the binary endianness marker) and $PhysicalNames,
+    the same in MSH 2.2 and 4.1."""
+    w.text(f"$MeshFormat\n{version} {int(binary)} 8\n")
+    if binary:
+        np.array([1], dtype=np.int32).tofile(fh)
+        w.text("\n")
+    w.text("$EndMeshFormat\n")
+    if names:
+        w.text(f"$PhysicalNames\n{len(names)}\n")
+        for nm, (tag, dim) in names.items():
+            w.text(f'{int(dim)} {int(tag)} "{nm}"\n')
+        w.text("$EndPhysicalNames\n")
 
 
 class _MshOut:
@@ -1831,16 +1830,7 @@ def _write_msh41(out, tmp, path, types, conn, offs, binary):
     names = _gmsh_names(out)
     with open(tmp, "wb") as fh:
         w = _MshOut(fh, binary)
-        w.text(f"$MeshFormat\n4.1 {int(binary)} 8\n")
-        if binary:
-            np.array([1], dtype=np.int32).tofile(fh)
-            w.text("\n")
-        w.text("$EndMeshFormat\n")
-        if names:
-            w.text(f"$PhysicalNames\n{len(names)}\n")
-            for nm, (tag, dim) in names.items():
-                w.text(f'{int(dim)} {int(tag)} "{nm}"\n')
-            w.text("$EndPhysicalNames\n")
+        _msh_head(w, fh, "4.1", binary, names)
         w.text("$Entities\n")
         w.size_t(*[sum(1 for d, _ in entities if d == dim) for dim in range(4)])
         w.end_line()

@@ -31,6 +31,19 @@ def _as_pyvista(grid):
     return grid.to_pyvista() if hasattr(grid, "to_pyvista") else grid
 
 
+def _save(plotter, path):
+    """The plotter itself without a path (interactive use); else its
+    screenshot written atomically to ``path``."""
+    if path is None:
+        return plotter
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        plotter.screenshot(str(tmp))
+    plotter.close()
+    log.info("wrote %s", path)
+    return path
+
+
 def _aim(plotter, focus, view, length, zoom):
     """Look at ``focus`` from ``view = (direction, up)`` at ``length``."""
     center = np.asarray(focus, dtype=float)
@@ -81,14 +94,7 @@ def render_grid(grid, path=None, *, scalars: str | None = "cad_face", focus=None
         plotter.add_text(title, font_size=12, color="black")
     _aim(plotter, focus if focus is not None else mesh.center, view or ((0.6, -1.0, 0.8), (0, 0, 1)),
          mesh.length, zoom)
-    if path is None:
-        return plotter
-    path = Path(path)
-    with atomic_path(path) as tmp:
-        plotter.screenshot(str(tmp))
-    plotter.close()
-    log.info("wrote %s", path)
-    return path
+    return _save(plotter, path)
 
 
 def render_before_after(before, after, path=None, *, focus=None, zoom: float = 3.0, view=None,
@@ -120,13 +126,7 @@ def render_before_after(before, after, path=None, *, focus=None, zoom: float = 3
         plotter.add_mesh(mesh, show_edges=True, edge_color="#303030", line_width=0.5, **kwargs)
         plotter.add_text(title, font_size=12, color="black")
         _aim(plotter, focus, view or ((-0.3, 0.8, 1.0), (0, 0, 1)), b.length, zoom)
-    if path is None:
-        return plotter
-    path = Path(path)
-    with atomic_path(path) as tmp:
-        plotter.screenshot(str(tmp))
-    plotter.close()
-    return path
+    return _save(plotter, path)
 
 
 def parametric_before_after(face: int, triangles, uv_before, uv_after, face_of_vertex, path, *,
