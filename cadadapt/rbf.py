@@ -18,8 +18,9 @@ system is O(N^3): :func:`greedy_centres` (Rendall and Allen's data
 reduction) picks the centres that matter until the interpolation error on
 all candidates is below a tolerance.
 
-This is the core of the RBF method of issue 6; the adaptation method that
-uses it is not wired into ``adapt`` yet.
+The RBF adaptation method built on it is :mod:`cadadapt.rbf_adapt`; the
+volume propagation (both methods) is :mod:`cadadapt.volume`. Both take
+their settings as one :class:`RBFOptions`.
 """
 
 from __future__ import annotations
@@ -32,7 +33,7 @@ from scipy.spatial.distance import cdist
 
 from ._arrays import as_points
 
-__all__ = ["KERNELS", "RBFInterpolant", "fit", "coupling_matrix", "greedy_centres"]
+__all__ = ["KERNELS", "RBFOptions", "RBFInterpolant", "fit", "coupling_matrix", "greedy_centres", "reduce"]
 
 
 def _linear(r, support):
@@ -56,6 +57,49 @@ def _wendland_c2(r, support):
 
 #: Kernels phi(r, support); ``support`` is the shape radius where one applies.
 KERNELS = {"linear": _linear, "thin_plate": _thin_plate, "gaussian": _gaussian, "wendland_c2": _wendland_c2}
+
+
+@dataclass(frozen=True)
+class RBFOptions:
+    """Settings of an RBF interpolation of displacements.
+
+    Attributes
+    ----------
+    kernel : str
+        One of :data:`KERNELS`; the paper's volume spline ``"linear"``
+        (phi(r) = r, eq. 17) by default.
+    support : float or None
+        Support (shape) radius in model units, for ``"gaussian"`` and
+        ``"wendland_c2"``; None lets the caller choose one from the model.
+    tolerance : float
+        Greedy reduction stops when the interpolation error at every
+        candidate centre is at most ``tolerance`` times the largest
+        displacement.
+    max_centres : int
+        Upper bound on the centres the greedy reduction may keep (the dense
+        system is (n + 4)^2 floats).
+    fixed_radius : float or None
+        RBF method: vertices of fixed components farther than this from the
+        moving intersection are zero-displacement centres, so the grid
+        re-arranges only around the junction. None: chosen from the motion
+        (ten times the largest displacement, at least a quarter of the
+        moving intersection's extent).
+    """
+
+    kernel: str = "linear"
+    support: float | None = None
+    tolerance: float = 1e-3
+    max_centres: int = 6000
+    fixed_radius: float | None = None
+
+    def __post_init__(self):
+        _check(self.kernel, self.support if self.support is not None else 1.0)
+        if not (0 < self.tolerance < 1):
+            raise ValueError(f"RBF tolerance must be in (0, 1), got {self.tolerance}")
+        if self.max_centres < 8:
+            raise ValueError(f"max_centres must be at least 8, got {self.max_centres}")
+        if self.fixed_radius is not None and not self.fixed_radius > 0:
+            raise ValueError(f"fixed_radius must be positive, got {self.fixed_radius}")
 
 
 def _poly(x):
@@ -202,3 +246,17 @@ def greedy_centres(points, values, *, tol: float, kernel: str = "linear", suppor
             # and let the caller compare max_error with the tolerance.
             return selected, interp, worst
         selected = np.union1d(selected, add)
+
+
+def reduce(points, values, options: RBFOptions = RBFOptions()):
+    """Greedy-reduced interpolant of ``values`` given at ``points`` with the
+    settings of ``options`` (see :func:`greedy_centres`).
+
+    Returns
+    -------
+    selected : (n,) int
+    interpolant : RBFInterpolant
+    max_error : float
+    """
+    return greedy_centres(points, values, tol=options.tolerance, kernel=options.kernel,
+                          support=options.support, max_centres=options.max_centres)
