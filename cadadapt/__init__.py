@@ -7,8 +7,9 @@ The public API (see ``CONTRACT.md``)::
     S, Su, Sv = cad.faces[4].evaluate(uv, order=1)
     grid = ca.mesh(cad, vertices=56000)          # or ca.load_grid("surface.vtu")
     grid = ca.associate(grid, cad)               # when the grid has no association
-    res = ca.adapt(grid, cad, ca.read_deformations("bump.toml"), method="nurbs")
+    res = ca.adapt(grid, cad, ca.read_deformations("bump.toml"), method="nurbs")   # or "rbf"
     res.grid, res.cad, res.report
+    both = ca.compare_methods(grid, cad, deformations)   # {"nurbs": Result, "rbf": Result}
 
 Importing cadadapt is light: OCCT loads with the first CAD read, pyvista only
 for pictures.
@@ -25,6 +26,7 @@ __version__ = "0.1.0"
 __all__ = [
     "load_cad", "CadModel", "Face", "Tolerances", "DEFAULT_TOLERANCES",
     "load_grid", "save_grid", "mesh", "associate", "adapt", "Result", "read_deformations", "Adapter",
+    "RBFAdapter", "RBFOptions", "compare_methods", "comparison_table",
     "CadadaptError", "UserInputError", "InputFileNotFound", "CadReadError",
     "ComponentError", "GridReadError", "NewtonDidNotConverge", "AdaptationInvalid",
 ]
@@ -32,7 +34,9 @@ __all__ = [
 _LAZY = {"load_cad": "cad", "CadModel": "cad", "Face": "cad",
          "load_grid": "grid", "save_grid": "grid",
          "mesh": "api", "associate": "api", "adapt": "api", "Result": "api",
-         "read_deformations": "deform", "Adapter": "adaptation"}
+         "compare_methods": "api", "comparison_table": "api",
+         "read_deformations": "deform", "Adapter": "adaptation",
+         "RBFAdapter": "rbf_adapt", "RBFOptions": "rbf"}
 
 
 def __getattr__(name):

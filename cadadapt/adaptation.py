@@ -64,6 +64,8 @@ class AdaptResult:
     cad: object
     report: dict
     cells: np.ndarray = field(repr=False, default=None)
+    #: (N,) distance of every vertex to its deformed face(s), by projection.
+    cad_distance: np.ndarray = field(repr=False, default=None)
 
     @property
     def valid(self) -> bool:
@@ -119,10 +121,15 @@ class Adapter:
         Surface cells (triangles or quads).
     cad_face, cad_uv, cad_face2, cad_uv2 : the association arrays
     tolerances : Tolerances
+    smoothing : bool
+        Factorise the spring systems of the faces the intersection touches
+        (the NURBS method needs them; the RBF method does not).
     """
 
+    method = "nurbs"
+
     def __init__(self, cad, points, cells, cad_face, cad_uv, cad_face2, cad_uv2, *,
-                 tolerances: Tolerances = DEFAULT_TOLERANCES):
+                 tolerances: Tolerances = DEFAULT_TOLERANCES, smoothing: bool = True):
         t0 = time.perf_counter()
         self.cad = cad
         self.tol = tolerances
@@ -149,7 +156,7 @@ class Adapter:
         self.fractions0 = [_fractions(self.points0, ch) for ch in self.chains]
         # Faces whose grid the intersection touches get a smoother each.
         touched = sorted(set(self.face[self.inter].tolist()) | set(self.face2[self.inter].tolist()))
-        self.smoothers = {f: self._smoother(f) for f in touched}
+        self.smoothers = {f: self._smoother(f) for f in touched} if smoothing else {}
         self.quality_before = None
         self.orientation0 = self._orientation(cad, self.points0, self.uv, self.uv2)
         self.timings = {"setup": time.perf_counter() - t0}
@@ -355,12 +362,16 @@ class Adapter:
         return p1
 
     # ----------------------------------------------------------------- checks
-    def report(self, res: AdaptResult, inter_info, outside) -> dict:
-        """The contract's report of an adapted grid."""
+    def report(self, res: AdaptResult, inter_info, outside, *, exempt=()) -> dict:
+        """The contract's report of an adapted grid.
+
+        ``exempt``: components whose distance to the CAD is reported but
+        does not make the grid invalid (the paper's plain RBF, which moves
+        fixed components off their CAD on purpose)."""
         dcad = res.cad
         L = dcad.size
         per_face = {}
-        worst = 0.0
+        dist = np.zeros(len(res.points))
         for faces, uvs in ((res.cad_face, res.cad_uv), (res.cad_face2, res.cad_uv2)):
             for f in np.unique(faces[faces >= 0]):
                 sel = np.flatnonzero(faces == f)
@@ -368,7 +379,13 @@ class Adapter:
                 # distance to the deformed surface, by projection.
                 _, d = project_to_face(dcad.faces[f], res.points[sel], uvs[sel], tol_dist=1e-15 * L)
                 per_face[int(f)] = max(per_face.get(int(f), 0.0), float(d.max()))
-                worst = max(worst, float(d.max()))
+                dist[sel] = np.maximum(dist[sel], d)
+        res.cad_distance = dist
+        comp_of = {f.index: f.component for f in dcad.faces}
+        per_component = {}
+        for f, d in per_face.items():
+            per_component[comp_of[f]] = max(per_component.get(comp_of[f], 0.0), d)
+        worst = max((d for c, d in per_component.items() if c not in exempt), default=0.0)
         # Gaps: vertices on two faces of one component (seams) whose pairs
         # no longer meet, e.g. a deformed patch beside an undeformed one.
         seam = np.flatnonzero(res.cad_face2 >= 0)
@@ -389,10 +406,17 @@ class Adapter:
         q_after = cell_quality(res.points, self.cells)
         tol_cad = self.tol.on_cad * 10 * L            # 1e-9 L
         tol_int = self.tol.absolute("intersection", L)
-        reasons = []
+        reasons, notes = [], []
+        for c in exempt:
+            if per_component.get(c, 0.0) > tol_cad:
+                notes.append(f"component {c} is {per_component[c] / L:.1e} L off its CAD "
+                             "(not re-projected, as asked)")
         if worst > tol_cad:
             reasons.append(f"a vertex is {worst / L:.1e} L off its deformed face (limit {tol_cad / L:.0e} L)")
-        if inter_info["max_residual"] > 1e-3 * L:
+        if inter_info.get("exempt"):
+            notes.append(f"intersection vertices {inter_info['max_residual'] / L:.1e} L off the fixed "
+                         "component (not re-solved, as asked)")
+        elif inter_info["max_residual"] > 1e-3 * L:
             reasons.append(f"the components no longer meet: intersection vertices are {inter_info['max_residual'] / L:.1e} L "
                            "from any common point of their two faces (the surfaces do not intersect there)")
         elif inter_info["max_residual"] > tol_int:
@@ -406,19 +430,23 @@ class Adapter:
         if gap > tol_cad:
             reasons.append(f"an edge between two faces of one component opened by {gap / L:.1e} L")
         return {
-            "method": "nurbs",
+            "method": self.method,
             "n_vertices": int(len(res.points)),
             "n_cells": int(len(self.cells)),
             "model_size": L,
             "deformed_faces": list(getattr(dcad, "deformed_faces", [])),
+            "moved_components": sorted({comp_of[int(f)] for f in getattr(dcad, "deformed_faces", [])}),
             "intersection": inter_info,
-            "cad_deviation": {"max": worst, "max_over_L": worst / L, "per_face": per_face},
+            "cad_deviation": {"max": max(per_face.values(), default=0.0),
+                              "max_over_L": max(per_face.values(), default=0.0) / L,
+                              "per_face": per_face, "per_component": per_component},
             "quality": {"before": self.quality_before, "after": q_after, "n_inverted": n_inverted},
             "n_covered": n_covered,
             "n_outside_face": int(len(outside)),
             "max_gap": gap,
             "valid": not reasons,
             "reasons": reasons,
+            "notes": notes,
         }
 
     def _covered(self, res) -> int:

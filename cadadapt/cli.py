@@ -85,6 +85,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--report", metavar="REPORT.json", help="write the report")
     p.add_argument("--cad-out", metavar="DEFORMED.step", help="write the deformed CAD as STEP")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
+    p.add_argument("--no-reproject", action="store_true",
+                   help="RBF method: leave the fixed components where the spline put them (the paper's "
+                        "plain RBF; the report gives how far off their CAD they are)")
+    p.add_argument("--rbf-kernel", choices=("linear", "thin_plate", "gaussian", "wendland_c2"), default="linear",
+                   help="RBF kernel (default: the paper's volume spline phi(r) = r)")
+    p.add_argument("--rbf-tolerance", type=float, default=1e-3, metavar="TOL",
+                   help="greedy reduction tolerance, relative to the largest displacement (default: %(default)g)")
+    p.add_argument("--volume", metavar="VOLGRID", help="volume grid to move with the surface (wall nodes = GRID's vertices)")
+    p.add_argument("--volume-out", metavar="VOL_OUT", help="moved volume grid to write (with --volume)")
     _add_component_option(p)
     p.set_defaults(run=_cmd_adapt)
 
@@ -188,16 +197,33 @@ def _cmd_adapt(args) -> int:
     from .deform import read_deformations
     from .grid import load_grid, save_grid
 
-    inputs = [args.cad, args.grid, args.deform]
+    from .rbf import RBFOptions
+
+    if bool(args.volume) != bool(args.volume_out):
+        raise UserInputError("--volume and --volume-out go together")
+    if args.no_reproject and args.method != "rbf":
+        raise UserInputError("--no-reproject is an option of --method rbf")
+    try:
+        options = RBFOptions(kernel=args.rbf_kernel, tolerance=args.rbf_tolerance,
+                             support=None)
+    except ValueError as err:
+        raise UserInputError(f"--rbf-tolerance/--rbf-kernel: {err}") from None
+    inputs = [args.cad, args.grid, args.deform] + ([args.volume] if args.volume else [])
+    for out in filter(None, (args.output, args.report, args.cad_out, args.volume_out)):
+        refuse_inputs(Path(out), inputs, UserInputError)
     cad = load_cad(args.cad, components=_components(args.component))
     grid = load_grid(args.grid)
+    volume = load_grid(args.volume) if args.volume else None
     deformations = read_deformations(args.deform)
-    res = adapt(grid, cad, deformations, method=args.method)
+    res = adapt(grid, cad, deformations, method=args.method, reproject=not args.no_reproject,
+                rbf_options=options, volume=volume)
     # The grid and the report are written even when the result is invalid:
     # the report says why, and the grid is there to be looked at.
     if args.report:
         _write_json(args.report, res.report, inputs)
     save_grid(res.grid, args.output, inputs=inputs)
+    if args.volume_out:
+        save_grid(res.volume, args.volume_out, inputs=inputs)
     if args.cad_out:
         res.cad.save_step(args.cad_out, inputs=inputs)
     if args.json:

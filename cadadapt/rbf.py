@@ -16,7 +16,12 @@ linear polynomial; thin-plate, Gaussian and the compactly supported
 Wendland C2 (whose interpolation matrix is sparse) are selectable. A dense
 system is O(N^3): :func:`greedy_centres` (Rendall and Allen's data
 reduction) picks the centres that matter until the interpolation error on
-all candidates is below a tolerance.
+all candidates is below a tolerance; what it leaves (where the motion
+changes over a few grid spacings, e.g. across a thin trailing edge) is
+taken by a second, local level: a Wendland C2 interpolant of the residual
+with a support of a few spacings, a sparse system solved exactly
+(:func:`reduce`). The two levels together are exact at every candidate and
+cost O(N) beyond the greedy level.
 
 The RBF adaptation method built on it is :mod:`cadadapt.rbf_adapt`; the
 volume propagation (both methods) is :mod:`cadadapt.volume`. Both take
@@ -27,13 +32,21 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import logging
+
 import numpy as np
 import scipy.linalg
+import scipy.sparse
+import scipy.sparse.linalg
+from scipy.spatial import cKDTree
 from scipy.spatial.distance import cdist
 
 from ._arrays import as_points
 
-__all__ = ["KERNELS", "RBFOptions", "RBFInterpolant", "fit", "coupling_matrix", "greedy_centres", "reduce"]
+log = logging.getLogger(__name__)
+
+__all__ = ["KERNELS", "RBFOptions", "RBFInterpolant", "LocalInterpolant", "TwoLevel", "fit", "fit_local",
+           "coupling_matrix", "greedy_centres", "reduce"]
 
 
 def _linear(r, support):
@@ -77,7 +90,13 @@ class RBFOptions:
         displacement.
     max_centres : int
         Upper bound on the centres the greedy reduction may keep (the dense
-        system is (n + 4)^2 floats).
+        system is (n + 4)^2 floats, its LU O(n^3)).
+    correct : bool
+        Add the local Wendland C2 level that interpolates what the greedy
+        level left, so the result is exact at every candidate.
+    correction_spacings : float
+        Support of the local level, in median nearest-neighbour spacings of
+        the candidates.
     fixed_radius : float or None
         RBF method: vertices of fixed components farther than this from the
         moving intersection are zero-displacement centres, so the grid
@@ -89,8 +108,10 @@ class RBFOptions:
     kernel: str = "linear"
     support: float | None = None
     tolerance: float = 1e-3
-    max_centres: int = 6000
+    max_centres: int = 5000
     fixed_radius: float | None = None
+    correct: bool = True
+    correction_spacings: float = 4.0
 
     def __post_init__(self):
         _check(self.kernel, self.support if self.support is not None else 1.0)
@@ -100,6 +121,17 @@ class RBFOptions:
             raise ValueError(f"max_centres must be at least 8, got {self.max_centres}")
         if self.fixed_radius is not None and not self.fixed_radius > 0:
             raise ValueError(f"fixed_radius must be positive, got {self.fixed_radius}")
+        if not self.correction_spacings > 0:
+            raise ValueError(f"correction_spacings must be positive, got {self.correction_spacings}")
+
+    def for_model(self, model_size: float) -> RBFOptions:
+        """These options with a support radius where the kernel needs one
+        and none was given: a fifth of the model size."""
+        if self.kernel in ("gaussian", "wendland_c2") and self.support is None:
+            from dataclasses import replace
+
+            return replace(self, support=0.2 * float(model_size))
+        return self
 
 
 def _poly(x):
@@ -174,7 +206,9 @@ def fit(centres, values, *, kernel: str = "linear", support: float | None = None
     n = len(centres)
     C = _system(centres, kernel, support)
     rhs = np.vstack([values, np.zeros((4, values.shape[1]))])
-    sol = scipy.linalg.solve(C, rhs, assume_a="sym")
+    # LU with partial pivoting: the saddle-point matrix is symmetric but
+    # indefinite, and LAPACK's LU is 2-3x faster here than its LDL^T.
+    sol = scipy.linalg.solve(C, rhs)
     return RBFInterpolant(centres, sol[:n], sol[n:], kernel, support)
 
 
@@ -192,12 +226,12 @@ def coupling_matrix(centres, x, *, kernel: str = "linear", support: float | None
     C = _system(centres, kernel, support)
     A = np.c_[KERNELS[kernel](cdist(x, centres), support), _poly(x)]
     # G = A C^-1 [:, :n]; C is symmetric, so solve C Z = A^T and transpose.
-    Z = scipy.linalg.solve(C, A.T, assume_a="sym")
+    Z = scipy.linalg.solve(C, A.T)
     return Z.T[:, :n]
 
 
 def greedy_centres(points, values, *, tol: float, kernel: str = "linear", support: float | None = None,
-                   start: int = 16, batch: int = 32, max_centres: int = 8000, rng=None):
+                   start: int = 128, batch: int = 64, max_centres: int = 8000, rng=None):
     """Rendall and Allen's greedy data reduction.
 
     Starting from a few spread points, fit, measure the error at every
@@ -238,7 +272,8 @@ def greedy_centres(points, values, *, tol: float, kernel: str = "linear", suppor
             return selected, interp, worst
         err[selected] = -1.0
         # Grow geometrically: refits are dense, so few large steps beat many small ones.
-        add = np.argsort(err)[::-1][:max(batch, len(selected) // 3)]
+        room = min(max_centres, len(points)) - len(selected)
+        add = np.argsort(err)[::-1][:min(room, max(batch, len(selected) // 3))]
         add = add[err[add] > tol * scale]
         if not len(add):
             # The worst error sits at a centre already chosen (round-off of an
@@ -248,15 +283,103 @@ def greedy_centres(points, values, *, tol: float, kernel: str = "linear", suppor
         selected = np.union1d(selected, add)
 
 
+@dataclass
+class LocalInterpolant:
+    """A compactly supported Wendland C2 interpolant (sparse system).
+
+    Attributes
+    ----------
+    centres : (n, 3) float
+    weights : (n, k) float
+    support : float
+    """
+
+    centres: np.ndarray
+    weights: np.ndarray
+    support: float
+
+    def __post_init__(self):
+        self._tree = cKDTree(self.centres)
+
+    def __call__(self, x, chunk: int = 200_000) -> np.ndarray:
+        """Values at (m, 3) points; zero farther than ``support`` from every centre."""
+        x = as_points(x, "x")
+        out = np.zeros((len(x), self.weights.shape[1]))
+        for s in range(0, len(x), chunk):
+            xs = x[s:s + chunk]
+            pairs = cKDTree(xs).sparse_distance_matrix(self._tree, self.support, output_type="coo_matrix")
+            A = scipy.sparse.csr_matrix((_wendland_c2(pairs.data, self.support), (pairs.row, pairs.col)),
+                                        shape=(len(xs), len(self.centres)))
+            out[s:s + chunk] = A @ self.weights
+        return out
+
+
+@dataclass
+class TwoLevel:
+    """The greedy global level plus the local Wendland level (:func:`reduce`)."""
+
+    coarse: RBFInterpolant
+    local: LocalInterpolant | None
+
+    def __call__(self, x) -> np.ndarray:
+        out = self.coarse(x)
+        if self.local is not None:
+            out += self.local(x)
+        return out
+
+
+def fit_local(centres, values, support: float) -> LocalInterpolant:
+    """Wendland C2 interpolant of ``values`` at ``centres``, exact there.
+
+    The matrix phi(|x_i - x_j|) is sparse (zero beyond ``support``) and
+    positive definite for distinct centres in 3-D, so a sparse LU solves it.
+
+    Parameters
+    ----------
+    centres : (n, 3) float
+    values : (n, k) float
+    support : float
+    """
+    centres = as_points(centres, "centres")
+    values = np.asarray(values, dtype=float).reshape(len(centres), -1)
+    tree = cKDTree(centres)
+    pairs = tree.sparse_distance_matrix(tree, support, output_type="coo_matrix")
+    A = scipy.sparse.csc_matrix((_wendland_c2(pairs.data, support), (pairs.row, pairs.col)),
+                                shape=(len(centres),) * 2)
+    try:
+        w = scipy.sparse.linalg.splu(A).solve(values)
+    except RuntimeError as err:                   # exactly singular: coincident centres
+        raise ValueError("the local RBF level is singular: two candidate centres coincide") from err
+    return LocalInterpolant(centres, w, float(support))
+
+
 def reduce(points, values, options: RBFOptions = RBFOptions()):
-    """Greedy-reduced interpolant of ``values`` given at ``points`` with the
-    settings of ``options`` (see :func:`greedy_centres`).
+    """Interpolant of ``values`` given at ``points``, with the settings of
+    ``options``: the greedy level (:func:`greedy_centres`), then, if
+    ``options.correct``, the local Wendland C2 level of what it left.
 
     Returns
     -------
     selected : (n,) int
-    interpolant : RBFInterpolant
+        The greedy level's centres.
+    interpolant : TwoLevel
+        ``interpolant.greedy_error`` is the greedy level's own error.
     max_error : float
+        Largest error over all candidates of the whole interpolant.
     """
-    return greedy_centres(points, values, tol=options.tolerance, kernel=options.kernel,
-                          support=options.support, max_centres=options.max_centres)
+    points = as_points(points, "points")
+    values = np.asarray(values, dtype=float).reshape(len(points), -1)
+    sel, coarse, err = greedy_centres(points, values, tol=options.tolerance, kernel=options.kernel,
+                                      support=options.support, max_centres=options.max_centres)
+    interp = TwoLevel(coarse, None)
+    interp.greedy_error = err
+    scale = float(np.abs(values).max()) or 1.0
+    if options.correct and err > 1e-12 * scale:
+        residual = values - coarse(points)
+        d, _ = cKDTree(points).query(points, k=2)
+        support = options.correction_spacings * float(np.median(d[:, 1]))
+        interp.local = fit_local(points, residual, support)
+        err = float(np.linalg.norm(interp(points) - values, axis=1).max())
+        log.debug("RBF: %d greedy centres (error %.2e), local level on %d candidates (support %.3g)",
+                  len(sel), interp.greedy_error, len(points), support)
+    return sel, interp, err

@@ -118,11 +118,51 @@ def test_writing_onto_an_input_is_refused(grids, capsys):
     assert (grids / "grid.vtu").read_bytes() == before
 
 
-def test_rbf_method_is_refused_clearly(grids, capsys):
+def test_adapt_by_rbf_keeps_the_fuselage_on_its_cad(grids, capsys):
     code = main(["adapt", str(CAD), str(grids / "grid.vtu"), "--deform", str(grids / "bump.toml"),
-                 "--method", "rbf", "-o", str(grids / "rbf.vtu")])
-    assert code == 2 and "rbf" in capsys.readouterr().err.lower()
-    assert not (grids / "rbf.vtu").exists()
+                 "--method", "rbf", "-o", str(grids / "rbf.vtu"), "--report", str(grids / "rbf.json")])
+    assert code == 0, capsys.readouterr().err
+    r = json.loads((grids / "rbf.json").read_text())
+    assert r["method"] == "rbf" and r["valid"] and r["rbf"]["reproject"] is True
+    L = r["model_size"]
+    assert max(r["cad_deviation"]["per_component"].values()) <= 1e-9 * L
+    g = ca.load_grid(grids / "rbf.vtu")
+    assert g.point_data["cad_distance"].max() <= 1e-9 * L
+
+
+def test_adapt_by_plain_rbf_reports_the_fuselage_off_its_cad(grids, capsys):
+    code = main(["adapt", str(CAD), str(grids / "grid.vtu"), "--deform", str(grids / "bump.toml"),
+                 "--method", "rbf", "--no-reproject", "-o", str(grids / "rbf_plain.vtu"), "--json"])
+    out = capsys.readouterr().out
+    assert code == 0
+    r = json.loads(out)
+    assert r["rbf"]["reproject"] is False
+    assert r["cad_deviation"]["per_component"]["fuselage"] > 1e-5 * r["model_size"]
+    assert any("fuselage" in n for n in r["notes"])
+
+
+@pytest.mark.parametrize("extra,needle", [
+    (["--no-reproject"], "--method rbf"),
+    (["--method", "rbf", "--rbf-tolerance", "5"], "tolerance"),
+    (["--volume", "v.vtu"], "--volume-out"),
+    (["--method", "spline"], "method"),
+])
+def test_bad_adapt_options_exit_2(grids, capsys, extra, needle):
+    out = grids / "never.vtu"
+    code = main(["adapt", str(CAD), str(grids / "grid.vtu"), "--deform", str(grids / "bump.toml"),
+                 "-o", str(out), *extra])
+    err = capsys.readouterr().err
+    assert code == 2 and needle in err and len(err.strip().splitlines()) == 1
+    assert not out.exists()
+
+
+def test_lifted_off_wing_by_rbf_exits_3(grids, capsys):
+    spec = grids / "lift.toml"
+    spec.write_text('[[deform]]\nkind = "translate"\ncomponent = "wing"\nvector = [0, 0, 300.0]\n')
+    code = main(["adapt", str(CAD), str(grids / "grid.vtu"), "--deform", str(spec), "--method", "rbf",
+                 "-o", str(grids / "lift_rbf.vtu")])
+    err = capsys.readouterr().err
+    assert code == 3 and "no longer meet" in err and len(err.strip().splitlines()) == 1
 
 
 def test_bad_mesh_options_exit_2(capsys):

@@ -1,0 +1,147 @@
+"""The RBF method (section 3) on real CAD: the paper's plain version and
+ours, which puts the fixed components back on their CAD."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.interpolate import RBFInterpolator
+
+import cadadapt as ca
+from cadadapt.deform import parse_deformations
+from cadadapt.rbf import RBFOptions, reduce
+from cadadapt.rbf_adapt import RBFAdapter
+
+from test_adapt import bump, f6, setup_case
+
+_RBF: dict = {}
+
+
+def rbf_f6():
+    cad, m, _ = f6()
+    if "f6" not in _RBF:
+        _RBF["f6"] = RBFAdapter(cad, m.points, m.triangles, m.cad_face, m.cad_uv, m.cad_face2, m.cad_uv2)
+    return cad, m, _RBF["f6"]
+
+
+def per_component(report):
+    return report["cad_deviation"]["per_component"]
+
+
+def assert_on_cad(report, cad):
+    assert report["valid"], report["reasons"]
+    for comp, d in per_component(report).items():
+        assert d <= 1e-9 * cad.size, comp
+    assert report["intersection"]["max_residual"] <= 1e-10 * cad.size
+    assert report["quality"]["n_inverted"] == 0
+    assert report["n_covered"] == 0
+
+
+def test_zero_deformation_is_the_identity():
+    cad, m, ad = rbf_f6()
+    res = ad.adapt(parse_deformations({"deform": [{"kind": "translate", "component": "wing", "vector": [0, 0, 0]}]}))
+    assert np.abs(res.points - m.points).max() <= 1e-12 * cad.size
+    assert res.report["valid"] and res.report["method"] == "rbf"
+
+
+@pytest.mark.parametrize("case", ["bump", "translate", "rotate"])
+def test_the_nurbs_cases_by_rbf_stay_on_the_cad(case):
+    cad, m, ad = rbf_f6()
+    defs = {
+        "bump": bump(cad),
+        "translate": parse_deformations({"deform": [{"kind": "translate", "component": "wing",
+                                                     "vector": [9.0, 0, 0]}]}),
+        "rotate": parse_deformations({"deform": [{"kind": "rotate", "component": "wing", "axis": [0, 1, 0],
+                                                  "angle_deg": 2.0, "center": [400.0, 0, -30.0]}]}),
+    }[case]
+    res = ad.adapt(defs)
+    assert_on_cad(res.report, cad)
+    info = res.report["rbf"]
+    assert info["n_interpolated"] > 100                 # the fuselage grid did re-arrange
+    assert info["max_error"] <= 1e-9 * cad.size           # exact at every centre (two levels)
+    fus = np.isin(m.cad_face, cad.components["fuselage"]) & (m.cad_face2 < 0)
+    moved = np.linalg.norm(res.points - m.points, axis=1)
+    assert moved[fus].max() > 1e-3 * cad.size            # fuselage vertices near the junction moved
+    # ... and the fuselage far from the junction did not.
+    far = fus & (np.linalg.norm(m.points - m.points[ad.inter].mean(axis=0), axis=1) > 0.25 * cad.size)
+    assert far.sum() > 200 and moved[far].max() == 0.0
+
+
+def test_plain_rbf_moves_the_fuselage_off_its_cad_and_says_so():
+    cad, m, ad = rbf_f6()
+    res = ad.adapt(bump(cad), reproject=False)
+    r = res.report
+    assert r["valid"], r["reasons"]
+    assert per_component(r)["wing"] <= 1e-9 * cad.size
+    off = per_component(r)["fuselage"]
+    assert off > 1e-4 * cad.size                          # the paper's drawback, measured
+    assert any("fuselage" in n for n in r["notes"])
+    assert r["rbf"]["reproject"] is False
+    # The same deformation with re-projection puts it back.
+    again = ad.adapt(bump(cad))
+    assert per_component(again.report)["fuselage"] <= 1e-9 * cad.size
+
+
+def test_rigid_translation_is_reproduced_exactly():
+    cad, m, ad = rbf_f6()
+    vec = np.array([0.0, 0.0, 3.0])
+    res = ad.adapt(parse_deformations({"deform": [{"kind": "translate", "component": "wing",
+                                                   "vector": vec.tolist()}]}), reproject=False)
+    wing = np.isin(m.cad_face, cad.components["wing"]) & (m.cad_face2 < 0)
+    np.testing.assert_allclose(res.points[wing] - m.points[wing], np.broadcast_to(vec, (wing.sum(), 3)),
+                               atol=1e-12 * cad.size)
+
+
+def test_reduced_interpolant_matches_the_dense_reference():
+    cad, m, ad = rbf_f6()
+    ad.adapt(bump(cad))
+    centres, values, free = ad.last_problem
+    dmax = np.linalg.norm(values, axis=1).max()
+    ref = RBFInterpolator(centres, values, kernel="linear", degree=1)(free)
+    _, interp, err = reduce(centres, values, RBFOptions())
+    assert err <= 1e-9 * dmax
+    gap = np.linalg.norm(interp(free) - ref, axis=1).max()
+    print(f"{len(centres)} candidates, {len(free)} interpolated: |reduced - dense| max {gap / dmax:.2e} dmax")
+    assert gap <= 1e-3 * dmax
+
+
+def test_repeated_deformations_through_one_adapter_are_independent():
+    cad, m, ad = rbf_f6()
+    a = ad.adapt(bump(cad, amplitude=5.0)).points
+    ad.adapt(bump(cad, amplitude=9.0))
+    b = ad.adapt(bump(cad, amplitude=5.0)).points
+    np.testing.assert_array_equal(a, b)
+
+
+def test_api_rbf_method_and_side_by_side_report():
+    cad, m, _ = f6()
+    grid = m.to_pyvista()
+    out = ca.compare_methods(grid, cad, bump(cad, amplitude=8.0))
+    assert set(out) == {"nurbs", "rbf"}
+    for method, res in out.items():
+        assert res.report["method"] == method
+        assert_on_cad(res.report, cad)
+        assert res.grid.point_data["cad_distance"].max() <= 1e-9 * cad.size
+        np.testing.assert_allclose(res.grid.point_data["displacement"], res.grid.points - grid.points)
+    rows = ca.comparison_table({k: r.report for k, r in out.items()})
+    assert rows[0] == ["", "nurbs", "rbf"] and all(len(r) == 3 for r in rows)
+    assert dict((r[0], r[1:]) for r in rows)["valid"] == ["True", "True"]
+
+
+def test_onera_m6_root_bump_by_rbf():
+    # The wing meets the symmetry plane: the plane is the fixed component.
+    wing = list(range(2, 12))
+    cad, m, _ = setup_case("onera-m6-sharp-te.stp", None, components={"wing": wing}, size=25.0,
+                           face_sizes={i: 0.03 for i in wing})
+    ad = RBFAdapter(cad, m.points, m.triangles, m.cad_face, m.cad_uv, m.cad_face2, m.cad_uv2)
+    res = ad.adapt(parse_deformations({"deform": [{"kind": "bump", "faces": [3], "amplitude": 0.03,
+                                                   "direction": [0, 0, 1], "chord_axis": [1, 0, 0],
+                                                   "profile": "sine", "taper_axis": [0, 1, 0]}]}))
+    r = res.report
+    assert r["valid"], r["reasons"]
+    # The CAD's own corner gaps (about 7e-10 L) bound the intersection's distance.
+    assert r["cad_deviation"]["max"] <= 1e-9 * cad.size
+    assert r["quality"]["n_inverted"] == 0 and r["n_covered"] == 0
+    on_plane = (res.cad_face2 == 1) | (res.cad_face == 1)
+    assert np.abs(res.points[on_plane, 1]).max() <= 1e-9 * cad.size      # the plane's grid stays in it
+    assert r["rbf"]["n_interpolated"] > 0
