@@ -17,7 +17,7 @@ for pictures.
 
 from __future__ import annotations
 
-from .errors import (AdaptationInvalid, CadadaptError, CadReadError, ComponentError,
+from .errors import (AdaptationInvalid, CadadaptError, CadReadError, ComponentError, FieldNotFound,
                      GridReadError, InputFileNotFound, NewtonDidNotConverge, UserInputError)
 from .tolerances import DEFAULT_TOLERANCES, Tolerances
 
@@ -27,7 +27,7 @@ __all__ = [
     "load_cad", "CadModel", "Face", "Tolerances", "DEFAULT_TOLERANCES",
     "load_grid", "save_grid", "mesh", "associate", "adapt", "Result", "read_deformations", "Adapter",
     "RBFAdapter", "RBFOptions", "compare_methods", "comparison_table",
-    "CadadaptError", "UserInputError", "InputFileNotFound", "CadReadError",
+    "CadadaptError", "UserInputError", "InputFileNotFound", "CadReadError", "FieldNotFound",
     "ComponentError", "GridReadError", "NewtonDidNotConverge", "AdaptationInvalid",
 ]
 

@@ -79,6 +79,28 @@ class NotOnCadError(UserInputError, ValueError):
     """Too many grid vertices lie farther from the CAD than the tolerance."""
 
 
+class FieldNotFound(UserInputError, ValueError, KeyError):
+    """A grid has no array of the name asked for (a ``ValueError`` and a
+    ``KeyError``; the CLI's exit 2).
+
+    Attributes
+    ----------
+    field : str
+        The name asked for.
+    available : list of str
+        The point (and cell) arrays the grid has.
+    """
+
+    def __init__(self, field, available, where: str = "the grid"):
+        self.field = str(field)
+        self.available = list(available)
+        super().__init__(f"field {self.field!r} is not an array of {where} "
+                         f"(it has: {', '.join(self.available) or 'no arrays'})")
+
+    def __str__(self):              # not KeyError's quoted repr
+        return str(self.args[0])
+
+
 class NewtonDidNotConverge(CadadaptError, RuntimeError):
     """A Newton iteration stopped before reaching its tolerance.
 
