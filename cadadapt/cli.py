@@ -244,11 +244,16 @@ def _cmd_demo(args) -> int:
     from .demo import run_demo
 
     s = run_demo(args.out, coarse=args.coarse)
+    m = s["methods"]
     sys.stdout.write(f"{Path(s['model']).name}: {s['n_vertices']:,} vertices; paper's bump "
-                     f"({s['bump_amplitude']:.1f} mm) adapted by NURBS: "
-                     f"{'valid' if s['nurbs']['valid'] else 'NOT valid'}, CAD deviation "
-                     f"{s['nurbs_cad_deviation_over_L']:.1e} L; {s['total_seconds']:.0f} s; "
-                     f"open {args.out}/index.html\n")
+                     f"({s['bump_amplitude']:.1f} mm): "
+                     + "; ".join(f"{k} {'valid' if v['valid'] else 'NOT valid'}, fuselage "
+                                 f"{v['fuselage_deviation_over_L']:.1e} L off its CAD" for k, v in m.items())
+                     + f"; {s['total_seconds']:.0f} s; open {args.out}/index.html\n")
+    if s["blank_pictures"]:
+        raise AdaptationInvalid(f"blank pictures: {', '.join(s['blank_pictures'])}", s)
+    if not (m["nurbs"]["valid"] and m["rbf"]["valid"]):
+        raise AdaptationInvalid("; ".join(m["nurbs"]["reasons"] + m["rbf"]["reasons"]), s)
     return EXIT_OK
 
 

@@ -120,26 +120,33 @@ def render_grid(grid, path=None, *, scalars: str | None = "cad_face", focus=None
 
 
 def render_before_after(before, after, path=None, *, focus=None, zoom: float = 3.0, view=None,
-                        window_size=(1600, 700)):
-    """Side-by-side pictures of a grid before and after an adaptation.
+                        window_size=None):
+    """Side-by-side pictures of a grid before and after adaptation(s).
 
     Parameters
     ----------
-    before, after : pyvista.DataSet
-        The same grid (same topology) before and after.
+    before : pyvista.DataSet
+        The grid before (the paper's figure 3).
+    after : pyvista.DataSet or dict
+        The same grid (same topology) after; a dict ``{label: grid}`` gives
+        one panel per adapted grid (e.g. NURBS and RBF: figures 4 and 6).
     path : path, optional
         PNG to write; without it the plotter is returned.
     focus : (3,) float, optional
         Point to look at (default: the centre of the moved vertices).
     """
     pv = _pyvista()
-    b, a = _as_pyvista(before), _as_pyvista(after)
-    moved = np.linalg.norm(np.asarray(a.points) - np.asarray(b.points), axis=1)
+    b = _as_pyvista(before)
+    afters = {k: _as_pyvista(g) for k, g in after.items()} if isinstance(after, dict) else {"after": _as_pyvista(after)}
+    panels = {"before": b, **afters}
     if focus is None:
+        moved = np.max([np.linalg.norm(np.asarray(a.points) - np.asarray(b.points), axis=1)
+                        for a in afters.values()], axis=0)
         sel = moved > 0.01 * moved.max() if moved.max() > 0 else np.ones(len(moved), bool)
-        focus = np.asarray(a.points)[sel].mean(axis=0)
-    plotter = pv.Plotter(shape=(1, 2), off_screen=path is not None or pv.OFF_SCREEN, window_size=list(window_size))
-    for k, (mesh, title) in enumerate(((b, "before"), (a, "after"))):
+        focus = np.asarray(b.points)[sel].mean(axis=0)
+    size = list(window_size) if window_size else [800 * len(panels), 700]
+    plotter = pv.Plotter(shape=(1, len(panels)), off_screen=path is not None or pv.OFF_SCREEN, window_size=size)
+    for k, (title, mesh) in enumerate(panels.items()):
         plotter.subplot(0, k)
         plotter.set_background("white")
         kwargs = {}

@@ -57,10 +57,20 @@ def test_demo_runs_on_the_bundled_model(tmp_path, capsys):
     assert main(["demo", "--coarse", "--out", str(out)]) == 0
     assert "index.html" in capsys.readouterr().out
     data = json.loads((out / "demo.json").read_text())
-    assert data["nurbs"]["valid"] is True
-    assert data["nurbs_cad_deviation_over_L"] <= 1e-9
-    assert json.loads((out / "report_nurbs.json").read_text())["method"] == "nurbs"
+    m = data["methods"]
+    assert set(m) == {"nurbs", "rbf", "rbf_plain"}
+    for method in ("nurbs", "rbf"):
+        assert m[method]["valid"] is True
+        assert m[method]["cad_deviation_over_L"] <= 1e-9
+        assert m[method]["n_inverted"] == 0 and m[method]["n_covered"] == 0
+        assert json.loads((out / f"report_{method}.json").read_text())["method"] == "rbf" if method != "nurbs" \
+            else json.loads((out / "report_nurbs.json").read_text())["method"] == "nurbs"
+        assert (out / f"grid_{method}.vtu").is_file()
+    # The paper's plain RBF leaves the fuselage off its CAD; ours does not.
+    assert m["rbf_plain"]["fuselage_deviation_over_L"] > 1e-5 > m["rbf"]["fuselage_deviation_over_L"]
+    assert len(data["pictures"]) >= 4 and data["blank_pictures"] == []
     for name in data["pictures"]:
         img = np.asarray(Image.open(out / name).convert("L"), dtype=float)
         assert img.std() > 5.0, name                       # not blank
-    assert (out / "grid_nurbs.vtu").is_file() and "<img" in (out / "index.html").read_text()
+    page = (out / "index.html").read_text()
+    assert page.count("<img") == len(data["pictures"]) and "RBF" in page and "NURBS" in page
