@@ -39,8 +39,16 @@ _LAZY = {"load_cad": "cad", "CadModel": "cad", "Face": "cad",
          "RBFAdapter": "rbf_adapt", "RBFOptions": "rbf"}
 
 
+#: Submodules reachable as attributes (``ca.viz.render_grid``), imported on first use.
+_SUBMODULES = ("api", "cad", "grid", "viz", "demo", "deform", "rbf", "volume")
+
+
 def __getattr__(name):
     # OCCT is heavy to load: the CAD layer is imported on first use.
+    if name in _SUBMODULES:
+        import importlib
+
+        return importlib.import_module(f".{name}", __name__)
     if name in _LAZY:
         import importlib
 
@@ -51,4 +59,4 @@ def __getattr__(name):
 
 
 def __dir__():
-    return sorted(set(globals()) | set(_LAZY))
+    return sorted(set(globals()) | set(_LAZY) | set(_SUBMODULES))

@@ -243,7 +243,7 @@ _ROWS = (
      lambda r: f"{max((d for c, d in r['cad_deviation']['per_component'].items() if c in r.get('moved_components', [])), default=0.0) / r['model_size']:.1e}"),
     ("CAD deviation, fixed components (L)",
      lambda r: f"{max((d for c, d in r['cad_deviation']['per_component'].items() if c not in r.get('moved_components', [])), default=0.0) / r['model_size']:.1e}"),
-    ("intersection |P - Q| (L)", lambda r: f"{r['intersection']['max_residual'] / r['model_size']:.1e}"),
+    ("intersection residual P - Q (L)", lambda r: f"{r['intersection']['max_residual'] / r['model_size']:.1e}"),
     ("inverted cells", lambda r: str(r["quality"]["n_inverted"])),
     ("covered vertices", lambda r: str(r["n_covered"])),
     ("min angle before -> after (deg)",

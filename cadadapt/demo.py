@@ -123,6 +123,8 @@ def run_demo(out_dir="cadadapt_demo", *, coarse: bool = False, vertices: int | N
     junction = np.asarray(grid.points)[np.isin(grid.point_data["cad_face2"], fus)
                                        & (grid.point_data["cad_face"] == 0)]
     focus = junction.mean(axis=0) if len(junction) else None
+    # Close enough to see the cells at any grid size (5x suits 6,000 vertices).
+    zoom = 5.0 * min(3.0, max(1.0, (grid.n_points / 6000) ** 0.5))
     fuselage_only = {label: _faces_only(r.grid, fus) for label, r in results.items()}
     fuselage_before = _faces_only(grid, fus)
     pics = {
@@ -131,17 +133,17 @@ def run_demo(out_dir="cadadapt_demo", *, coarse: bool = False, vertices: int | N
                            "The bundled F6-like wing-body and its grid, coloured by CAD face (the paper's figure 2)."),
         "junction_before_after.png": (
             render_before_after(grid, {"NURBS": nurbs.grid, "RBF": rbf.grid}, out / "junction_before_after.png",
-                                focus=focus, zoom=5.0),
+                                focus=focus, zoom=zoom),
             "The junction before (figure 3), adapted by NURBS (figure 4) and by RBF (figure 6)."),
         "cad_distance_nurbs_rbf.png": (
             compare_fields({k: fuselage_only[k] for k in results}, "cad_distance", out / "cad_distance_nurbs_rbf.png",
-                           log_scale=True, floor=1e-16 * cad.size, focus=focus, zoom=3.0,
+                           log_scale=True, floor=1e-16 * cad.size, focus=focus, zoom=0.6 * zoom,
                            view=((-0.3, 0.8, 1.0), (0, 0, 1))),
             "Distance of the fuselage vertices to the fuselage CAD: NURBS, RBF re-projected, and the paper's "
             "plain RBF (which moves the fuselage off its CAD)."),
         "displacement_nurbs_rbf.png": (
             compare_fields({"NURBS": nurbs.grid, "RBF": rbf.grid}, "displacement", out / "displacement_nurbs_rbf.png",
-                           focus=focus, zoom=3.0, view=((-0.3, 0.8, 1.0), (0, 0, 1))),
+                           focus=focus, zoom=0.6 * zoom, view=((-0.3, 0.8, 1.0), (0, 0, 1))),
             "Vertex displacement, NURBS and RBF, in one colour range."),
         "quality_histograms.png": (
             quality_histograms({"before": fuselage_before, "NURBS": fuselage_only["NURBS"],

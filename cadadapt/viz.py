@@ -42,9 +42,14 @@ __all__ = ["render_grid", "render_before_after", "parametric_before_after", "ren
 
 
 def _pyvista():
+    headless = not os.environ.get("DISPLAY") and not os.environ.get("WAYLAND_DISPLAY")
+    if headless:
+        # Straight to EGL: VTK would try X first and print "bad X server
+        # connection" on stderr before falling back.
+        os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
     import pyvista as pv
 
-    if not os.environ.get("DISPLAY") and not os.environ.get("WAYLAND_DISPLAY"):
+    if headless:
         pv.OFF_SCREEN = True
     return pv
 
