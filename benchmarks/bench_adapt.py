@@ -48,11 +48,11 @@ def main(argv=None):
     scales = np.linspace(0.1, 1.0, 10)
     t0 = time.perf_counter()
     for s in scales:
-        ad.adapt(paper_bump(cad, s)[0], check=False)
+        ad.adapt(paper_bump(cad, scale=s)[0], check=False)
     t_loop = time.perf_counter() - t0
     t0 = time.perf_counter()
     for s in scales[:3]:
-        Adapter(cad, *arrays).adapt(paper_bump(cad, s)[0], check=False)
+        Adapter(cad, *arrays).adapt(paper_bump(cad, scale=s)[0], check=False)
     t_fresh = (time.perf_counter() - t0) / 3 * 10
 
     print(f"grid              {m.n_vertices:,} vertices, {len(m.triangles):,} triangles ({args.cad.name})")

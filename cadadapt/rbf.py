@@ -108,10 +108,10 @@ class RBFOptions:
     kernel: str = "linear"
     support: float | None = None
     tolerance: float = 1e-3
-    max_centres: int = 5000
+    max_centres: int = 3000
     fixed_radius: float | None = None
     correct: bool = True
-    correction_spacings: float = 4.0
+    correction_spacings: float = 2.5
 
     def __post_init__(self):
         _check(self.kernel, self.support if self.support is not None else 1.0)

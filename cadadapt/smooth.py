@@ -148,7 +148,16 @@ class FaceSmoother:
         if total == 0.0 or float(np.sum(residual[moving] ** 2)) > affine_share * total:
             return self.solve(delta_fixed)
         out = self.solve(np.c_[residual, moving.astype(float)])
-        return out[:, :2] + out[:, 2:3] * affine(uv_free0)
+        # Extrapolated, the affine part grows with the distance from the
+        # intersection faster than the blending weight decays (a stretch of
+        # the loop would push the far grid against the patch edge); a
+        # harmonic motion moves no vertex more than its boundary does, so
+        # neither may the affine part.
+        a = affine(uv_free0)
+        cap = float(np.sqrt(np.max(np.sum(delta_fixed[moving] ** 2, axis=1))))
+        norm = np.linalg.norm(a, axis=1)
+        a *= np.minimum(1.0, cap / np.maximum(norm, 1e-300))[:, None]
+        return out[:, :2] + out[:, 2:3] * a
 
 
 def _affine_fit(x, d):

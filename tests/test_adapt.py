@@ -175,3 +175,22 @@ def test_deformed_cad_is_written_as_step(tmp_path):
     assert back.n_faces == cad.n_faces and back.components == cad.components
     np.testing.assert_allclose(back.faces[0].poles, res.cad.faces[0].poles, atol=1e-12 * cad.size)
     np.testing.assert_array_equal(back.faces[8].poles, cad.faces[8].poles)
+
+
+def test_the_fuselage_grid_moves_no_more_than_the_junction():
+    # A maximum principle: the springs (a discrete harmonic map) and the
+    # affine part carried with them move no free vertex farther, in (u, v),
+    # than the intersection that drives it. (Without the cap on the affine
+    # part, the far fuselage grid was pushed against the patch edge.)
+    cad, m, ad = f6()
+    res = ad.adapt(bump(cad))
+    fus = cad.components["fuselage"]
+    free = np.isin(m.cad_face, fus) & (m.cad_face2 < 0)
+    junction = ad.inter[np.isin(m.cad_face2[ad.inter], fus) | np.isin(m.cad_face[ad.inter], fus)]
+    on_fus = lambda uv, uv2, idx: np.where(np.isin(m.cad_face[idx], fus)[:, None], uv[idx], uv2[idx])  # noqa: E731
+    d_free = np.linalg.norm(res.cad_uv[free] - m.cad_uv[free], axis=1)
+    d_junction = np.linalg.norm(on_fus(res.cad_uv, res.cad_uv2, junction) - on_fus(m.cad_uv, m.cad_uv2, junction),
+                                axis=1)
+    assert d_free.max() <= 1.05 * d_junction.max()
+    q = res.report["quality"]
+    assert q["after"]["p01_min_angle_deg"] >= 0.95 * q["before"]["p01_min_angle_deg"]
