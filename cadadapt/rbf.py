@@ -45,8 +45,8 @@ from ._arrays import as_points
 
 log = logging.getLogger(__name__)
 
-__all__ = ["KERNELS", "RBFOptions", "RBFInterpolant", "LocalInterpolant", "TwoLevel", "fit", "fit_local",
-           "coupling_matrix", "greedy_centres", "reduce"]
+__all__ = ["KERNELS", "RBFOptions", "RBFInterpolant", "LocalInterpolant", "TwoLevel", "LinearPlan", "fit",
+           "fit_local", "coupling_matrix", "greedy_centres", "reduce"]
 
 
 def _linear(r, support):
@@ -102,7 +102,10 @@ class RBFOptions:
         moving intersection are zero-displacement centres, so the grid
         re-arranges only around the junction. None: chosen from the motion
         (ten times the largest displacement, at least a quarter of the
-        moving intersection's extent).
+        moving intersection's extent). Fix it in optimisation loops: the
+        centres and targets then stay the same from one deformation to the
+        next, and the factorised coupling route (:class:`LinearPlan`) is
+        reused.
     """
 
     kernel: str = "linear"
@@ -376,10 +379,81 @@ def reduce(points, values, options: RBFOptions = RBFOptions()):
     scale = float(np.abs(values).max()) or 1.0
     if options.correct and err > 1e-12 * scale:
         residual = values - coarse(points)
-        d, _ = cKDTree(points).query(points, k=2)
-        support = options.correction_spacings * float(np.median(d[:, 1]))
+        support = _local_support(points, options)
         interp.local = fit_local(points, residual, support)
         err = float(np.linalg.norm(interp(points) - values, axis=1).max())
         log.debug("RBF: %d greedy centres (error %.2e), local level on %d candidates (support %.3g)",
                   len(sel), interp.greedy_error, len(points), support)
     return sel, interp, err
+
+
+def _local_support(points, options: RBFOptions) -> float:
+    d, _ = cKDTree(points).query(points, k=2)
+    return options.correction_spacings * float(np.median(d[:, 1]))
+
+
+class LinearPlan:
+    """The two-level interpolant of :func:`reduce` with its centres fixed,
+    as the linear map it is: displacements at the candidates -> values at
+    the targets.
+
+    This is the factored form of the paper's coupling-matrix route
+    G = A_as C_ss^-1 (eq. 16, route a): C_ss is factorised once and A_as
+    kept, so a later displacement of the same candidates costs two
+    triangular solves, one sparse solve (the local level) and a few matrix
+    products, instead of a new greedy reduction. The centres are those the
+    greedy reduction chose for an earlier displacement; the local level
+    keeps the result exact at every candidate for any displacement.
+
+    Parameters
+    ----------
+    points : (N, 3) float
+        Candidate centres.
+    targets : (m, 3) float
+        Where the values are wanted.
+    selected : (n,) int
+        The greedy level's centres (indices into ``points``).
+    options : RBFOptions
+    """
+
+    def __init__(self, points, targets, selected, options: RBFOptions):
+        points, targets = as_points(points, "points"), as_points(targets, "targets")
+        self.selected = np.asarray(selected, dtype=np.int64)
+        self.options = options
+        centres = points[self.selected]
+        phi = KERNELS[options.kernel]
+        self._n = len(centres)
+        self._lu = scipy.linalg.lu_factor(_system(centres, options.kernel, options.support))
+        self._A_points = np.c_[phi(cdist(points, centres), options.support), _poly(points)]
+        self._A_targets = np.c_[phi(cdist(targets, centres), options.support), _poly(targets)]
+        self._local = None
+        if options.correct:
+            support = _local_support(points, options)
+            tree = cKDTree(points)
+            K = tree.sparse_distance_matrix(tree, support, output_type="coo_matrix")
+            self._K = scipy.sparse.csc_matrix((_wendland_c2(K.data, support), (K.row, K.col)),
+                                              shape=(len(points),) * 2)
+            self._local = scipy.sparse.linalg.splu(self._K)
+            B = cKDTree(targets).sparse_distance_matrix(tree, support, output_type="coo_matrix")
+            self._B = scipy.sparse.csr_matrix((_wendland_c2(B.data, support), (B.row, B.col)),
+                                              shape=(len(targets), len(points)))
+
+    def __call__(self, values):
+        """Values at the targets for displacements ``values`` (N, k) at the
+        candidates, and the largest error left at the candidates.
+
+        Returns
+        -------
+        (m, k) float, float
+        """
+        values = np.asarray(values, dtype=float).reshape(len(self._A_points), -1)
+        rhs = np.vstack([values[self.selected], np.zeros((4, values.shape[1]))])
+        w = scipy.linalg.lu_solve(self._lu, rhs)
+        at_points = self._A_points @ w
+        out = self._A_targets @ w
+        if self._local is not None:
+            wl = self._local.solve(np.ascontiguousarray(values - at_points))
+            at_points = at_points + self._K @ wl
+            out = out + self._B @ wl
+        err = float(np.linalg.norm(at_points - values, axis=1).max()) if len(values) else 0.0
+        return out, err

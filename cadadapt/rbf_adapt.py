@@ -36,7 +36,7 @@ from scipy.spatial import cKDTree
 from .adaptation import AdaptResult, Adapter
 from .deform import deform_cad
 from .invert import project_to_face
-from .rbf import RBFOptions, reduce
+from .rbf import LinearPlan, RBFOptions, reduce
 from .tolerances import DEFAULT_TOLERANCES, Tolerances
 
 log = logging.getLogger(__name__)
@@ -60,6 +60,9 @@ class RBFAdapter(Adapter):
         super().__init__(cad, points, cells, cad_face, cad_uv, cad_face2, cad_uv2, tolerances=tolerances,
                          smoothing=False)
         self.options = options
+        # The last reduction's candidates, targets and centres; its
+        # factorised coupling route once the same sets come again.
+        self._last = None
 
     def adapt(self, deformations=None, *, deformed_cad=None, check: bool = True,
               reproject: bool = True) -> AdaptResult:
@@ -120,7 +123,10 @@ class RBFAdapter(Adapter):
             free |= single & ~on_moved & (d_I < radius)
             if reproject:
                 slide = float(np.linalg.norm(target_I - exact[I], axis=1).max())
-                band = 4.0 * slide
+                # Four slides wide; a quarter of a fixed radius when the user
+                # fixed one, so an optimisation loop keeps the same sets (and
+                # the factorised coupling route) from one deformation to the next.
+                band = 0.25 * self.options.fixed_radius if self.options.fixed_radius else 4.0 * slide
                 if band > 0:
                     free |= single & on_moved & (d_I < band)
         known = ~free
@@ -136,12 +142,25 @@ class RBFAdapter(Adapter):
             # around them matter: the known vertices within the radius of one.
             d_free, _ = cKDTree(self.points0[free]).query(self.points0, distance_upper_bound=radius)
             cand = np.flatnonzero(known & (d_free < radius))
+            fidx = np.flatnonzero(free)
             info["n_candidates"] = int(len(cand))
-            sel, interp, err = reduce(self.points0[cand], known_disp[cand], self.options.for_model(dcad.size))
-            points[free] = self.points0[free] + interp(self.points0[free])
+            options = self.options.for_model(dcad.size)
+            last = self._last
+            if last is not None and np.array_equal(last["cand"], cand) and np.array_equal(last["free"], fidx):
+                # The same centres and targets as last time (an optimisation
+                # loop): the coupling route, factorised once (eq. 16, route a).
+                if last.get("plan") is None:
+                    last["plan"] = LinearPlan(self.points0[cand], self.points0[fidx], last["sel"], options)
+                h, err = last["plan"](known_disp[cand])
+                points[fidx] = self.points0[fidx] + h
+                info.update(n_centres=int(len(last["sel"])), max_error=err, route="coupling (reused)")
+            else:
+                sel, interp, err = reduce(self.points0[cand], known_disp[cand], options)
+                points[fidx] = self.points0[fidx] + interp(self.points0[fidx])
+                self._last = {"cand": cand, "free": fidx, "sel": sel}
+                info.update(n_centres=int(len(sel)), max_error=float(err), route="greedy + local")
             # Kept for checks against a dense reference (tests, benchmarks).
-            self.last_problem = (self.points0[cand], known_disp[cand], self.points0[free])
-            info.update(n_centres=int(len(sel)), max_error=float(err))
+            self.last_problem = (self.points0[cand], known_disp[cand], self.points0[fidx])
         t["rbf"] = time.perf_counter() - t2
 
         # Back onto the CAD: every interpolated vertex onto its own face.

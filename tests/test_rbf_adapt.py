@@ -145,3 +145,37 @@ def test_onera_m6_root_bump_by_rbf():
     on_plane = (res.cad_face2 == 1) | (res.cad_face == 1)
     assert np.abs(res.points[on_plane, 1]).max() <= 1e-9 * cad.size      # the plane's grid stays in it
     assert r["rbf"]["n_interpolated"] > 0
+
+
+def test_fixed_radius_reuses_the_factorised_coupling_route():
+    cad, m, _ = f6()
+    ad = RBFAdapter(cad, m.points, m.triangles, m.cad_face, m.cad_uv, m.cad_face2, m.cad_uv2,
+                    options=RBFOptions(fixed_radius=0.08 * cad.size))
+    first = ad.adapt(bump(cad, amplitude=6.0))
+    assert first.report["rbf"]["route"] == "greedy + local"
+    again = ad.adapt(bump(cad, amplitude=6.0))
+    assert again.report["rbf"]["route"] == "coupling (reused)"
+    # Same centres, same displacement: the two routes agree (eq. 14-16 vs G).
+    assert np.abs(again.points - first.points).max() <= 1e-9 * cad.size
+    other = ad.adapt(bump(cad, amplitude=10.0))
+    assert other.report["rbf"]["route"] == "coupling (reused)"
+    assert_on_cad(other.report, cad)
+    assert other.report["rbf"]["max_error"] <= 1e-9 * cad.size
+
+
+def test_linear_plan_is_the_two_level_interpolant(rng):
+    from cadadapt.rbf import LinearPlan
+
+    x = rng.uniform(-1, 1, (1500, 3)) * [600, 300, 80]
+    y = rng.uniform(-1, 1, (700, 3)) * [600, 300, 80]
+    h = np.c_[np.sin(x[:, 0] / 90.0), np.where(x[:, 2] > 0, 2.0, 0.0), x[:, 1] / 300]   # with a jump
+    opts = RBFOptions(max_centres=300)
+    sel, interp, err = reduce(x, h, opts)
+    plan = LinearPlan(x, y, sel, opts)
+    out, err_plan = plan(h)
+    np.testing.assert_allclose(out, interp(y), atol=1e-8 * np.abs(h).max())
+    assert err_plan <= 1e-9 * np.abs(h).max() and err <= 1e-9 * np.abs(h).max()
+    assert interp.greedy_error > 1e-2 * np.abs(h).max()      # the jump was the local level's work
+    # Linear in the displacements, as G is.
+    h2 = rng.normal(size=h.shape)
+    np.testing.assert_allclose(plan(2 * h - h2)[0], 2 * out - plan(h2)[0], atol=1e-8 * np.abs(h2).max())
