@@ -84,6 +84,23 @@ def main(argv=None):
           f"{info['intersection_slide']:.2f} mm")
     del res
 
+    # 1b. An optimisation loop: 10 amplitudes through one RBFAdapter with a
+    # fixed radius (the factorised coupling route is reused), against a
+    # fresh greedy reduction each time, in the same run.
+    scales = np.linspace(0.1, 1.0, 10)
+    fixed = RBFOptions(fixed_radius=info["radius"])
+    loop = RBFAdapter(cad, *arrays, options=fixed)
+    t0 = time.perf_counter()
+    for s in scales:
+        loop.adapt(paper_bump(cad, scale=s)[0], check=False)
+    t_loop = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    for s in scales[:2]:
+        RBFAdapter(cad, *arrays, options=fixed).adapt(paper_bump(cad, scale=s)[0], check=False)
+    t_fresh = (time.perf_counter() - t0) / 2 * 10
+    print(f"10 amplitudes     {t_loop:.2f} s through one RBFAdapter (fixed radius: reduction once, coupling route "
+          f"reused); fresh each time {t_fresh:.1f} s -> {t_fresh / t_loop:.1f}x")
+
     # 2. Reduced against dense, on a grid where dense fits.
     md = mesh_surface(cad, vertices=args.dense_vertices)
     add = RBFAdapter(cad, md.points, md.triangles, md.cad_face, md.cad_uv, md.cad_face2, md.cad_uv2)

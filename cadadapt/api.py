@@ -128,7 +128,7 @@ class Result:
 
 def adapt(grid, cad, deformations, method: str = "nurbs", *, tolerances: Tolerances = DEFAULT_TOLERANCES,
           adapter=None, raise_invalid: bool = False, reproject: bool = True, rbf_options=None,
-          volume=None) -> Result:
+          volume=None, volume_options=None, volume_name: str = "volume grid") -> Result:
     """Adapt ``grid`` to ``cad`` deformed by ``deformations``.
 
     Parameters
@@ -155,11 +155,17 @@ def adapt(grid, cad, deformations, method: str = "nurbs", *, tolerances: Toleran
         the intersection (default); False reproduces the paper's plain RBF
         (the report then gives how far the fixed components moved off).
     rbf_options : RBFOptions, optional
-        Kernel, greedy tolerance, centres (RBF method and volume).
-    volume : pyvista.UnstructuredGrid, optional
-        A volume grid whose wall nodes are this surface grid's vertices:
-        moved with the surface by the reduced RBF (both methods), returned
-        as ``result.volume`` with ``report["volume"]``.
+        Kernel, greedy tolerance, centres of the RBF method.
+    volume : pyvista.DataSet, optional
+        A volume grid whose wall nodes are this surface grid's vertices
+        (tets, pyramids, prisms, hexes; Plot3D blocks): moved with the
+        adapted surface by a reduced RBF (both methods), returned as
+        ``result.volume`` with ``report["volume"]``; inverted volume cells
+        make the result invalid.
+    volume_options : RBFOptions, optional
+        RBF settings of the volume (default :data:`cadadapt.volume.VOLUME_RBF`).
+    volume_name : str
+        How messages name the volume grid (e.g. its file).
 
     Returns
     -------
@@ -209,7 +215,8 @@ def adapt(grid, cad, deformations, method: str = "nurbs", *, tolerances: Toleran
 
         t5 = time.perf_counter()
         moved_volume, report["volume"] = propagate(volume, points0, res.points, model_size=cad.size,
-                                                   options=options.for_model(cad.size), tolerances=tolerances)
+                                                   options=volume_options, tolerances=tolerances,
+                                                   name=volume_name)
         timings["volume"] = time.perf_counter() - t5
         if report["volume"]["n_inverted"]:
             report["reasons"].append(f"{report['volume']['n_inverted']} inverted volume cells")

@@ -92,7 +92,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="RBF kernel (default: the paper's volume spline phi(r) = r)")
     p.add_argument("--rbf-tolerance", type=float, default=1e-3, metavar="TOL",
                    help="greedy reduction tolerance, relative to the largest displacement (default: %(default)g)")
-    p.add_argument("--volume", metavar="VOLGRID", help="volume grid to move with the surface (wall nodes = GRID's vertices)")
+    p.add_argument("--volume", metavar="VOLGRID",
+                   help="volume grid to move with the surface (both methods): its wall nodes are GRID's vertices; "
+                        "tets, pyramids, prisms, hexes, Plot3D blocks")
     p.add_argument("--volume-out", metavar="VOL_OUT", help="moved volume grid to write (with --volume)")
     _add_component_option(p)
     p.set_defaults(run=_cmd_adapt)
@@ -216,7 +218,7 @@ def _cmd_adapt(args) -> int:
     volume = load_grid(args.volume) if args.volume else None
     deformations = read_deformations(args.deform)
     res = adapt(grid, cad, deformations, method=args.method, reproject=not args.no_reproject,
-                rbf_options=options, volume=volume)
+                rbf_options=options, volume=volume, volume_name=str(args.volume))
     # The grid and the report are written even when the result is invalid:
     # the report says why, and the grid is there to be looked at.
     if args.report:
@@ -234,7 +236,9 @@ def _cmd_adapt(args) -> int:
                          f"{r['cad_deviation']['max_over_L']:.1e} L, intersection residual "
                          f"{r['intersection']['max_residual'] / r['model_size']:.1e} L, "
                          f"{r['quality']['n_inverted']} inverted, {r['n_covered']} covered; "
-                         f"{r['timings_s']['total']:.2f} s\n")
+                         + (f"volume {r['volume']['n_nodes']:,} nodes, {r['volume']['n_inverted']} inverted; "
+                            if "volume" in r else "")
+                         + f"{r['timings_s']['total']:.2f} s\n")
     if not res.valid:
         raise AdaptationInvalid("; ".join(res.report["reasons"]), res.report)
     return EXIT_OK

@@ -211,7 +211,7 @@ def fit(centres, values, *, kernel: str = "linear", support: float | None = None
     rhs = np.vstack([values, np.zeros((4, values.shape[1]))])
     # LU with partial pivoting: the saddle-point matrix is symmetric but
     # indefinite, and LAPACK's LU is 2-3x faster here than its LDL^T.
-    sol = scipy.linalg.solve(C, rhs)
+    sol = scipy.linalg.solve(C, rhs, assume_a="gen")
     return RBFInterpolant(centres, sol[:n], sol[n:], kernel, support)
 
 
@@ -229,7 +229,7 @@ def coupling_matrix(centres, x, *, kernel: str = "linear", support: float | None
     C = _system(centres, kernel, support)
     A = np.c_[KERNELS[kernel](cdist(x, centres), support), _poly(x)]
     # G = A C^-1 [:, :n]; C is symmetric, so solve C Z = A^T and transpose.
-    Z = scipy.linalg.solve(C, A.T)
+    Z = scipy.linalg.solve(C, A.T, assume_a="gen")
     return Z.T[:, :n]
 
 
