@@ -61,15 +61,17 @@ def main(argv=None):
     arrays = (m.points, m.triangles, m.cad_face, m.cad_uv, m.cad_face2, m.cad_uv2)
     bump, amp = paper_bump(cad)
 
-    # 1. Speed and memory, set-up included, then the NURBS baseline.
-    tracemalloc.start()
+    # 1. Speed (set-up included), then memory in a second run (tracing
+    # allocations slows the first down), then the NURBS baseline.
     t0 = time.perf_counter()
     ad = RBFAdapter(cad, *arrays)
     res = ad.adapt(bump, check=False)
     t_rbf = time.perf_counter() - t0
+    info = res.report["rbf"]
+    tracemalloc.start()
+    RBFAdapter(cad, *arrays).adapt(bump, check=False)
     peak = tracemalloc.get_traced_memory()[1]
     tracemalloc.stop()
-    info = ad.adapt(bump).report["rbf"]
     t0 = time.perf_counter()
     Adapter(cad, *arrays).adapt(bump, check=False)
     t_nurbs = time.perf_counter() - t0

@@ -78,10 +78,12 @@ def _chains(idx, edges):
     Returns a list of index arrays (each a chain, closed or open)."""
     in_set = set(idx.tolist())
     nbr: dict = {i: [] for i in in_set}
-    for a, b in edges:
-        if a in in_set and b in in_set:
-            nbr[a].append(b)
-            nbr[b].append(a)
+    mask = np.zeros(int(max(edges.max(initial=-1), idx.max(initial=-1))) + 1, dtype=bool)
+    mask[idx] = True
+    # Only the few edges along the intersection go through Python.
+    for a, b in edges[mask[edges[:, 0]] & mask[edges[:, 1]]].tolist():
+        nbr[a].append(b)
+        nbr[b].append(a)
     seen = set()
     chains = []
     # Open chains start at an end (one neighbour); closed loops anywhere.

@@ -181,8 +181,8 @@ class RBFAdapter(Adapter):
             t4 = time.perf_counter()
             fixed = () if reproject else sorted({comp[f.index] for f in dcad.faces} - moved_comps)
             result.report = self.report(result, inter_info, np.asarray(sorted(outside), dtype=int), exempt=fixed)
-            result.report["rbf"] = info
             t["check"] = time.perf_counter() - t4
+        result.report["rbf"] = info
         t["total"] = time.perf_counter() - t0
         result.report.setdefault("timings_s", {}).update(t)
         return result
