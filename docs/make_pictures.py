@@ -15,11 +15,12 @@ first (no browser is needed).
 from __future__ import annotations
 
 import argparse
-import shutil
 import subprocess
 import sys
 import tempfile
 from pathlib import Path
+
+import numpy as np
 
 DOCS = Path(__file__).resolve().parent
 
@@ -39,12 +40,16 @@ def render_page(index: Path, png: Path, width_px: int = 1500) -> None:
         pdf = pdfium.PdfDocument(str(pdf_path))
         image = pdf[0].render(scale=1.0).to_pil()
         # Crop the empty end of the tall page.
-        gray = image.convert("L")
-        rows = [y for y in range(gray.height) if min(gray.crop((0, y, gray.width, y + 1)).getdata()) < 250]
-        bottom = (rows[-1] + 20) if rows else gray.height
-        tmp_png = png.with_suffix(".tmp.png")
-        image.crop((0, 0, image.width, min(bottom, image.height))).convert("P", palette=1, colors=128).save(tmp_png)
-        tmp_png.replace(png)
+        ink = np.flatnonzero(np.asarray(image.convert("L")).min(axis=1) < 250)
+        bottom = min(int(ink[-1]) + 20, image.height) if len(ink) else image.height
+        _save_small(image.crop((0, 0, image.width, bottom)), png)
+
+
+def _save_small(image, png: Path) -> None:
+    """Write ``image`` with a 128-colour palette (a quarter of the size)."""
+    tmp_png = png.with_suffix(".tmp.png")
+    image.convert("RGB").quantize(colors=128).save(tmp_png, optimize=True)
+    tmp_png.replace(png)
 
 
 def main(argv=None):
@@ -58,7 +63,9 @@ def main(argv=None):
                      ("fuselage_face8_uv_rbf.png", "fuselage_uv_rbf.png"),
                      ("junction_before_after.png", "junction_before_after.png"),
                      ("cad_distance_nurbs_rbf.png", "cad_distance_nurbs_rbf.png")):
-        shutil.copyfile(demo / src, DOCS / dst)
+        from PIL import Image
+
+        _save_small(Image.open(demo / src), DOCS / dst)
     render_page(demo / "index.html", DOCS / "demo_page.png")
     print(f"docs/ redrawn from {demo}")
 
