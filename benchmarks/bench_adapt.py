@@ -20,8 +20,9 @@ import numpy as np
 import cadadapt as ca
 from cadadapt.adaptation import Adapter
 from cadadapt.demo import paper_bump
-from cadadapt.deform import parse_deformations
 from cadadapt.meshing import mesh_surface
+
+from _cases import f6_cases
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -61,16 +62,7 @@ def main(argv=None):
     print(f"10 amplitudes     {t_loop:.2f} s through one Adapter (issue: <= 5 s, goal 3 s); "
           f"fresh set-up each time: {t_fresh:.2f} s -> {t_fresh / t_loop:.1f}x")
 
-    le, te = cad.faces[0].evaluate([[0.0, cad.faces[0].uv_bounds[2]], [1.0, cad.faces[0].uv_bounds[2]]])
-    chord = float(np.linalg.norm(te - le))
-    cases = {
-        f"bump a = {amp:.2f} mm": bump,
-        f"translate {0.05 * chord:.2f} mm aft": parse_deformations({"deform": [
-            {"kind": "translate", "component": "wing", "vector": [0.05 * chord, 0, 0]}]}),
-        "rotate 2 deg (root c/4)": parse_deformations({"deform": [
-            {"kind": "rotate", "component": "wing", "axis": [0, 1, 0], "angle_deg": 2.0,
-             "center": (le + 0.25 * (te - le)).tolist()}]}),
-    }
+    cases = f6_cases(cad)
     print(f"{'case':<26} {'valid':<6} {'CAD dev/L':>10} {'|P-Q|/L':>10} {'inv':>4} {'cov':>4} "
           f"{'min angle before->after':>24} {'time s':>7}")
     for name, d in cases.items():

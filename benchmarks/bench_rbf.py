@@ -25,27 +25,14 @@ from scipy.interpolate import RBFInterpolator
 
 import cadadapt as ca
 from cadadapt.adaptation import Adapter
-from cadadapt.deform import parse_deformations
 from cadadapt.demo import paper_bump
 from cadadapt.meshing import mesh_surface
 from cadadapt.rbf import RBFOptions, reduce
 from cadadapt.rbf_adapt import RBFAdapter
 
+from _cases import f6_cases
+
 REPO = Path(__file__).resolve().parents[1]
-
-
-def cases(cad):
-    bump, amp = paper_bump(cad)
-    le, te = cad.faces[0].evaluate([[0.0, cad.faces[0].uv_bounds[2]], [1.0, cad.faces[0].uv_bounds[2]]])
-    chord = float(np.linalg.norm(te - le))
-    return {
-        f"bump a = {amp:.2f} mm": bump,
-        f"translate {0.05 * chord:.2f} mm aft": parse_deformations({"deform": [
-            {"kind": "translate", "component": "wing", "vector": [0.05 * chord, 0, 0]}]}),
-        "rotate 2 deg (root c/4)": parse_deformations({"deform": [
-            {"kind": "rotate", "component": "wing", "axis": [0, 1, 0], "angle_deg": 2.0,
-             "center": (le + 0.25 * (te - le)).tolist()}]}),
-    }
 
 
 def main(argv=None):
@@ -126,7 +113,7 @@ def main(argv=None):
     nurbs = Adapter(cad, *arrays)
     print(f"{'case':<26} {'method':<6} {'valid':<6} {'wing dev/L':>10} {'fus dev/L':>10} {'|P-Q|/L':>10} "
           f"{'inv':>4} {'cov':>4} {'min angle':>16} {'p01 angle':>14} {'time s':>7}")
-    for name, d in cases(cad).items():
+    for name, d in f6_cases(cad).items():
         for method, a in (("nurbs", nurbs), ("rbf", ad)):
             r = a.adapt(d).report
             q = r["quality"]

@@ -36,55 +36,11 @@ GOAL_S = 30.0
 
 
 def _gmsh_volume(cad_path: str, body_size: float, far_size: float, out: str) -> None:
-    """Mesh box(y >= 0) minus the body; save points, tets and wall triangles to ``out`` (.npz)."""
-    import gmsh
+    """The volume grid of :func:`cadadapt.meshing.mesh_volume`, saved to ``out`` (.npz)."""
+    from cadadapt.meshing import mesh_volume
 
-    gmsh.initialize(readConfigFiles=False, interruptible=False)
-    try:
-        gmsh.option.setNumber("General.Terminal", 0)
-        gmsh.option.setNumber("General.NumThreads", 2)
-        occ = gmsh.model.occ
-        body = occ.importShapes(cad_path)
-        occ.synchronize()
-        b = np.asarray(gmsh.model.getBoundingBox(-1, -1))
-        lo, hi = b[:3], b[3:]
-        ext = hi - lo
-        box = occ.addBox(lo[0] - 0.25 * ext[0], 0.0, lo[2] - 1.5 * ext[2], 1.5 * ext[0], 1.3 * ext[1], 4.0 * ext[2])
-        occ.cut([(3, box)], body)
-        occ.synchronize()
-        wall = [t for _, t in gmsh.model.getEntities(2)
-                if (np.asarray(gmsh.model.getBoundingBox(2, t))[:3] >= lo - 1e-3 * ext.max()).all()
-                and (np.asarray(gmsh.model.getBoundingBox(2, t))[3:] <= hi + 1e-3 * ext.max()).all()]
-        gmsh.option.setNumber("Mesh.MeshSizeMax", far_size)
-        gmsh.option.setNumber("Mesh.MeshSizeMin", 0.1 * body_size)
-        gmsh.option.setNumber("Mesh.MeshSizeFromCurvature", 0)
-        gmsh.option.setNumber("Mesh.MeshSizeExtendFromBoundary", 0)
-        gmsh.option.setNumber("Mesh.Algorithm3D", 10)            # HXT, parallel
-        f = gmsh.model.mesh.field
-        f.add("Distance", 1)
-        f.setNumbers(1, "SurfacesList", wall)
-        f.setNumber(1, "Sampling", 60)
-        f.add("Threshold", 2)
-        f.setNumber(2, "InField", 1)
-        f.setNumber(2, "SizeMin", body_size)
-        f.setNumber(2, "SizeMax", far_size)
-        f.setNumber(2, "DistMin", 0.0)
-        f.setNumber(2, "DistMax", 150.0)
-        f.setAsBackgroundMesh(2)
-        gmsh.model.mesh.generate(3)
-        tags, xyz, _ = gmsh.model.mesh.getNodes()
-        index = np.full(int(tags.max()) + 1, -1, dtype=np.int64)
-        index[tags.astype(np.int64)] = np.arange(len(tags))
-        types, _, nodes = gmsh.model.mesh.getElements(3)
-        tets = np.concatenate([index[np.asarray(n, dtype=np.int64)].reshape(-1, 4)
-                               for t, n in zip(types, nodes) if t == 4])
-        tris = []
-        for s in wall:
-            types, _, nodes = gmsh.model.mesh.getElements(2, s)
-            tris += [index[np.asarray(n, dtype=np.int64)].reshape(-1, 3) for t, n in zip(types, nodes) if t == 2]
-        np.savez(out, points=np.asarray(xyz).reshape(-1, 3), tets=tets, wall_tris=np.concatenate(tris))
-    finally:
-        gmsh.finalize()
+    v = mesh_volume(cad_path, body_size=body_size, far_size=far_size, grading=150.0, threads=2)
+    np.savez(out, points=v.points, tets=v.tets, wall_tris=v.wall_triangles)
 
 
 def volume_grid(cad_path: Path, body_size: float, far_size: float, cache: Path | None):

@@ -31,7 +31,7 @@ from .tolerances import DEFAULT_TOLERANCES, Tolerances
 
 log = logging.getLogger(__name__)
 
-__all__ = ["SurfaceMesh", "mesh_surface"]
+__all__ = ["SurfaceMesh", "mesh_surface", "VolumeMesh", "mesh_volume"]
 
 
 @dataclass
@@ -435,3 +435,103 @@ def cad_deviation(cad, mesh) -> float:
             sel = faces == f
             worst = max(worst, float(np.linalg.norm(cad.faces[f].evaluate(uvs[sel]) - mesh.points[sel], axis=1).max()))
     return worst
+
+
+@dataclass
+class VolumeMesh:
+    """A tetrahedral grid of the space around a half model and its wall.
+
+    Attributes
+    ----------
+    points : (N, 3) float
+    tets : (M, 4) int
+    wall_triangles : (K, 3) int
+        The boundary triangles on the body (indices into ``points``): the
+        surface grid the volume was generated with.
+    """
+
+    points: np.ndarray
+    tets: np.ndarray
+    wall_triangles: np.ndarray
+
+    def to_pyvista(self, with_wall: bool = True):
+        """The volume as a pyvista grid (tets, then the wall triangles as
+        2-D cells, as a gmsh file carries them); and the wall as a surface
+        grid of its own vertices, with the volume node of each."""
+        import pyvista as pv
+
+        tri, tet = pv.CellType.TRIANGLE, pv.CellType.TETRA
+        cells = {tet: self.tets, **({tri: self.wall_triangles} if with_wall else {})}
+        volume = pv.UnstructuredGrid(cells, self.points)
+        nodes, local = np.unique(self.wall_triangles, return_inverse=True)
+        wall = pv.UnstructuredGrid({tri: local.reshape(-1, 3)}, self.points[nodes])
+        return volume, wall, nodes
+
+
+def mesh_volume(cad_path, *, body_size: float, far_size: float, grading: float | None = None,
+                threads: int = 1) -> VolumeMesh:
+    """Tetrahedra in a box around a half model (symmetry plane y = 0), by gmsh.
+
+    The box spans 1.5 times the model in x, 1.3 times in y (from y = 0) and
+    4 times in z; the cells grow from ``body_size`` on the body to
+    ``far_size`` over ``grading`` (default: a third of the model's x extent).
+
+    Parameters
+    ----------
+    cad_path : path
+        STEP or IGES file of the model (gmsh reads it through its own OCCT).
+    body_size, far_size : float
+        Cell sizes on the body and away from it (model units).
+    threads : int
+        gmsh threads (1: the same grid on every run).
+    """
+    import gmsh
+
+    gmsh.initialize(readConfigFiles=False, interruptible=False)
+    try:
+        gmsh.option.setNumber("General.Terminal", 0)
+        gmsh.option.setNumber("General.NumThreads", int(threads))
+        occ = gmsh.model.occ
+        body = occ.importShapes(str(cad_path))
+        occ.synchronize()
+        b = np.asarray(gmsh.model.getBoundingBox(-1, -1))
+        lo, hi = b[:3], b[3:]
+        ext = hi - lo
+        box = occ.addBox(lo[0] - 0.25 * ext[0], 0.0, lo[2] - 1.5 * ext[2], 1.5 * ext[0], 1.3 * ext[1], 4.0 * ext[2])
+        occ.cut([(3, box)], body)
+        occ.synchronize()
+        eps = 1e-3 * ext.max()
+        wall = [t for _, t in gmsh.model.getEntities(2)
+                if (np.asarray(gmsh.model.getBoundingBox(2, t))[:3] >= lo - eps).all()
+                and (np.asarray(gmsh.model.getBoundingBox(2, t))[3:] <= hi + eps).all()]
+        gmsh.option.setNumber("Mesh.MeshSizeMax", far_size)
+        gmsh.option.setNumber("Mesh.MeshSizeMin", 0.1 * body_size)
+        gmsh.option.setNumber("Mesh.MeshSizeFromCurvature", 0)
+        gmsh.option.setNumber("Mesh.MeshSizeExtendFromBoundary", 0)
+        if threads > 1:
+            gmsh.option.setNumber("Mesh.Algorithm3D", 10)            # HXT, parallel
+        f = gmsh.model.mesh.field
+        f.add("Distance", 1)
+        f.setNumbers(1, "SurfacesList", wall)
+        f.setNumber(1, "Sampling", 60)
+        f.add("Threshold", 2)
+        f.setNumber(2, "InField", 1)
+        f.setNumber(2, "SizeMin", body_size)
+        f.setNumber(2, "SizeMax", far_size)
+        f.setNumber(2, "DistMin", 0.0)
+        f.setNumber(2, "DistMax", grading if grading is not None else ext[0] / 3)
+        f.setAsBackgroundMesh(2)
+        gmsh.model.mesh.generate(3)
+        tags, xyz, _ = gmsh.model.mesh.getNodes()
+        index = np.full(int(tags.max()) + 1, -1, dtype=np.int64)
+        index[tags.astype(np.int64)] = np.arange(len(tags))
+        types, _, nodes = gmsh.model.mesh.getElements(3)
+        tets = np.concatenate([index[np.asarray(n, dtype=np.int64)].reshape(-1, 4)
+                               for t, n in zip(types, nodes) if t == 4])
+        tris = []
+        for s in wall:
+            types, _, nodes = gmsh.model.mesh.getElements(2, s)
+            tris += [index[np.asarray(n, dtype=np.int64)].reshape(-1, 3) for t, n in zip(types, nodes) if t == 2]
+        return VolumeMesh(np.asarray(xyz, dtype=float).reshape(-1, 3), tets, np.concatenate(tris))
+    finally:
+        gmsh.finalize()

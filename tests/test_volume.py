@@ -20,6 +20,7 @@ import cadadapt as ca
 from cadadapt.deform import parse_deformations
 from cadadapt.errors import GridReadError, UserInputError
 from cadadapt.grid import load_grid, save_grid
+from cadadapt.meshing import mesh_volume
 from cadadapt.rbf import RBFOptions
 from cadadapt.volume import boundary_nodes, count_inverted, propagate, signed_corner_volumes
 
@@ -33,68 +34,15 @@ BODY_LO, BODY_HI = np.array([0.0, 0.0, -75.0]), np.array([1192.0, 585.647, 75.0]
 # The gmsh volume grid around the wing-body
 # ---------------------------------------------------------------------------
 
-def _gmsh_volume(path, body_size=25.0, far_size=250.0):
-    """Mesh box(y >= 0) minus the wing-body with gmsh; write ``path`` (.msh).
-    Returns the gmsh surface tags of the body (the wall)."""
-    import gmsh
-
-    gmsh.initialize(readConfigFiles=False, interruptible=False)
-    try:
-        gmsh.option.setNumber("General.Terminal", 0)
-        gmsh.option.setNumber("General.NumThreads", 1)      # one thread: the same grid every run
-        occ = gmsh.model.occ
-        body = occ.importShapes(str(F6))
-        ext = BODY_HI - BODY_LO
-        box = occ.addBox(BODY_LO[0] - 0.25 * ext[0], 0.0, -300.0, 1.5 * ext[0], 1.3 * ext[1], 600.0)
-        occ.cut([(3, box)], body)
-        occ.synchronize()
-        wall = []
-        for _, tag in gmsh.model.getEntities(2):
-            b = np.asarray(gmsh.model.getBoundingBox(2, tag))
-            if (b[:3] >= BODY_LO - 1.0).all() and (b[3:] <= BODY_HI + 1.0).all():
-                wall.append(tag)
-        gmsh.option.setNumber("Mesh.MeshSizeMax", far_size)
-        gmsh.option.setNumber("Mesh.MeshSizeMin", 0.1 * body_size)
-        gmsh.option.setNumber("Mesh.MeshSizeFromCurvature", 0)
-        field = gmsh.model.mesh.field
-        field.add("Distance", 1)
-        field.setNumbers(1, "SurfacesList", wall)
-        field.add("Threshold", 2)
-        field.setNumber(2, "InField", 1)
-        field.setNumber(2, "SizeMin", body_size)
-        field.setNumber(2, "SizeMax", far_size)
-        field.setNumber(2, "DistMin", 0.0)
-        field.setNumber(2, "DistMax", 400.0)
-        field.setAsBackgroundMesh(2)
-        gmsh.model.mesh.generate(3)
-        gmsh.write(str(path))
-    finally:
-        gmsh.finalize()
-    return wall
-
-
-def _wall_surface(volume, wall_tags):
-    """The wall triangles of a gmsh volume file as a surface grid of their own
-    vertices; also the volume node of each surface vertex."""
-    tri = np.flatnonzero((volume.celltypes == pv.CellType.TRIANGLE)
-                         & np.isin(volume.cell_data["gmsh:geometrical"], wall_tags))
-    conn = volume.cell_connectivity.reshape(-1)
-    offs = volume.cell_offsets
-    tris = conn[offs[tri][:, None] + np.arange(3)]
-    nodes, local = np.unique(tris, return_inverse=True)
-    cells = np.c_[np.full(len(tri), 3), local.reshape(-1, 3)].ravel()
-    surf = pv.UnstructuredGrid(cells, np.full(len(tri), pv.CellType.TRIANGLE, dtype=np.uint8),
-                               np.array(volume.points[nodes], dtype=np.float64))
-    return surf, nodes
-
-
 @pytest.fixture(scope="module")
 def f6(tmp_path_factory):
     """(cad, volume, wall surface (associated), volume node of each surface vertex)."""
     path = tmp_path_factory.mktemp("volume") / "f6_volume.msh"
-    wall_tags = _gmsh_volume(path)
-    volume = load_grid(path)            # what the command line would read: tets + gmsh's lower-D cells
-    surf, nodes = _wall_surface(volume, wall_tags)
+    vm = mesh_volume(F6, body_size=25.0, far_size=250.0, grading=400.0)
+    grid, surf, nodes = vm.to_pyvista()
+    save_grid(grid, path)
+    volume = load_grid(path)            # what the command line would read: tets + the wall triangles
+    assert np.array_equal(np.asarray(volume.points)[nodes], np.asarray(surf.points))
     cad = ca.load_cad(F6)
     surf = ca.associate(surf, cad)
     return cad, volume, surf, nodes
