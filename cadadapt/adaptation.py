@@ -105,6 +105,36 @@ def _chains(idx, edges):
     return chains
 
 
+def _in_order(points, points0):
+    """Indices of a chain's vertices that keep their order along it.
+
+    A segment whose direction reverses against the undeformed chain marks a
+    vertex gone back along the curve; of its two ends the one that moved
+    least like the rest of the chain is dropped, until no segment reverses.
+    The chain's two ends are always kept.
+
+    Parameters
+    ----------
+    points, points0 : (n, 3) float
+        The chain's vertices after and before.
+    """
+    keep = list(range(len(points)))
+    motion = np.linalg.norm(points - points0, axis=1)
+    typical = float(np.median(motion))
+    while len(keep) > 2:
+        p, p0 = points[keep], points0[keep]
+        back = np.flatnonzero(np.einsum("ij,ij->i", np.diff(p, axis=0), np.diff(p0, axis=0)) <= 0)
+        if not len(back):
+            break
+        i = int(back[0])
+        cand = [j for j in (i, i + 1) if 0 < j < len(keep) - 1]
+        if not cand:
+            break
+        drop = max(cand, key=lambda j: abs(motion[keep[j]] - typical))
+        del keep[drop]
+    return np.asarray(keep)
+
+
 def _fractions(points, chain):
     seg = np.linalg.norm(np.diff(points[chain], axis=0), axis=1)
     s = np.r_[0.0, np.cumsum(seg)]
@@ -260,12 +290,24 @@ class Adapter:
         for chain, s0 in zip(self.chains, self.fractions0):
             if len(chain) < 3 or not np.isin(chain[0], idx):
                 continue
-            s = _fractions(pos, chain)
-            k = np.searchsorted(s, s0[1:-1], side="right").clip(1, len(chain) - 1)
+            # The new curve as the solved vertices draw it, without those the
+            # Newton sent back along the chain (out of order: a polyline
+            # through them doubles back, and its fractions would fold cells).
+            sub = chain[_in_order(pos[chain], self.points0[chain])]
+            s = _fractions(pos, sub)
+            k = np.searchsorted(s, s0[1:-1], side="right").clip(1, len(sub) - 1)
             w = ((s0[1:-1] - s[k - 1]) / np.maximum(s[k] - s[k - 1], 1e-300))[:, None]
             inner = chain[1:-1]
-            seeds_a.append((1 - w) * uv[chain[k - 1]] + w * uv[chain[k]])
-            seeds_b.append((1 - w) * uv2[chain[k - 1]] + w * uv2[chain[k]])
+            # Interpolate (u, v) on the same face: a grid from another tool
+            # may list a vertex's two faces in either order along one chain.
+            first = self.face[chain[0]]
+            ua = np.where((self.face == first)[:, None], uv, uv2)
+            ub = np.where((self.face == first)[:, None], uv2, uv)
+            sa = (1 - w) * ua[sub[k - 1]] + w * ua[sub[k]]
+            sb = (1 - w) * ub[sub[k - 1]] + w * ub[sub[k]]
+            flip = (self.face[inner] != first)[:, None]
+            seeds_a.append(np.where(flip, sb, sa))
+            seeds_b.append(np.where(flip, sa, sb))
             targets.append(inner)
         iters = sol.iterations.max(initial=0)
         if targets:

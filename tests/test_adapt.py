@@ -194,3 +194,30 @@ def test_the_fuselage_grid_moves_no_more_than_the_junction():
     assert d_free.max() <= 1.05 * d_junction.max()
     q = res.report["quality"]
     assert q["after"]["p01_min_angle_deg"] >= 0.95 * q["before"]["p01_min_angle_deg"]
+
+
+def test_pair_order_of_intersection_vertices_does_not_matter():
+    # Other tools' grids (and point inversion) may list an intersection
+    # vertex's two faces in either order along one chain; interpolating the
+    # (u, v) of different faces when re-spacing the chain folded cells.
+    cad, m, ad = f6()
+    ref = ad.adapt(bump(cad))
+    f, uv, f2, uv2 = m.cad_face.copy(), m.cad_uv.copy(), m.cad_face2.copy(), m.cad_uv2.copy()
+    swap = ad.inter[::2]
+    f[swap], f2[swap] = m.cad_face2[swap], m.cad_face[swap]
+    uv[swap], uv2[swap] = m.cad_uv2[swap], m.cad_uv[swap]
+    res = Adapter(cad, m.points, m.triangles, f, uv, f2, uv2).adapt(bump(cad))
+    assert_valid(res.report, cad)
+    assert np.abs(res.points - ref.points).max() <= 1e-9 * cad.size
+
+
+def test_in_order_drops_a_vertex_sent_back_along_the_chain():
+    from cadadapt.adaptation import _in_order
+
+    p0 = np.c_[np.arange(10.0), np.zeros(10), np.zeros(10)]
+    p = p0 + [0.0, 0.0, 1.0]                         # the chain moved up by 1 ...
+    p[4, 0] = 1.5                                    # ... and vertex 4 went back past 2 and 3
+    keep = _in_order(p, p0)
+    assert 4 not in keep and keep[0] == 0 and keep[-1] == 9
+    assert np.all(np.diff(p[keep, 0]) > 0)
+    assert list(_in_order(p0 + 1.0, p0)) == list(range(10))
