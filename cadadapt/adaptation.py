@@ -426,6 +426,7 @@ class Adapter:
                 dist[sel] = np.maximum(dist[sel], d)
         res.cad_distance = dist
         comp_of = {f.index: f.component for f in dcad.faces}
+        moved_comps = {comp_of[int(f)] for f in getattr(dcad, "deformed_faces", [])}
         per_component = {}
         for f, d in per_face.items():
             per_component[comp_of[f]] = max(per_component.get(comp_of[f], 0.0), d)
@@ -479,11 +480,15 @@ class Adapter:
             "n_cells": int(len(self.cells)),
             "model_size": L,
             "deformed_faces": list(getattr(dcad, "deformed_faces", [])),
-            "moved_components": sorted({comp_of[int(f)] for f in getattr(dcad, "deformed_faces", [])}),
+            "moved_components": sorted(moved_comps),
             "intersection": inter_info,
             "cad_deviation": {"max": max(per_face.values(), default=0.0),
                               "max_over_L": max(per_face.values(), default=0.0) / L,
-                              "per_face": per_face, "per_component": per_component},
+                              "per_face": per_face, "per_component": per_component,
+                              # The fixed components' own line (the paper's RBF moves them off).
+                              "moved_max": max((d for c, d in per_component.items() if c in moved_comps), default=0.0),
+                              "fixed_max": max((d for c, d in per_component.items() if c not in moved_comps),
+                                               default=0.0)},
             "quality": {"before": self.quality_before, "after": q_after, "n_inverted": n_inverted},
             "n_covered": n_covered,
             "n_outside_face": int(len(outside)),

@@ -243,18 +243,11 @@ def compare_methods(grid, cad, deformations, methods=METHODS, **kwargs) -> dict:
     return {m: adapt(grid, cad, deformations, method=m, **kwargs) for m in methods}
 
 
-def _component_deviation(report, moved: bool) -> float:
-    """Largest distance to the CAD (over L) of the moved or the fixed components."""
-    per = report["cad_deviation"]["per_component"]
-    movers = set(report.get("moved_components", []))
-    return max((d for c, d in per.items() if (c in movers) == moved), default=0.0) / report["model_size"]
-
-
 #: (label, getter) rows of :func:`comparison_table`.
 _ROWS = (
     ("valid", lambda r: str(r["valid"])),
-    ("CAD deviation, moved component (L)", lambda r: f"{_component_deviation(r, moved=True):.1e}"),
-    ("CAD deviation, fixed components (L)", lambda r: f"{_component_deviation(r, moved=False):.1e}"),
+    ("CAD deviation, moved component (L)", lambda r: f"{r['cad_deviation']['moved_max'] / r['model_size']:.1e}"),
+    ("CAD deviation, fixed components (L)", lambda r: f"{r['cad_deviation']['fixed_max'] / r['model_size']:.1e}"),
     ("intersection residual P - Q (L)", lambda r: f"{r['intersection']['max_residual'] / r['model_size']:.1e}"),
     ("inverted cells", lambda r: str(r["quality"]["n_inverted"])),
     ("covered vertices", lambda r: str(r["n_covered"])),

@@ -179,3 +179,12 @@ def test_linear_plan_is_the_two_level_interpolant(rng):
     # Linear in the displacements, as G is.
     h2 = rng.normal(size=h.shape)
     np.testing.assert_allclose(plan(2 * h - h2)[0], 2 * out - plan(h2)[0], atol=1e-8 * np.abs(h2).max())
+
+
+def test_report_gives_the_fixed_components_deviation_either_way():
+    cad, m, ad = rbf_f6()
+    for reproject in (True, False):
+        cd = ad.adapt(bump(cad), reproject=reproject).report["cad_deviation"]
+        assert cd["fixed_max"] == max(d for c, d in cd["per_component"].items() if c != "wing")
+        assert cd["moved_max"] == cd["per_component"]["wing"]
+        assert (cd["fixed_max"] <= 1e-9 * cad.size) is reproject
