@@ -507,3 +507,33 @@ def test_cli_volume_of_another_grid_exits_2(f6, tmp_path, capsys):
     err = capsys.readouterr().err
     assert code == 2 and "other.vtu" in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "o.vtu").exists() and not (tmp_path / "w.vtu").exists()
+
+
+@pytest.mark.parametrize("ext", ["vtu", "vtk", "su2", "msh"])
+def test_mixed_cell_volume_through_each_format(tmp_path, ext):
+    pts = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [0, 0, 1], [1, 0, 1], [1, 1, 1], [0, 1, 1],
+                    [0.5, 0.5, 1.8], [2, 0, 0], [2, 1, 0], [2, 0, 1]], float) * 10
+    g = pv.UnstructuredGrid({pv.CellType.HEXAHEDRON: np.array([[0, 1, 2, 3, 4, 5, 6, 7]]),
+                             pv.CellType.PYRAMID: np.array([[4, 5, 6, 7, 8]]),
+                             pv.CellType.WEDGE: np.array([[1, 9, 2, 5, 11, 6]]),
+                             pv.CellType.TETRA: np.array([[9, 10, 2, 11]])}, pts)
+    save_grid(g, tmp_path / f"v.{ext}")
+    vol = load_grid(tmp_path / f"v.{ext}")
+    wall = [0, 1, 2, 3, 9, 10]                        # the floor moves up by 1
+    out, rep = propagate(vol, pts[wall], pts[wall] + [0, 0, 1.0], model_size=float(np.linalg.norm(np.ptp(pts, 0))))
+    assert rep["n_inverted"] == 0 and rep["n_wall_nodes"] == len(wall)
+    assert rep["cell_types"] == {"hexahedron": 1, "pyramid": 1, "wedge": 1, "tetra": 1}
+    save_grid(out, tmp_path / f"out.{ext}")
+    back = load_grid(tmp_path / f"out.{ext}")
+    np.testing.assert_allclose(np.asarray(back.points)[wall], pts[wall] + [0, 0, 1.0], atol=1e-12)
+    np.testing.assert_allclose(np.delete(np.asarray(back.points), wall, 0), np.delete(pts, wall, 0), atol=1e-12)
+
+
+def test_cgns_tet_volume(f6, f6_bump, tmp_path):
+    cad, volume, surf, nodes = f6
+    res, _, _ = f6_bump
+    tets = pv.UnstructuredGrid({pv.CellType.TETRA: volume.cells_dict[pv.CellType.TETRA]}, np.asarray(volume.points))
+    save_grid(tets, tmp_path / "v.cgns")
+    vol = load_grid(tmp_path / "v.cgns")
+    out, rep = propagate(vol, surf.points, res.grid.points, model_size=cad.size, name="v.cgns")
+    assert rep["n_inverted"] == 0 and rep["n_wall_nodes"] == surf.n_points
