@@ -68,15 +68,14 @@ def test_adapt_with_and_without_association_agree(grids, capsys):
             assert key in rep
     a, b = ca.load_grid(grids / "adapted.vtu"), ca.load_grid(grids / "adapted2.vtu")
     L = ca.load_cad(CAD).size
-    # Both valid. A corner of three faces keeps two of them, and the mesher
-    # and the inversion may keep different two (an intersection pair or a
-    # seam pair); that changes the smoothing's fixed set near the corner, so
-    # the junction region differs (noted on the issue) while the rest of the
-    # grid, most of it, is identical.
+    # The same grid everywhere. (The inversion lists some intersection
+    # vertices' two faces in the other order than the mesher; re-spacing the
+    # intersection once mixed the two faces' (u, v), and the junction
+    # differed by up to 1.6e-3 L.)
     diff = np.linalg.norm(np.asarray(a.points) - np.asarray(b.points), axis=1)
     print("adapted with/without association: quantiles of the difference / L:",
           np.quantile(diff, [0.5, 0.75, 0.9, 0.99, 1.0]) / L)
-    assert np.median(diff) <= 1e-9 * L
+    assert diff.max() <= 1e-9 * L
 
 
 def test_adapt_json_output_is_pure_json(grids):
