@@ -196,6 +196,7 @@ def adapt(grid, cad, deformations, method: str = "nurbs", *, tolerances: Toleran
         kw = {"options": options} if method == "rbf" else {}
         adapter = cls(cad, points, cells, assoc.cad_face, assoc.cad_uv, assoc.cad_face2, assoc.cad_uv2,
                       tolerances=tolerances, **kw)
+    log.info("adapting %d vertices by the %s method", len(adapter.points0), method.upper())
     res = adapter.adapt(deformations, reproject=reproject) if method == "rbf" else adapter.adapt(deformations)
     out = grid.copy()
     points0 = np.array(grid.points, dtype=float)
@@ -214,6 +215,7 @@ def adapt(grid, cad, deformations, method: str = "nurbs", *, tolerances: Toleran
         from .volume import propagate
 
         t5 = time.perf_counter()
+        log.info("moving the volume grid (%d nodes) with the surface", volume.n_points)
         moved_volume, report["volume"] = propagate(volume, points0, res.points, model_size=cad.size,
                                                    options=volume_options, tolerances=tolerances,
                                                    name=volume_name)

@@ -155,7 +155,11 @@ class RBFAdapter(Adapter):
                 points[fidx] = self.points0[fidx] + h
                 info.update(n_centres=int(len(last["sel"])), max_error=err, route="coupling (reused)")
             else:
+                log.info("RBF: reducing %d candidate centres for %d vertices (%s kernel)", len(cand), len(fidx),
+                         options.kernel)
                 sel, interp, err = reduce(self.points0[cand], known_disp[cand], options)
+                log.info("RBF: %d greedy centres (error %.2g of the largest displacement) and the local level",
+                         len(sel), interp.greedy_error / max(float(np.abs(known_disp[cand]).max()), 1e-300))
                 points[fidx] = self.points0[fidx] + interp(self.points0[fidx])
                 self._last = {"cand": cand, "free": fidx, "sel": sel}
                 info.update(n_centres=int(len(sel)), max_error=float(err), route="greedy + local")
