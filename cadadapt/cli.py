@@ -8,8 +8,10 @@ not give a valid grid; 1 only for a bug.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
+import os
 import sys
 import warnings
 from pathlib import Path
@@ -148,11 +150,55 @@ def _positive_int(text):
     return n
 
 
-def _write_json(path, data, inputs):
-    from .errors import GridWriteError
+class _Outputs:
+    """All of a command's output files, or none of them.
 
-    refuse_inputs(path, inputs, GridWriteError)
-    atomic_write_text(path, json.dumps(data, indent=2, default=json_default) + "\n")
+    Each output is written to a hidden temporary file beside its target
+    (same suffix, so the writers pick the same format); only when every one
+    of them is written are they renamed into place. A failure in the last
+    one (an unsupported cell type for the format, a full disk) leaves no
+    output at all, and never an output of this run beside stale ones.
+    """
+
+    def __init__(self, inputs):
+        self.inputs = [Path(p) for p in inputs]
+        self.staged = []
+
+    def __enter__(self):
+        return self
+
+    def path(self, final, kind: str = "file") -> Path:
+        """The temporary path to write ``final`` to; ``kind`` "grid" or
+        "step" checks the suffix now, before any work is done."""
+        final = Path(final)
+        refuse_inputs(final, self.inputs, UserInputError)
+        if final.is_dir():
+            raise UserInputError(f"{final}: is a folder, not a file")
+        if kind == "grid":
+            from .grid import GRID_SUFFIXES
+
+            if final.suffix.lower() not in GRID_SUFFIXES:
+                raise UserInputError(f"{final}: unsupported grid suffix {final.suffix or '(none)'!r}: expected "
+                                     f"one of {', '.join(GRID_SUFFIXES)}")
+        elif kind == "step" and final.suffix.lower() not in (".step", ".stp"):
+            raise UserInputError(f"{final}: the deformed CAD is written as STEP (.step or .stp)")
+        tmp = final.with_name(f".{final.stem}.cadadapt-{os.getpid()}-{len(self.staged)}{final.suffix}")
+        self.staged.append((tmp, final))
+        return tmp
+
+    def commit(self) -> None:
+        for tmp, final in self.staged:
+            os.replace(tmp, final)
+        self.staged = []
+
+    def __exit__(self, exc_type, exc, tb):
+        for tmp, final in self.staged:
+            with contextlib.suppress(OSError):
+                tmp.unlink()
+            # A writer's message names the file it was given: name the target.
+            if exc is not None and exc.args and isinstance(exc.args[0], str):
+                exc.args = (exc.args[0].replace(str(tmp), str(final)),) + exc.args[1:]
+        return False
 
 
 def _cmd_mesh(args) -> int:
@@ -160,9 +206,12 @@ def _cmd_mesh(args) -> int:
     from .cad import load_cad
     from .grid import save_grid
 
-    cad = load_cad(args.cad, components=_components(args.component))
-    grid = mesh(cad, size=args.size, vertices=args.vertices)
-    save_grid(grid, args.output, inputs=[args.cad])
+    with _Outputs([args.cad]) as out:
+        target = out.path(args.output, "grid")
+        cad = load_cad(args.cad, components=_components(args.component))
+        grid = mesh(cad, size=args.size, vertices=args.vertices)
+        save_grid(grid, target)
+        out.commit()
     stats = grid._cadadapt_stats
     if args.json:
         sys.stdout.write(json.dumps(stats, indent=2, default=json_default) + "\n")
@@ -177,13 +226,16 @@ def _cmd_associate(args) -> int:
     from .cad import load_cad
     from .grid import load_grid, save_grid
 
-    inputs = [args.cad, args.grid]
-    cad = load_cad(args.cad, components=_components(args.component))
-    grid = load_grid(args.grid)
-    out, rep = associate(grid, cad, seeds=args.seeds, return_report=True)
-    if args.report:
-        _write_json(args.report, rep, inputs)
-    save_grid(out, args.output, inputs=inputs)
+    with _Outputs([args.cad, args.grid]) as outputs:
+        target = outputs.path(args.output, "grid")
+        report = outputs.path(args.report) if args.report else None
+        cad = load_cad(args.cad, components=_components(args.component))
+        grid = load_grid(args.grid)
+        out, rep = associate(grid, cad, seeds=args.seeds, return_report=True)
+        save_grid(out, target)
+        if report:
+            atomic_write_text(report, json.dumps(rep, indent=2, default=json_default) + "\n")
+        outputs.commit()
     if args.json:
         sys.stdout.write(json.dumps(rep, indent=2, default=json_default) + "\n")
     else:
@@ -211,23 +263,26 @@ def _cmd_adapt(args) -> int:
     except ValueError as err:
         raise UserInputError(f"--rbf-tolerance/--rbf-kernel: {err}") from None
     inputs = [args.cad, args.grid, args.deform] + ([args.volume] if args.volume else [])
-    for out in filter(None, (args.output, args.report, args.cad_out, args.volume_out)):
-        refuse_inputs(Path(out), inputs, UserInputError)
-    cad = load_cad(args.cad, components=_components(args.component))
-    grid = load_grid(args.grid)
-    volume = load_grid(args.volume) if args.volume else None
-    deformations = read_deformations(args.deform)
-    res = adapt(grid, cad, deformations, method=args.method, reproject=not args.no_reproject,
-                rbf_options=options, volume=volume, volume_name=str(args.volume))
-    # The grid and the report are written even when the result is invalid:
-    # the report says why, and the grid is there to be looked at.
-    if args.report:
-        _write_json(args.report, res.report, inputs)
-    save_grid(res.grid, args.output, inputs=inputs)
-    if args.volume_out:
-        save_grid(res.volume, args.volume_out, inputs=inputs)
-    if args.cad_out:
-        res.cad.save_step(args.cad_out, inputs=inputs)
+    with _Outputs(inputs) as outputs:
+        paths = {k: outputs.path(v, kind) for k, v, kind in (
+            ("grid", args.output, "grid"), ("report", args.report, "file"),
+            ("volume", args.volume_out, "grid"), ("cad", args.cad_out, "step")) if v}
+        cad = load_cad(args.cad, components=_components(args.component))
+        grid = load_grid(args.grid)
+        volume = load_grid(args.volume) if args.volume else None
+        deformations = read_deformations(args.deform)
+        res = adapt(grid, cad, deformations, method=args.method, reproject=not args.no_reproject,
+                    rbf_options=options, volume=volume, volume_name=str(args.volume))
+        # Written even when the result is invalid: the report says why, and
+        # the grids are there to be looked at.
+        save_grid(res.grid, paths["grid"])
+        if "volume" in paths:
+            save_grid(res.volume, paths["volume"])
+        if "cad" in paths:
+            res.cad.save_step(paths["cad"])
+        if "report" in paths:
+            atomic_write_text(paths["report"], json.dumps(res.report, indent=2, default=json_default) + "\n")
+        outputs.commit()
     if args.json:
         sys.stdout.write(json.dumps(res.report, indent=2, default=json_default) + "\n")
     else:

@@ -178,3 +178,31 @@ def test_result_plot_writes_a_picture(grids, tmp_path):
 
     img = np.asarray(Image.open(png).convert("L"), dtype=float)
     assert img.std() > 5.0            # not blank
+
+
+def test_an_output_that_cannot_be_written_leaves_no_output_at_all(grids, capsys, tmp_path):
+    # CGNS holds tetrahedra only: the grid fails at write time, after the
+    # adaptation ran; the report, staged before it, must not be left either.
+    code = main(["adapt", str(CAD), str(grids / "grid.vtu"), "--deform", str(grids / "bump.toml"),
+                 "-o", str(tmp_path / "out.cgns"), "--report", str(tmp_path / "r.json"),
+                 "--cad-out", str(tmp_path / "d.step")])
+    err = capsys.readouterr().err
+    assert code == 2 and "out.cgns" in err and len(err.strip().splitlines()) == 1
+    assert sorted(p.name for p in tmp_path.iterdir()) == []          # no output, no temporary file
+
+
+@pytest.mark.parametrize("option,value,needle", [("--volume-out", "v.xyz2", "unsupported grid suffix"),
+                                                 ("--cad-out", "d.igs", "STEP"),
+                                                 ("-o", "g.txt", "unsupported grid suffix")])
+def test_bad_output_suffixes_are_refused_before_any_work(grids, capsys, tmp_path, option, value, needle):
+    args = ["adapt", str(CAD), str(grids / "grid.vtu"), "--deform", str(grids / "bump.toml"),
+            "-o", str(tmp_path / "g.vtu")]
+    if option == "--volume-out":
+        args += ["--volume", str(grids / "grid.vtu")]
+    args = [a if a != str(tmp_path / "g.vtu") or option != "-o" else str(tmp_path / value) for a in args]
+    if option != "-o":
+        args += [option, str(tmp_path / value)]
+    code = main(args)
+    err = capsys.readouterr().err
+    assert code == 2 and needle in err and value in err
+    assert list(tmp_path.iterdir()) == []
