@@ -23,6 +23,7 @@ invariance), so the deformed faces are exactly the moved CAD.
 from __future__ import annotations
 
 import copy
+import json
 import logging
 import math
 from dataclasses import dataclass, field
@@ -39,7 +40,8 @@ except ModuleNotFoundError:  # Python 3.10
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Deformation", "read_deformations", "parse_deformations", "deform_cad", "pole_displacements"]
+__all__ = ["Deformation", "read_deformations", "parse_deformations", "format_deformations", "deform_cad",
+           "pole_displacements"]
 
 _KINDS = ("bump", "translate", "rotate", "poles", "ffd")
 _FIELDS = {
@@ -203,6 +205,37 @@ def read_deformations(path) -> list[Deformation]:
     except tomllib.TOMLDecodeError as err:
         raise DeformationSpecError(f"{path}: not valid TOML ({err})") from None
     return parse_deformations(spec, base=path.parent, source=str(path))
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, str):
+        return json.dumps(v)                       # a TOML basic string is a JSON string
+    if isinstance(v, (bool, np.bool_)):
+        return "true" if v else "false"
+    if np.ndim(v):
+        return "[" + ", ".join(_toml_value(x) for x in np.asarray(v).tolist()) + "]"
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    return repr(float(v))                          # shortest text that reads back to the same float
+
+
+def format_deformations(deformations) -> str:
+    """The spec (TOML ``[[deform]]`` tables) of ``deformations``:
+    :func:`read_deformations` of it gives them back (arrays inline, exact).
+
+    Parameters
+    ----------
+    deformations : list of Deformation
+    """
+    out = []
+    for d in deformations:
+        out.append("[[deform]]")
+        out.append(f"kind = {_toml_value(d.kind)}")
+        out.append(f"faces = {_toml_value(list(d.faces))}" if d.faces is not None
+                   else f"component = {_toml_value(d.component)}")
+        out += [f"{k} = {_toml_value(v)}" for k, v in d.params.items() if v is not None]
+        out.append("")
+    return "\n".join(out)
 
 
 # ----------------------------------------------------------------------------

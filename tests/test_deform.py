@@ -146,3 +146,31 @@ def test_edges_with_undeformed_faces_of_the_component_are_held(rng):
     gap_held = np.abs(held.faces[0].evaluate(kink0) - held.faces[2].evaluate(kink2)).max()
     gap_free = np.abs(free.faces[0].evaluate(kink0) - free.faces[2].evaluate(kink2)).max()
     assert gap_held <= 1e-10 * cad.size < 1e-3 * cad.size < gap_free
+
+
+def test_format_deformations_reads_back_exactly(tmp_path, rng):
+    from cadadapt.deform import format_deformations, read_deformations
+
+    spec = {"deform": [
+        {"kind": "bump", "faces": [0, 2], "amplitude": 17.503, "direction": [0, 0, 1], "chord_axis": [1, 0, 0],
+         "profile": "sine", "taper_axis": [0, 1, 0]},
+        {"kind": "bump", "component": "wing", "amplitude": 0.1, "direction": [0, 0.6, 0.8], "chord_axis": [1, 0, 0]},
+        {"kind": "translate", "component": "wing", "vector": [9.59, 0, -1e-3]},
+        {"kind": "rotate", "component": "wing", "axis": [0, 1, 0], "angle_deg": 2.0, "center": [420.1, 0, -30]},
+        {"kind": "poles", "faces": [3], "displacements": rng.normal(size=(2, 3, 3)).tolist()},
+        {"kind": "ffd", "component": "wing", "box": [[0, 0, -80], [700, 600, 80]], "shape": [2, 3, 2],
+         "displacements": rng.normal(size=(2, 3, 2, 3)).tolist()},
+    ]}
+    defs = parse_deformations(spec)
+    path = tmp_path / "spec.toml"
+    path.write_text(format_deformations(defs))
+    back = read_deformations(path)
+    assert len(back) == len(defs)
+    for a, b in zip(defs, back):
+        assert (a.kind, a.faces, a.component) == (b.kind, b.faces, b.component)
+        assert a.params.keys() == b.params.keys()
+        for k in a.params:
+            if isinstance(a.params[k], str) or a.params[k] is None:
+                assert a.params[k] == b.params[k]
+            else:
+                np.testing.assert_array_equal(np.asarray(a.params[k]), np.asarray(b.params[k]))
