@@ -31,7 +31,7 @@ from scipy.spatial import cKDTree
 from ._arrays import as_face_ids, as_points
 from .deform import deform_cad
 from .errors import AdaptationInvalid
-from .intersection import alternating_newton, solve_pairs
+from .intersection import _bounds, alternating_newton, solve_pairs
 from .invert import project_to_face
 from .smooth import FaceSmoother, grid_edges
 from .tolerances import DEFAULT_TOLERANCES, Tolerances
@@ -103,6 +103,22 @@ def _chains(idx, edges):
             seen.add(cur)
         chains.append(np.asarray(chain))
     return chains
+
+
+def _reached_bound(cad, faces, uv_old, uv_new) -> np.ndarray:
+    """(n,) bool: a parameter of ``uv_new`` is on a bound of its face's
+    range (periodic directions have none) that ``uv_old`` was not on."""
+    out = np.zeros(len(faces), dtype=bool)
+    for f in np.unique(faces):
+        sel = np.flatnonzero(faces == f)
+        lo, hi = _bounds(cad.faces[f])
+        # Near it, not on it: the quadratic finish moves a clamped parameter
+        # a little back inside.
+        eps = 1e-4 * np.where(np.isfinite(hi - lo), hi - lo, 1.0)
+        new_lo, new_hi = uv_new[sel] <= lo + eps, uv_new[sel] >= hi - eps
+        old_lo, old_hi = uv_old[sel] <= lo + eps, uv_old[sel] >= hi - eps
+        out[sel] = np.any((new_lo & ~old_lo) | (new_hi & ~old_hi), axis=1)
+    return out
 
 
 def _in_order(points, points0):
@@ -279,9 +295,35 @@ class Adapter:
         swap = np.isin(fa, moved) & ~np.isin(fb, moved)
         ff, fm = np.where(swap, fb, fa), np.where(swap, fa, fb)
         uf, um = np.where(swap[:, None], uv2[idx], uv[idx]), np.where(swap[:, None], uv[idx], uv2[idx])
+        predicted = self._eval_pairs(dcad, np.arange(len(idx)), um, fm)    # where the moved face takes it
+        tol_slide = 1e-4 * dcad.size
         uf, um, _, it_alt = alternating_newton(dcad, ff, uf, fm, um, tol=1e-3 * dcad.size, max_iter=8)
         ua, ub = np.where(swap[:, None], um, uf), np.where(swap[:, None], uf, um)
         sol = solve_pairs(dcad, fa, ua, fb, ub, tol=1e-2 * tol, max_iter=self.tol.newton_max_iter)
+        # Where the two surfaces meet at a shallow angle (a wing's trailing
+        # edge on the fuselage), alternating projections zig-zag along the
+        # curve and can slide a vertex far along it or to the end of a face
+        # (seen: a trailing-edge corner sent to the leading edge, both ends
+        # of a 0.5 mm trailing-edge chain sent to one point). The
+        # minimum-norm Newton from the old parameters does not slide. The
+        # alternating result is kept where it is sound (it follows the moved
+        # component exactly, e.g. under a rigid motion); a vertex takes the
+        # direct one where the alternating scheme reached a bound of a face's
+        # parameters it did not start on, or took it much farther from where
+        # the moved face carries it.
+        direct = solve_pairs(dcad, fa, uv[idx], fb, uv2[idx], tol=1e-2 * tol, max_iter=self.tol.newton_max_iter)
+        far = (np.linalg.norm(sol.points - predicted, axis=1)
+               > 3.0 * np.linalg.norm(direct.points - predicted, axis=1) + tol_slide)
+        slid = (far | _reached_bound(dcad, fa, uv[idx], sol.uv_a) | _reached_bound(dcad, fb, uv2[idx], sol.uv_b)
+                | (sol.residual > tol))
+        take = slid & (direct.residual <= tol) & ~(_reached_bound(dcad, fa, uv[idx], direct.uv_a)
+                                                   | _reached_bound(dcad, fb, uv2[idx], direct.uv_b))
+        if take.any():
+            log.debug("%d intersection vertices re-solved from their old parameters (the alternating scheme "
+                      "slid them along the curve)", int(take.sum()))
+        for name in ("uv_a", "uv_b", "points"):
+            getattr(sol, name)[take] = getattr(direct, name)[take]
+        sol.residual[take], sol.iterations[take] = direct.residual[take], direct.iterations[take]
         uv[idx], uv2[idx] = sol.uv_a, sol.uv_b
         # Keep the vertices spread along the new curve as along the old one.
         pos = np.zeros((len(self.points0), 3))

@@ -221,3 +221,28 @@ def test_in_order_drops_a_vertex_sent_back_along_the_chain():
     assert 4 not in keep and keep[0] == 0 and keep[-1] == 9
     assert np.all(np.diff(p[keep, 0]) > 0)
     assert list(_in_order(p0 + 1.0, p0)) == list(range(10))
+
+
+def test_rotation_on_a_wall_grid_from_another_mesher():
+    # The wall of a gmsh volume grid (its own triangles, associated by point
+    # inversion). Under a 2-degree rotation, the alternating scheme slid the
+    # trailing-edge corners along the curve, to the other end of the face
+    # (and both ends of the 0.5 mm trailing-edge chain to one point): cells
+    # folded by both methods. Those vertices now take the direct Newton.
+    import sys
+
+    from cadadapt.meshing import mesh_volume
+
+    sys.path.insert(0, str(STEP_MODELS.parent / "benchmarks"))
+    from _cases import f6_cases
+
+    model = STEP_MODELS / "f6_wingbody_coarse.step"
+    _, wall, _ = mesh_volume(model, body_size=12.0, far_size=120.0, grading=200.0, threads=1).to_pyvista(False)
+    cad = load_cached(str(model))
+    wall = ca.associate(wall, cad)
+    rotate = list(f6_cases(cad).values())[2]
+    for method in ("nurbs", "rbf"):
+        res = ca.adapt(wall, cad, rotate, method=method)
+        assert_valid(res.report, cad)
+        moved = np.linalg.norm(res.grid.points - wall.points, axis=1)
+        assert moved.max() <= 0.05 * cad.size                 # 2 degrees: nothing travels along the chord
