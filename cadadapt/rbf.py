@@ -127,13 +127,14 @@ class RBFOptions:
         if not self.correction_spacings > 0:
             raise ValueError(f"correction_spacings must be positive, got {self.correction_spacings}")
 
-    def for_model(self, model_size: float) -> RBFOptions:
+    def for_model(self, model_size: float, fraction: float = 0.2) -> RBFOptions:
         """These options with a support radius where the kernel needs one
-        and none was given: a fifth of the model size."""
+        and none was given: ``fraction`` of the model size (a fifth for a
+        surface's junction region; the volume takes the whole size)."""
         if self.kernel in ("gaussian", "wendland_c2") and self.support is None:
             from dataclasses import replace
 
-            return replace(self, support=0.2 * float(model_size))
+            return replace(self, support=fraction * float(model_size))
         return self
 
 

@@ -35,7 +35,6 @@ from __future__ import annotations
 import logging
 import math
 import time
-from dataclasses import replace
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -650,10 +649,7 @@ def propagate(volume, surface_points0, surface_points1, *, model_size: float, op
     if len(s0) != len(s1):
         raise GridReadError(f"surface_points0 has {len(s0)} rows but surface_points1 has {len(s1)}: "
                             "they must be the same surface grid before and after")
-    if options is None:
-        options = VOLUME_RBF
-    if options.kernel in ("gaussian", "wendland_c2") and options.support is None:
-        options = replace(options, support=L)
+    options = (VOLUME_RBF if options is None else options).for_model(L, fraction=1.0)
 
     # -- topology: merged nodes, cells, boundary ---------------------------
     t0 = time.perf_counter()
