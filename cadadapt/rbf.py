@@ -187,6 +187,27 @@ def _system(centres, kernel, support):
     return C
 
 
+def _evaluation_matrix(x, centres, kernel, support):
+    """A_as of eq. (16): [phi(|x - x_i|), Pi(x)] at (m, 3) points."""
+    return np.c_[KERNELS[kernel](cdist(x, centres), support), _poly(x)]
+
+
+def _wendland_matrix(x, tree, support, fmt="csr"):
+    """The sparse Wendland C2 matrix phi(|x_j - c_i|) of points ``x`` against
+    the centres of ``tree`` (zero beyond ``support``)."""
+    pairs = cKDTree(x).sparse_distance_matrix(tree, support, output_type="coo_matrix")
+    return scipy.sparse.coo_matrix((_wendland_c2(pairs.data, support), (pairs.row, pairs.col)),
+                                   shape=(len(x), tree.n)).asformat(fmt)
+
+
+def _factor_local(K):
+    """Sparse LU of a local level's matrix (positive definite for distinct centres)."""
+    try:
+        return scipy.sparse.linalg.splu(K)
+    except RuntimeError as err:                   # exactly singular: coincident centres
+        raise ValueError("the local RBF level is singular: two candidate centres coincide") from err
+
+
 def _check(kernel, support):
     if kernel not in KERNELS:
         raise ValueError(f"kernel must be one of {', '.join(KERNELS)}, got {kernel!r}")
@@ -228,7 +249,7 @@ def coupling_matrix(centres, x, *, kernel: str = "linear", support: float | None
     centres, x = as_points(centres, "centres"), as_points(x, "x")
     n = len(centres)
     C = _system(centres, kernel, support)
-    A = np.c_[KERNELS[kernel](cdist(x, centres), support), _poly(x)]
+    A = _evaluation_matrix(x, centres, kernel, support)
     # G = A C^-1 [:, :n]; C is symmetric, so solve C Z = A^T and transpose.
     Z = scipy.linalg.solve(C, A.T, assume_a="gen")
     return Z.T[:, :n]
@@ -310,11 +331,7 @@ class LocalInterpolant:
         x = as_points(x, "x")
         out = np.zeros((len(x), self.weights.shape[1]))
         for s in range(0, len(x), chunk):
-            xs = x[s:s + chunk]
-            pairs = cKDTree(xs).sparse_distance_matrix(self._tree, self.support, output_type="coo_matrix")
-            A = scipy.sparse.csr_matrix((_wendland_c2(pairs.data, self.support), (pairs.row, pairs.col)),
-                                        shape=(len(xs), len(self.centres)))
-            out[s:s + chunk] = A @ self.weights
+            out[s:s + chunk] = _wendland_matrix(x[s:s + chunk], self._tree, self.support) @ self.weights
         return out
 
 
@@ -346,15 +363,8 @@ def fit_local(centres, values, support: float) -> LocalInterpolant:
     """
     centres = as_points(centres, "centres")
     values = np.asarray(values, dtype=float).reshape(len(centres), -1)
-    tree = cKDTree(centres)
-    pairs = tree.sparse_distance_matrix(tree, support, output_type="coo_matrix")
-    A = scipy.sparse.csc_matrix((_wendland_c2(pairs.data, support), (pairs.row, pairs.col)),
-                                shape=(len(centres),) * 2)
-    try:
-        w = scipy.sparse.linalg.splu(A).solve(values)
-    except RuntimeError as err:                   # exactly singular: coincident centres
-        raise ValueError("the local RBF level is singular: two candidate centres coincide") from err
-    return LocalInterpolant(centres, w, float(support))
+    K = _wendland_matrix(centres, cKDTree(centres), support, "csc")
+    return LocalInterpolant(centres, _factor_local(K).solve(values), float(support))
 
 
 def reduce(points, values, options: RBFOptions = RBFOptions()):
@@ -422,22 +432,16 @@ class LinearPlan:
         self.selected = np.asarray(selected, dtype=np.int64)
         self.options = options
         centres = points[self.selected]
-        phi = KERNELS[options.kernel]
-        self._n = len(centres)
         self._lu = scipy.linalg.lu_factor(_system(centres, options.kernel, options.support))
-        self._A_points = np.c_[phi(cdist(points, centres), options.support), _poly(points)]
-        self._A_targets = np.c_[phi(cdist(targets, centres), options.support), _poly(targets)]
+        self._A_points = _evaluation_matrix(points, centres, options.kernel, options.support)
+        self._A_targets = _evaluation_matrix(targets, centres, options.kernel, options.support)
         self._local = None
         if options.correct:
             support = _local_support(points, options)
             tree = cKDTree(points)
-            K = tree.sparse_distance_matrix(tree, support, output_type="coo_matrix")
-            self._K = scipy.sparse.csc_matrix((_wendland_c2(K.data, support), (K.row, K.col)),
-                                              shape=(len(points),) * 2)
-            self._local = scipy.sparse.linalg.splu(self._K)
-            B = cKDTree(targets).sparse_distance_matrix(tree, support, output_type="coo_matrix")
-            self._B = scipy.sparse.csr_matrix((_wendland_c2(B.data, support), (B.row, B.col)),
-                                              shape=(len(targets), len(points)))
+            self._K = _wendland_matrix(points, tree, support, "csc")
+            self._local = _factor_local(self._K)
+            self._B = _wendland_matrix(targets, tree, support)
 
     def __call__(self, values):
         """Values at the targets for displacements ``values`` (N, k) at the

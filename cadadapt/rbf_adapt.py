@@ -100,9 +100,10 @@ class RBFAdapter(Adapter):
             inter_info = self._intersection(dcad, uv, uv2)
             target_I = 0.5 * (self._eval_pairs(dcad, I, uv, self.face) + self._eval_pairs(dcad, I, uv2, self.face2))
         else:
-            inter_info = self._paper_intersection(dcad, I, uv, uv2)
-            on_m = np.isin(self.face[I], moved) | np.isin(self.component[I], list(moved_comps))
-            target_I = np.where(on_m[:, None], self._eval_pairs(dcad, I, uv, self.face),
+            # The first face of the pair on the moved component, or the second.
+            first_moves = np.isin(self.component[I], list(moved_comps))
+            inter_info = self._paper_intersection(dcad, I, uv, uv2, first_moves)
+            target_I = np.where(first_moves[:, None], self._eval_pairs(dcad, I, uv, self.face),
                                 self._eval_pairs(dcad, I, uv2, self.face2))
             inter_info["exempt"] = True
         t["intersection"] = time.perf_counter() - t1
@@ -191,16 +192,13 @@ class RBFAdapter(Adapter):
         result.report.setdefault("timings_s", {}).update(t)
         return result
 
-    def _paper_intersection(self, dcad, idx, uv, uv2) -> dict:
+    def _paper_intersection(self, dcad, idx, uv, uv2, a_moves) -> dict:
         """The paper's plain RBF leaves the intersection vertices where the
         moved component's (u, v) put them: report how far they are from the
         other face (|P - Q| after projecting P onto it)."""
         info = {"n_vertices": int(len(idx)), "max_residual": 0.0, "max_iterations": 0, "converged": True}
         if not len(idx):
             return info
-        moved = np.asarray(getattr(dcad, "deformed_faces", []), dtype=int)
-        a_moves = np.isin(self.face[idx], moved) | np.isin(self.component[idx],
-                                                            [dcad.faces[int(f)].component for f in moved])
         res = np.zeros(len(idx))
         for side_moves, fm, um, ff, uf in ((a_moves, self.face, uv, self.face2, uv2),
                                           (~a_moves, self.face2, uv2, self.face, uv)):
