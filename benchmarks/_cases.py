@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from cadadapt.deform import parse_deformations
+from cadadapt.adaptation.deform import parse_deformations
 from cadadapt.demo import paper_bump
 
 

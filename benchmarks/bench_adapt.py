@@ -18,9 +18,9 @@ from pathlib import Path
 import numpy as np
 
 import cadadapt as ca
-from cadadapt.adaptation import Adapter
+from cadadapt.adaptation.nurbs import Adapter
 from cadadapt.demo import paper_bump
-from cadadapt.meshing import mesh_surface
+from cadadapt.grid.mesh import mesh_surface
 
 from _cases import f6_cases
 

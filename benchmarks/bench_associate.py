@@ -20,9 +20,9 @@ from pathlib import Path
 import numpy as np
 
 import cadadapt as ca
-from cadadapt import _occt
-from cadadapt.invert import invert_points
-from cadadapt.meshing import mesh_surface
+from cadadapt.cad import occt as _occt
+from cadadapt.adaptation.associate import invert_points
+from cadadapt.grid.mesh import mesh_surface
 
 REPO = Path(__file__).resolve().parents[1]
 

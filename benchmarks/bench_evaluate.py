@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 import cadadapt as ca
-from cadadapt import _occt
+from cadadapt.cad import occt as _occt
 
 REPO = Path(__file__).resolve().parents[1]
 

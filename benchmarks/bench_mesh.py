@@ -13,7 +13,7 @@ import time
 from pathlib import Path
 
 import cadadapt as ca
-from cadadapt.meshing import mesh_surface
+from cadadapt.grid.mesh import mesh_surface
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -24,11 +24,11 @@ import numpy as np
 from scipy.interpolate import RBFInterpolator
 
 import cadadapt as ca
-from cadadapt.adaptation import Adapter
+from cadadapt.adaptation.nurbs import Adapter
 from cadadapt.demo import paper_bump
-from cadadapt.meshing import mesh_surface
-from cadadapt.rbf import RBFOptions, reduce
-from cadadapt.rbf_adapt import RBFAdapter
+from cadadapt.grid.mesh import mesh_surface
+from cadadapt.adaptation.rbf import RBFOptions, reduce
+from cadadapt.adaptation.rbf_method import RBFAdapter
 
 from _cases import f6_cases
 

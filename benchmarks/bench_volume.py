@@ -10,7 +10,7 @@ million nodes; generated in a child process, not timed, about a minute;
 grid (surface and volume share their vertices), associated with the CAD
 (``ca.associate``) and adapted with the NURBS method to a bump on the upper
 inboard wing patch (face 0). What is timed is one call of
-:func:`cadadapt.volume.propagate` on the whole volume: topology, wall
+:func:`cadadapt.adaptation.volume.propagate` on the whole volume: topology, wall
 matching, the greedy RBF, its evaluation at every node, the near-wall
 correction and the inverted-cell check (goal: <= 30 s on 2 cores).
 """
@@ -28,16 +28,16 @@ from pathlib import Path
 import numpy as np
 
 import cadadapt as ca
-from cadadapt.deform import parse_deformations
-from cadadapt.volume import propagate
+from cadadapt.adaptation.deform import parse_deformations
+from cadadapt.adaptation.volume import propagate
 
 REPO = Path(__file__).resolve().parents[1]
 GOAL_S = 30.0
 
 
 def _gmsh_volume(cad_path: str, body_size: float, far_size: float, out: str) -> None:
-    """The volume grid of :func:`cadadapt.meshing.mesh_volume`, saved to ``out`` (.npz)."""
-    from cadadapt.meshing import mesh_volume
+    """The volume grid of :func:`cadadapt.grid.mesh.mesh_volume`, saved to ``out`` (.npz)."""
+    from cadadapt.grid.mesh import mesh_volume
 
     v = mesh_volume(cad_path, body_size=body_size, far_size=far_size, grading=150.0, threads=2)
     np.savez(out, points=v.points, tets=v.tets, wall_tris=v.wall_triangles)

@@ -35,12 +35,14 @@ _LAZY = {"load_cad": "cad", "CadModel": "cad", "Face": "cad",
          "load_grid": "grid", "save_grid": "grid",
          "mesh": "api", "associate": "api", "adapt": "api", "Result": "api",
          "compare_methods": "api", "comparison_table": "api",
-         "read_deformations": "deform", "Adapter": "adaptation",
-         "RBFAdapter": "rbf_adapt", "RBFOptions": "rbf"}
+         "read_deformations": "adaptation.deform", "Adapter": "adaptation.nurbs",
+         "RBFAdapter": "adaptation.rbf_method", "RBFOptions": "adaptation.rbf"}
 
 
-#: Submodules reachable as attributes (``ca.viz.render_grid``), imported on first use.
-_SUBMODULES = ("api", "cad", "grid", "viz", "demo", "deform", "rbf", "volume")
+#: Modules reachable as attributes (``ca.viz.render_grid``, ``ca.deform.format_deformations``),
+#: imported on first use; the stages' modules by their short names.
+_SUBMODULES = {"api": "api", "cad": "cad", "grid": "grid", "adaptation": "adaptation", "viz": "viz", "demo": "demo",
+               "deform": "adaptation.deform", "rbf": "adaptation.rbf", "volume": "adaptation.volume"}
 
 
 def __getattr__(name):
@@ -48,7 +50,7 @@ def __getattr__(name):
     if name in _SUBMODULES:
         import importlib
 
-        return importlib.import_module(f".{name}", __name__)
+        return importlib.import_module(f".{_SUBMODULES[name]}", __name__)
     if name in _LAZY:
         import importlib
 

@@ -36,7 +36,7 @@ def mesh(cad, *, size: float | None = None, vertices: int | None = None,
         ``cad_uv2``; cell data ``cad_cell_face``; the meshing statistics in
         ``grid._cadadapt_stats``.
     """
-    from .meshing import mesh_surface
+    from .grid.mesh import mesh_surface
 
     m = mesh_surface(cad, size=size, vertices=vertices, tolerances=tolerances)
     grid = m.to_pyvista()
@@ -79,7 +79,7 @@ def associate(grid, cad, *, tolerances: Tolerances = DEFAULT_TOLERANCES, seeds: 
         Too many vertices are on no face (exit 2 on the command line).
     """
     from .grid import Association, set_association
-    from .invert import invert_points
+    from .adaptation.associate import invert_points
 
     inv = invert_points(cad, np.asarray(grid.points, dtype=float), tolerances=tolerances, seeds=seeds,
                         refuse=refuse)
@@ -171,11 +171,11 @@ def adapt(grid, cad, deformations, method: str = "nurbs", *, tolerances: Toleran
     -------
     Result
     """
-    from .adaptation import Adapter
+    from .adaptation.nurbs import Adapter
     from .grid import Association, association, set_association
 
-    from .rbf import RBFOptions
-    from .rbf_adapt import RBFAdapter
+    from .adaptation.rbf import RBFOptions
+    from .adaptation.rbf_method import RBFAdapter
 
     if method not in METHODS:
         raise UserInputError(f"method {method!r} is not available: choose one of {', '.join(METHODS)}")
@@ -212,7 +212,7 @@ def adapt(grid, cad, deformations, method: str = "nurbs", *, tolerances: Toleran
                    check=t.get("check", 0.0), rbf=t.get("rbf", 0.0), volume=0.0)
     moved_volume = None
     if volume is not None:
-        from .volume import propagate
+        from .adaptation.volume import propagate
 
         t5 = time.perf_counter()
         log.info("moving the volume grid (%d nodes) with the surface", volume.n_points)

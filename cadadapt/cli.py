@@ -17,7 +17,7 @@ import warnings
 from pathlib import Path
 
 from . import __version__
-from ._io import atomic_write_text, json_default, refuse_inputs
+from .files import atomic_write_text, json_default, refuse_inputs
 from .errors import AdaptationInvalid, UserInputError
 
 log = logging.getLogger("cadadapt")
@@ -248,10 +248,10 @@ def _cmd_associate(args) -> int:
 def _cmd_adapt(args) -> int:
     from .api import adapt
     from .cad import load_cad
-    from .deform import read_deformations
+    from .adaptation.deform import read_deformations
     from .grid import load_grid, save_grid
 
-    from .rbf import RBFOptions
+    from .adaptation.rbf import RBFOptions
 
     if bool(args.volume) != bool(args.volume_out):
         raise UserInputError("--volume and --volume-out go together")

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._io import atomic_write_text, json_default
+from .files import atomic_write_text, json_default
 
 log = logging.getLogger(__name__)
 
@@ -44,7 +44,7 @@ def paper_bump(cad, face: int = 0, scale: float = 1.0):
     """The paper's bump (eq. 18, sine profile, spanwise taper) on ``face``,
     with the amplitude that about doubles the patch's distance to the chord
     where it meets the fuselage. Returns (deformations, amplitude)."""
-    from .deform import parse_deformations
+    from .adaptation.deform import parse_deformations
 
     f = cad.faces[face]
     u = np.linspace(0, 1, 401)

@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._io import atomic_path
+from .files import atomic_path
 from .errors import FieldNotFound, UserInputError
 
 log = logging.getLogger(__name__)
@@ -574,7 +574,7 @@ def is_blank(png_path, *, tol: int = 8, min_fraction: float = 2e-3) -> bool:
     """
     from matplotlib.image import imread
 
-    from ._io import check_input_file
+    from .files import check_input_file
 
     path = Path(png_path)
     check_input_file(path)

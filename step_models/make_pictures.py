@@ -10,7 +10,7 @@ face.
 from pathlib import Path
 
 import cadadapt as ca
-from cadadapt.meshing import mesh_surface
+from cadadapt.grid.mesh import mesh_surface
 from cadadapt.viz import render_grid
 
 HERE = Path(__file__).resolve().parent

@@ -50,7 +50,7 @@ def write_step(shape, path: Path) -> Path:
     from OCP.IFSelect import IFSelect_RetDone
     from OCP.STEPControl import STEPControl_AsIs, STEPControl_Writer
 
-    from cadadapt import _occt
+    from cadadapt.cad import occt as _occt
 
     _occt.silence_messages()
     writer = STEPControl_Writer()

@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 
 import cadadapt as ca
-from cadadapt.adaptation import Adapter
-from cadadapt.deform import deform_cad, parse_deformations
+from cadadapt.adaptation.nurbs import Adapter
+from cadadapt.adaptation.deform import deform_cad, parse_deformations
 from cadadapt.demo import paper_bump
-from cadadapt.intersection import solve_pairs
-from cadadapt.meshing import mesh_surface
+from cadadapt.cad.pairs import solve_pairs
+from cadadapt.grid.mesh import mesh_surface
 
 from conftest import STEP_MODELS, load_cached, shared_file
 
@@ -212,7 +212,7 @@ def test_pair_order_of_intersection_vertices_does_not_matter():
 
 
 def test_in_order_drops_a_vertex_sent_back_along_the_chain():
-    from cadadapt.adaptation import _in_order
+    from cadadapt.adaptation.nurbs import _in_order
 
     p0 = np.c_[np.arange(10.0), np.zeros(10), np.zeros(10)]
     p = p0 + [0.0, 0.0, 1.0]                         # the chain moved up by 1 ...
@@ -231,7 +231,7 @@ def test_rotation_on_a_wall_grid_from_another_mesher():
     # folded by both methods. Those vertices now take the direct Newton.
     import sys
 
-    from cadadapt.meshing import mesh_volume
+    from cadadapt.grid.mesh import mesh_volume
 
     sys.path.insert(0, str(STEP_MODELS.parent / "benchmarks"))
     from _cases import f6_cases

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import cadadapt as ca
-from cadadapt import _occt
+from cadadapt.cad import occt as _occt
 
 from conftest import SHARED_FACE_COUNTS, all_cad_files, load_cached, shared_file
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cadadapt.deform import deform_cad, parse_deformations, pole_displacements, read_deformations
+from cadadapt.adaptation.deform import deform_cad, parse_deformations, pole_displacements, read_deformations
 from cadadapt.errors import ComponentError, DeformationSpecError, InputFileNotFound, UserInputError
 
 from conftest import STEP_MODELS, load_cached
@@ -149,7 +149,7 @@ def test_edges_with_undeformed_faces_of_the_component_are_held(rng):
 
 
 def test_format_deformations_reads_back_exactly(tmp_path, rng):
-    from cadadapt.deform import format_deformations, read_deformations
+    from cadadapt.adaptation.deform import format_deformations, read_deformations
 
     spec = {"deform": [
         {"kind": "bump", "faces": [0, 2], "amplitude": 17.503, "direction": [0, 0, 1], "chord_axis": [1, 0, 0],

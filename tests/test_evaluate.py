@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 import cadadapt as ca
-from cadadapt import _occt
+from cadadapt.cad import occt as _occt
 
 from conftest import all_cad_files, load_cached
 from synthetic import bspline_face_step, rational_open_surface, rational_periodic_surface

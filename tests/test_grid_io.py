@@ -20,7 +20,7 @@ import pytest
 
 pv = pytest.importorskip("pyvista")
 
-from cadadapt import grid as G  # noqa: E402
+from cadadapt.grid import io as G  # noqa: E402
 from cadadapt.errors import GridReadError, GridWriteError, InputFileNotFound, UserInputError  # noqa: E402
 from cadadapt.grid import (ASSOCIATION_ARRAYS, Association, association, load_grid, save_grid,  # noqa: E402
                            set_association, strip_association, surface_triangles)

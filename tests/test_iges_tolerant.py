@@ -20,8 +20,8 @@ import re
 import numpy as np
 import pytest
 
-from cadadapt import _iges as iges_mod
-from cadadapt import _occt as occt
+from cadadapt.cad import iges as iges_mod
+from cadadapt.cad import occt
 from cadadapt.errors import CadReadError, IgesEntityError
 from OCP.BRepAdaptor import BRepAdaptor_Surface
 from OCP.BRepTools import BRepTools

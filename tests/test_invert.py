@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from cadadapt.errors import NotOnCadError, UserInputError
-from cadadapt.invert import SeedTree, invert_points, project_to_face
-from cadadapt.meshing import mesh_surface
+from cadadapt.adaptation.associate import SeedTree, invert_points, project_to_face
+from cadadapt.grid.mesh import mesh_surface
 
 from conftest import STEP_MODELS, load_cached
 

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from cadadapt import _occt
-from cadadapt.meshing import cad_deviation, mesh_surface
+from cadadapt.cad import occt as _occt
+from cadadapt.grid.mesh import cad_deviation, mesh_surface
 
 from conftest import STEP_MODELS, load_cached
 

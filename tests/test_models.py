@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cadadapt import _occt
+from cadadapt.cad import occt as _occt
 
 from conftest import STEP_MODELS, load_cached
 

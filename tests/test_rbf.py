@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.interpolate import RBFInterpolator
 
-from cadadapt.rbf import KERNELS, coupling_matrix, fit, greedy_centres
+from cadadapt.adaptation.rbf import KERNELS, coupling_matrix, fit, greedy_centres
 
 
 @pytest.fixture

@@ -8,9 +8,9 @@ import pytest
 from scipy.interpolate import RBFInterpolator
 
 import cadadapt as ca
-from cadadapt.deform import parse_deformations
-from cadadapt.rbf import RBFOptions, reduce
-from cadadapt.rbf_adapt import RBFAdapter
+from cadadapt.adaptation.deform import parse_deformations
+from cadadapt.adaptation.rbf import RBFOptions, reduce
+from cadadapt.adaptation.rbf_method import RBFAdapter
 
 from test_adapt import bump, f6, setup_case
 
@@ -164,7 +164,7 @@ def test_fixed_radius_reuses_the_factorised_coupling_route():
 
 
 def test_linear_plan_is_the_two_level_interpolant(rng):
-    from cadadapt.rbf import LinearPlan
+    from cadadapt.adaptation.rbf import LinearPlan
 
     x = rng.uniform(-1, 1, (1500, 3)) * [600, 300, 80]
     y = rng.uniform(-1, 1, (700, 3)) * [600, 300, 80]

@@ -23,7 +23,7 @@ BUMP = {"deform": [{"kind": "bump", "faces": [0], "amplitude": 8.0, "direction":
 def cad_distance(grid, cad):
     """Each vertex's distance to its CAD face(s), by projection (the worst of
     its two faces on an edge): an independent check of the grid."""
-    from cadadapt.invert import project_to_face
+    from cadadapt.adaptation.associate import project_to_face
 
     pts = np.asarray(grid.points, dtype=float)
     dist = np.zeros(len(pts))
@@ -42,7 +42,7 @@ def case():
     """Baseline grid (with its distance to the CAD) and the NURBS adaptation
     of the bump (with ``displacement`` and ``cad_distance``)."""
     import cadadapt as ca
-    from cadadapt.deform import parse_deformations
+    from cadadapt.adaptation.deform import parse_deformations
 
     cad = ca.load_cad(MODEL)
     grid = ca.mesh(cad, vertices=3000)
@@ -222,7 +222,7 @@ def test_compare_fields_names_the_field_and_the_grid_missing_it(case):
 def test_quality_histograms_one_step_histogram_per_grid(case, tmp_path):
     from matplotlib.figure import Figure
 
-    from cadadapt.adaptation import cell_quality
+    from cadadapt.adaptation.nurbs import cell_quality
     from cadadapt.viz import is_blank, quality_histograms
 
     grid, after = case["grid"], case["after"]

@@ -17,12 +17,12 @@ import pytest
 import pyvista as pv
 
 import cadadapt as ca
-from cadadapt.deform import parse_deformations
+from cadadapt.adaptation.deform import parse_deformations
 from cadadapt.errors import GridReadError, UserInputError
 from cadadapt.grid import load_grid, save_grid
-from cadadapt.meshing import mesh_volume
-from cadadapt.rbf import RBFOptions
-from cadadapt.volume import boundary_nodes, count_inverted, propagate, signed_corner_volumes
+from cadadapt.grid.mesh import mesh_volume
+from cadadapt.adaptation.rbf import RBFOptions
+from cadadapt.adaptation.volume import boundary_nodes, count_inverted, propagate, signed_corner_volumes
 
 from conftest import STEP_MODELS
 
@@ -363,9 +363,9 @@ def test_thin_near_wall_cells_follow_an_inexact_rbf(monkeypatch):
     assert thin_ratio(out) > 0.9
     assert np.array_equal(np.asarray(out.points)[wall], s1)
     # Without the correction (a vanishing radius) the thin cells invert.
-    import cadadapt.volume
+    import cadadapt.adaptation.volume
 
-    monkeypatch.setattr(cadadapt.volume, "CORRECTION_STRAIN", 1e9)
+    monkeypatch.setattr(cadadapt.adaptation.volume, "CORRECTION_STRAIN", 1e9)
     out, rep = propagate(g, s0, s1, model_size=3.0, options=opts)
     assert rep["n_inverted"] > 10 and thin_ratio(out) < 0
 

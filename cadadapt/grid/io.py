@@ -90,9 +90,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ._arrays import as_vertex_face_ids, as_vertex_uv
-from ._io import atomic_path, check_input_file, refuse_inputs
-from .errors import GridReadError, GridWriteError
+from ..coerce import as_vertex_face_ids, as_vertex_uv
+from ..files import atomic_path, check_input_file, refuse_inputs
+from ..errors import GridReadError, GridWriteError
 
 log = logging.getLogger(__name__)
 

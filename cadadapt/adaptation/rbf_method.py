@@ -33,11 +33,11 @@ import time
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .adaptation import AdaptResult, Adapter
+from .nurbs import AdaptResult, Adapter
 from .deform import deform_cad
-from .invert import project_to_face
+from ..cad.project import project_to_face
 from .rbf import LinearPlan, RBFOptions, reduce
-from .tolerances import DEFAULT_TOLERANCES, Tolerances
+from ..tolerances import DEFAULT_TOLERANCES, Tolerances
 
 log = logging.getLogger(__name__)
 

@@ -39,10 +39,10 @@ import time
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ._arrays import as_points
-from .errors import GridReadError, UserInputError
+from ..coerce import as_points
+from ..errors import GridReadError, UserInputError
 from .rbf import RBFOptions, reduce
-from .tolerances import DEFAULT_TOLERANCES, Tolerances
+from ..tolerances import DEFAULT_TOLERANCES, Tolerances
 
 log = logging.getLogger(__name__)
 

@@ -55,7 +55,7 @@ from OCP.UnitsMethods import UnitsMethods
 from OCP.XCAFApp import XCAFApp_Application
 from OCP.XCAFDoc import XCAFDoc_DocumentTool
 
-from . import _iges
+from . import iges as _iges
 
 log = logging.getLogger(__name__)
 

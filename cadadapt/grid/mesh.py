@@ -24,10 +24,10 @@ from pathlib import Path
 
 import numpy as np
 
-from . import _occt
-from .errors import UserInputError
-from .intersection import solve_pairs
-from .tolerances import DEFAULT_TOLERANCES, Tolerances
+from ..cad import occt as _occt
+from ..errors import UserInputError
+from ..cad.pairs import solve_pairs
+from ..tolerances import DEFAULT_TOLERANCES, Tolerances
 
 log = logging.getLogger(__name__)
 

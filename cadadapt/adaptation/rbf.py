@@ -41,7 +41,7 @@ import scipy.sparse.linalg
 from scipy.spatial import cKDTree
 from scipy.spatial.distance import cdist
 
-from ._arrays import as_points
+from ..coerce import as_points
 
 log = logging.getLogger(__name__)
 

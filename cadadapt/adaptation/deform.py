@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import DeformationSpecError, InputFileNotFound
+from ..errors import DeformationSpecError, InputFileNotFound
 
 try:
     import tomllib

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._arrays import as_face_ids, as_uv
+from ..coerce import as_face_ids, as_uv
 
 log = logging.getLogger(__name__)
 
@@ -61,7 +61,7 @@ class PairSolution:
         return self.residual <= self.tol
 
 
-def _bounds(face):
+def parameter_bounds(face):
     """(lo, hi) of each parameter: the surface's range (a plane may be left
     by its own extent, the plane goes on; a periodic direction is free)."""
     u0, u1, v0, v1 = face.surface_bounds
@@ -111,8 +111,8 @@ def solve_pairs(cad, face_a, uv_a, face_b, uv_b, *, tol: float, max_iter: int = 
     for (fa, fb), idx in groups.items():
         idx = np.asarray(idx)
         A, B = cad.faces[fa], cad.faces[fb]
-        lo = np.concatenate(_bounds(A)[0:1] + _bounds(B)[0:1])
-        hi = np.concatenate(_bounds(A)[1:2] + _bounds(B)[1:2])
+        lo = np.concatenate(parameter_bounds(A)[0:1] + parameter_bounds(B)[0:1])
+        hi = np.concatenate(parameter_bounds(A)[1:2] + parameter_bounds(B)[1:2])
         x = np.hstack([ua[idx], ub[idx]])                     # (m, 4)
         x = np.clip(x, lo, hi)
 
@@ -186,7 +186,7 @@ def alternating_newton(cad, face_a, uv_a, face_b, uv_b, *, tol: float, max_iter:
     for (fa, fb) in sorted(set(zip(face_a.tolist(), face_b.tolist()))):
         idx = np.flatnonzero((face_a == fa) & (face_b == fb))
         A, B = cad.faces[fa], cad.faces[fb]
-        (loa, hia), (lob, hib) = _bounds(A), _bounds(B)
+        (loa, hia), (lob, hib) = parameter_bounds(A), parameter_bounds(B)
         xa, xb = ua[idx], ub[idx]
         for it in range(max_iter):
             q = B.evaluate(xb)

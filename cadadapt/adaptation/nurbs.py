@@ -28,13 +28,13 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ._arrays import as_face_ids, as_points
+from ..coerce import as_face_ids, as_points
 from .deform import deform_cad
-from .errors import AdaptationInvalid
-from .intersection import _bounds, alternating_newton, solve_pairs
-from .invert import project_to_face
+from ..errors import AdaptationInvalid
+from ..cad.pairs import alternating_newton, parameter_bounds, solve_pairs
+from ..cad.project import project_to_face
 from .smooth import FaceSmoother, grid_edges
-from .tolerances import DEFAULT_TOLERANCES, Tolerances
+from ..tolerances import DEFAULT_TOLERANCES, Tolerances
 
 log = logging.getLogger(__name__)
 
@@ -111,7 +111,7 @@ def _reached_bound(cad, faces, uv_old, uv_new) -> np.ndarray:
     out = np.zeros(len(faces), dtype=bool)
     for f in np.unique(faces):
         sel = np.flatnonzero(faces == f)
-        lo, hi = _bounds(cad.faces[f])
+        lo, hi = parameter_bounds(cad.faces[f])
         # Near it, not on it: the quadratic finish moves a clamped parameter
         # a little back inside.
         eps = 1e-4 * np.where(np.isfinite(hi - lo), hi - lo, 1.0)
@@ -376,7 +376,7 @@ class Adapter:
         their two deformed surfaces, at the curve point nearest to them, and
         re-solve from there. Returns how many were placed; where the
         surfaces no longer intersect nothing is placed (the report says so)."""
-        from . import _occt
+        from ..cad import occt as _occt
 
         placed = 0
         for fa, fb in sorted(set(zip(self.face[bad].tolist(), self.face2[bad].tolist()))):

@@ -1,0 +1,260 @@
+"""Loading IGES/STEP files through OCCT into a :class:`~cadadapt.cad.model.CadModel`.
+
+:func:`load_cad` checks the file, reads it in an isolated child process
+(OCCT can crash on garbled files), converts every face to its exact NURBS
+form and finds the components and shared edges.
+"""
+
+from __future__ import annotations
+
+import logging
+import re
+import time
+from pathlib import Path
+
+import numpy as np
+
+from . import occt
+from ..files import check_input_file
+from ..errors import CadReadError, ComponentError
+from ..tolerances import DEFAULT_TOLERANCES, Tolerances
+from .model import CadModel, Face
+
+log = logging.getLogger(__name__)
+
+__all__ = ["load_cad", "parse_component_spec", "CAD_SUFFIXES", "STEP_SUFFIXES", "IGES_SUFFIXES"]
+
+STEP_SUFFIXES = (".stp", ".step")
+IGES_SUFFIXES = (".igs", ".iges")
+CAD_SUFFIXES = STEP_SUFFIXES + IGES_SUFFIXES
+
+
+def parse_component_spec(spec: str) -> tuple[str, list[int]]:
+    """Parse ``"wing=4,5,6"`` (ranges ``4-6`` allowed) into ``("wing", [4, 5, 6])``."""
+    name, sep, rest = spec.partition("=")
+    name = name.strip()
+    if not sep or not name or not rest.strip():
+        raise ComponentError(f"--component {spec!r}: expected NAME=i,j,k (e.g. wing=4,5,6)")
+    ids: list[int] = []
+    for part in rest.split(","):
+        m = re.fullmatch(r"\s*(\d+)\s*(?:-\s*(\d+)\s*)?", part)
+        if m is None:
+            raise ComponentError(f"--component {spec!r}: {part.strip()!r} is not a face index or range")
+        lo, hi = int(m.group(1)), int(m.group(2) or m.group(1))
+        ids.extend(range(lo, hi + 1))
+    return name, ids
+
+
+def _check_file(path: Path) -> str:
+    """Guard a CAD file before OCCT sees it; return ``"step"`` or ``"iges"``.
+
+    OCCT answers some broken files with a partial model (a truncated IGES
+    file gives the faces before the cut) or worse, so the obvious faults are
+    caught here, each with its own message.
+    """
+    check_input_file(path)
+    suffix = path.suffix.lower()
+    if suffix not in CAD_SUFFIXES:
+        raise CadReadError(path, f"unsupported suffix {path.suffix!r}: expected one of "
+                           f"{', '.join(CAD_SUFFIXES)} (case-insensitive)")
+    size = path.stat().st_size
+    if size == 0:
+        raise CadReadError(path, "empty file")
+    with open(path, "rb") as fh:
+        head = fh.read(8192)
+        fh.seek(max(0, size - 8192))
+        tail = fh.read()
+    if b"\x00" in head or b"\x00" in tail:
+        raise CadReadError(path, "binary content (NUL bytes): garbled, or not an IGES/STEP text file")
+    text = head.decode("latin-1")
+    looks_step = text.lstrip().upper().startswith("ISO-10303-21")
+    looks_iges = _looks_like_iges(text)
+    kind = "step" if suffix in STEP_SUFFIXES else "iges"
+    if kind == "step" and not looks_step:
+        if looks_iges:
+            raise CadReadError(path, "wrong format: this is an IGES file with a STEP suffix; rename it to .igs")
+        raise CadReadError(path, "not a STEP file: it does not start with 'ISO-10303-21;' (garbled or wrong format)")
+    if kind == "iges" and looks_step:
+        raise CadReadError(path, "wrong format: this is a STEP file with an IGES suffix; rename it to .stp")
+    # Anything else about an IGES file (unpadded lines, truncation, bad
+    # entities) is for the tolerant parser to judge.
+    if kind == "step" and b"END-ISO-10303-21" not in tail.upper():
+        raise CadReadError(path, "truncated STEP file: no 'END-ISO-10303-21;' at its end")
+    return kind
+
+
+def _looks_like_iges(text: str) -> bool:
+    lines = [ln.rstrip("\r\n") for ln in text.splitlines()[:5] if ln.strip()]
+    return bool(lines) and all(len(ln) >= 73 and ln[72].upper() in "SGDPTC" for ln in lines)
+
+
+def _read_shape(path: Path, kind: str, tolerances: Tolerances):
+    """OCCT read of the file: shape, named groups (STEP), faces."""
+    if kind == "iges":
+        from . import iges as _iges
+
+        # The parser finds truncation and malformed entities (naming the
+        # line) that OCCT reads past in silence; it is pure Python, so it
+        # runs here, before the isolated OCCT read.
+        _iges.bspline_surfaces(_iges.parse_iges(path))
+    try:
+        shape, groups, fails = occt.read_isolated(str(path), kind)
+        if fails:
+            raise CadReadError(path, occt.describe_fails(fails))
+    except occt.ChildInputError as err:
+        raise CadReadError(path, str(err).removeprefix(f"{path}: ")) from None
+    except occt.OcctCrashed as err:
+        raise CadReadError(path, f"OCCT's {kind.upper()} reader crashed on this file ({err}): it is "
+                           "garbled or truncated; re-export it from the CAD system") from err
+    except occt.OcctReadFailed as err:
+        raise CadReadError(path, f"OCCT's {kind.upper()} reader refused it, {err}; re-export "
+                           "the file from the CAD system") from err
+    faces = occt.map_faces(shape)
+    if not faces:
+        raise CadReadError(path, f"OCCT found no faces in this {kind.upper()} file (only curves or "
+                           "points?); export surfaces or solids")
+    return shape, groups, faces
+
+
+def load_cad(path, components: dict | None = None, *, tolerances: Tolerances = DEFAULT_TOLERANCES) -> CadModel:
+    """Load an IGES or STEP file through OCCT.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        ``.igs``/``.iges``/``.stp``/``.step`` (suffix case-insensitive).
+    components : dict of str to (list of int or str), optional
+        User-defined components, e.g. ``{"wing": [4, 5, 6]}`` or
+        ``{"wing": "4-6"}``; they override the file's names for those faces.
+    tolerances : Tolerances
+
+    Returns
+    -------
+    CadModel
+
+    Raises
+    ------
+    InputFileNotFound, CadReadError, ComponentError
+    """
+    t0 = time.perf_counter()
+    path = Path(path)
+    kind = _check_file(path)
+    shape, file_groups, occ_faces = _read_shape(path, kind, tolerances)
+    t_read = time.perf_counter() - t0
+
+    bbox = occt.bounding_box(shape)
+    size = float(np.linalg.norm(bbox[1] - bbox[0])) or 1.0
+
+    # Shared edges and connectivity: unsewn files (IGES, loose STEP faces)
+    # have no shared edges until sewn; sewing also gives their shells.
+    needs_sewing = kind == "iges" or not occt.connected_groups(shape, occ_faces)
+    topo_shape, topo_faces = shape, occ_faces
+    if needs_sewing and len(occ_faces) > 1:
+        topo_shape, topo_faces = occt.sew(shape, occ_faces, tolerances.absolute("sewing", size))
+    shared = occt.shared_edge_pairs(topo_shape, topo_faces)
+
+    nurbs = []
+    for i, occ_face in enumerate(occ_faces):
+        try:
+            nurbs.append(occt.face_nurbs(occ_face))
+        except Exception as err:
+            raise CadReadError(path, f"face {i}: OCCT could not give its NURBS form ({err}); "
+                               "re-export the surface as a B-spline") from err
+    if kind == "iges":
+        file_groups = _iges_groups(path, nurbs)
+    comps, source = _components(path, kind, file_groups, topo_shape, topo_faces, components, len(occ_faces))
+    owner = {f: name for name, ids in comps.items() for f in ids}
+
+    faces = []
+    for i, nd in enumerate(nurbs):
+        faces.append(Face(
+            index=i, surface_type=nd.surface_type, degree=nd.degree,
+            knots_u=nd.knots_u, mults_u=nd.mults_u, knots_v=nd.knots_v, mults_v=nd.mults_v,
+            poles=nd.poles, weights=nd.weights, periodic=nd.periodic,
+            surface_bounds=nd.surface_bounds, uv_bounds=nd.uv_bounds,
+            bbox=occt.bounding_box(occ_faces[i]), component=owner.get(i),
+            tolerances=tolerances, _occ_face=nd.face))
+    model = CadModel(path=str(path), format=kind, faces=faces, components=comps,
+                     component_source=source, shared_edges=shared, bbox=bbox,
+                     tolerances=tolerances, _shape=shape, _topo=(topo_shape, topo_faces))
+    model.timings_s = {"read": t_read, "total": time.perf_counter() - t0}
+    log.info("loaded %s: %d faces, %d components, L = %.6g", path, len(faces), len(comps), size)
+    return model
+
+
+def _iges_groups(path, nurbs) -> dict[str, list[int]]:
+    """Components from the entity labels of an IGES file's trimmed surfaces.
+
+    Each face is matched to the 128 surface it was made from by its poles
+    (the same numbers OCCT read), and gets the label of the 144 (or 143)
+    entity that uses it; a face no 128 explains (a plane written as 108)
+    takes the one labelled surface entity left, if exactly one is. Unless
+    every face gets a label this way, the file's labels are not used.
+    """
+    from . import iges as _iges
+
+    try:
+        iges = _iges.parse_iges(path)
+        surfaces = _iges.bspline_surfaces(iges)
+    except Exception:  # the labels are a convenience; the read itself succeeded
+        return {}
+    label_of = {e.de: e.label for e in iges.entities if e.entity_type in (143, 144) and e.label}
+    if not label_of:
+        return {}
+    scale = iges.unit_mm or 1.0
+    names: dict[int, str] = {}
+    used = set()
+    for i, nd in enumerate(nurbs):
+        for s in surfaces:
+            owners = [d for d in s["used_by"] if d in label_of]
+            poles = np.asarray(s["poles"], float) * scale
+            if owners and poles.shape == nd.poles.shape and np.allclose(poles, nd.poles, rtol=0,
+                                                                         atol=1e-9 * (1 + np.abs(poles).max())):
+                names[i] = label_of[owners[0]]
+                used.add(owners[0])
+                break
+    missing = [i for i in range(len(nurbs)) if i not in names]
+    left = [d for d in label_of if d not in used and not any(d in s["used_by"] for s in surfaces)]
+    if len(missing) == 1 and len(left) == 1:
+        names[missing[0]] = label_of[left[0]]
+    if len(names) != len(nurbs):
+        return {}
+    groups: dict[str, list[int]] = {}
+    for i, name in sorted(names.items()):
+        groups.setdefault(name, []).append(i)
+    return groups
+
+
+def _components(path, kind, file_groups, topo_shape, topo_faces, user, n_faces):
+    """Components by precedence: user, then file names, then connectivity."""
+    comps: dict[str, list[int]] = {}
+    source = []
+    if file_groups:
+        comps = {k: list(v) for k, v in file_groups.items()}
+        source.append("file")
+    else:
+        groups = occt.connected_groups(topo_shape, topo_faces)
+        if len(groups) == 1:
+            comps = {"body": groups[0]}
+        else:
+            comps = {f"body{k}": g for k, g in enumerate(groups)}
+        if comps:
+            source.append("connectivity")
+    if user:
+        taken = set()
+        parsed = {}
+        for name, ids in user.items():
+            if isinstance(ids, str):
+                ids = parse_component_spec(f"{name}={ids}")[1]
+            ids = [int(i) for i in ids]
+            for i in ids:
+                if not 0 <= i < n_faces:
+                    raise ComponentError(f"{path}: component {name!r} names face {i}, but the file "
+                                         f"has faces 0..{n_faces - 1}")
+            parsed[str(name)] = sorted(set(ids))
+            taken |= set(ids)
+        comps = {k: [i for i in v if i not in taken] for k, v in comps.items() if k not in parsed}
+        comps = {k: v for k, v in comps.items() if v}
+        comps.update(parsed)
+        source.insert(0, "user")
+    return comps, "+".join(source) or "none"
