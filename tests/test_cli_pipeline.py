@@ -33,9 +33,7 @@ taper_axis = [0, 1, 0]
 def grids(tmp_path_factory):
     d = tmp_path_factory.mktemp("pipeline")
     assert main(["mesh", str(CAD), "-o", str(d / "grid.vtu"), "--vertices", "4000"]) == 0
-    g = ca.load_grid(d / "grid.vtu")
-    for name in ("cad_face", "cad_uv", "cad_face2", "cad_uv2"):
-        del g.point_data[name]
+    g = ca.grid.strip_association(ca.load_grid(d / "grid.vtu"))
     ca.save_grid(g, d / "bare.vtk")
     (d / "bump.toml").write_text(BUMP)
     return d

@@ -288,8 +288,8 @@ def test_msh_written_here_is_read_by_gmsh(tmp_path):
         gmsh.finalize()
     """)
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
-    # 8 nodes, triangles (2) and quads (3), and the 4 association arrays as views.
-    assert out.stdout.splitlines() == ["m41 8 [2, 3] 4", "m22 8 [2, 3] 4"], out.stderr[-500:]
+    # 8 nodes, triangles (2) and quads (3), and the 6 association arrays as views.
+    assert out.stdout.splitlines() == ["m41 8 [2, 3] 6", "m22 8 [2, 3] 6"], out.stderr[-500:]
 
 
 # ---------------------------------------------------------------------------
@@ -792,6 +792,14 @@ def test_no_reader_crashes_the_interpreter_on_garbage(tmp_path):
     assert len(lines) == len(files)
     assert all(ln.startswith("error") for ln in lines[:12])
     assert out.stderr == ""
+
+
+def test_cell_type_ids_are_vtks():
+    from cadadapt.grid import cells
+
+    for name in ("VERTEX", "LINE", "TRIANGLE", "POLYGON", "QUAD", "TETRA", "VOXEL", "HEXAHEDRON", "WEDGE",
+                 "PYRAMID"):
+        assert getattr(cells, name) == int(getattr(pv.CellType, name)), name
 
 
 def test_import_grid_module_does_not_load_pyvista():

@@ -30,7 +30,7 @@ from scipy.spatial import cKDTree
 
 from ..coerce import as_points
 from ..errors import NotOnCadError
-from ..cad.pairs import parameter_bounds, solve_pairs
+from ..cad.pairs import solve_pairs
 from ..cad.project import project_to_face
 from ..tolerances import DEFAULT_TOLERANCES, Tolerances
 

@@ -1,7 +1,9 @@
-"""The grid stage: the surface grid and its CAD association, grid files, gmsh meshing."""
+"""The grid stage: the surface grid and its CAD association (the pipeline's
+carrier), cells, grid files, gmsh meshing."""
 
-from .io import (ASSOCIATION_ARRAYS, GRID_SUFFIXES, Association, association, load_grid, save_grid,
-                 set_association, strip_association, surface_triangles)
+from .carrier import (ASSOCIATION_ARRAYS, Association, SurfaceGrid, association, set_association, strip_association,
+                      surface_triangles)
+from .io import GRID_SUFFIXES, load_grid, save_grid
 
-__all__ = ["Association", "association", "set_association", "strip_association", "load_grid", "save_grid",
-           "surface_triangles", "GRID_SUFFIXES", "ASSOCIATION_ARRAYS"]
+__all__ = ["Association", "SurfaceGrid", "association", "set_association", "strip_association", "load_grid",
+           "save_grid", "surface_triangles", "GRID_SUFFIXES", "ASSOCIATION_ARRAYS"]

@@ -85,24 +85,19 @@ import os
 import re
 import struct
 import warnings
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from ..coerce import as_vertex_face_ids, as_vertex_uv
 from ..files import atomic_path, check_input_file, refuse_inputs
 from ..errors import GridReadError, GridWriteError
+from . import cells as C
+from .carrier import ASSOCIATION_ARRAYS, as_unstructured, association, set_association, surface_triangles
 
 log = logging.getLogger(__name__)
 
-__all__ = [
-    "Association", "association", "set_association", "strip_association",
-    "load_grid", "save_grid", "surface_triangles", "GRID_SUFFIXES", "ASSOCIATION_ARRAYS",
-]
+__all__ = ["load_grid", "save_grid", "GRID_SUFFIXES"]
 
-#: Names of the four point-data arrays of the association.
-ASSOCIATION_ARRAYS = ("cad_face", "cad_uv", "cad_face2", "cad_uv2")
 
 _FORMATS = {
     ".vtu": "vtu", ".vtp": "vtp", ".vtk": "vtk", ".msh": "msh", ".su2": "su2",
@@ -116,279 +111,6 @@ _FORMAT_NAMES = {
     "vtk": "legacy VTK (.vtk)", "msh": "Gmsh (.msh)", "su2": "SU2 (.su2)", "stl": "STL (.stl)",
     "cgns": "CGNS (.cgns)", "plot3d": "Plot3D grid",
 }
-
-# VTK cell types used below (values of vtkCellType.h; SU2 uses the same ids).
-_VERTEX, _LINE, _TRIANGLE, _POLYGON, _QUAD = 1, 3, 5, 7, 9
-_TETRA, _HEXAHEDRON, _WEDGE, _PYRAMID = 10, 12, 13, 14
-_LINEAR_NODES = {_VERTEX: 1, _LINE: 2, _TRIANGLE: 3, _QUAD: 4, _TETRA: 4, _HEXAHEDRON: 8,
-                 _WEDGE: 6, _PYRAMID: 5}
-_LINEAR_DIM = {_VERTEX: 0, _LINE: 1, _TRIANGLE: 2, _QUAD: 2, _TETRA: 3, _HEXAHEDRON: 3,
-               _WEDGE: 3, _PYRAMID: 3}
-
-
-def _cell_type_name(t: int) -> str:
-    import pyvista as pv
-
-    try:
-        return pv.CellType(int(t)).name
-    except ValueError:
-        return f"VTK cell type {int(t)}"
-
-
-# ---------------------------------------------------------------------------
-# The association
-# ---------------------------------------------------------------------------
-
-@dataclass(frozen=True, eq=False)
-class Association:
-    """The four association arrays of a grid, coerced and checked.
-
-    Parameters
-    ----------
-    cad_face : array_like, shape (N,)
-        Face index of each vertex, ``-1`` if the vertex is not on the CAD.
-    cad_uv : array_like, shape (N, 2)
-        (u, v) of each vertex on ``cad_face``; must be finite where
-        ``cad_face >= 0`` (anything, NaN included, elsewhere).
-    cad_face2 : array_like, shape (N,), optional
-        Second face of a vertex on an edge shared by two faces, else ``-1``
-        (default: all ``-1``). ``cad_face2 >= 0`` requires ``cad_face >= 0``.
-    cad_uv2 : array_like, shape (N, 2), optional
-        (u, v) on ``cad_face2``, finite where ``cad_face2 >= 0`` (default: NaN).
-
-    Attributes
-    ----------
-    cad_face, cad_face2 : numpy.ndarray, int32 (N,)
-    cad_uv, cad_uv2 : numpy.ndarray, float64 (N, 2)
-        Read-only arrays (the object is immutable).
-
-    Raises
-    ------
-    GridReadError
-        An array has the wrong shape, length or dtype, or inconsistent values;
-        the message names the array and the first bad vertex.
-    """
-
-    cad_face: np.ndarray
-    cad_uv: np.ndarray
-    cad_face2: np.ndarray | None = None
-    cad_uv2: np.ndarray | None = None
-
-    def __post_init__(self):
-        # The one place where association arrays are coerced and checked.
-        try:
-            face = as_vertex_face_ids(self.cad_face, "cad_face")
-            n = face.shape[0]
-            uv = as_vertex_uv(self.cad_uv, "cad_uv", n, defined=face >= 0)
-            if self.cad_face2 is None:
-                face2 = np.full(n, -1, dtype=np.int32)
-            else:
-                face2 = as_vertex_face_ids(self.cad_face2, "cad_face2", n)
-            if self.cad_uv2 is None:
-                uv2 = np.full((n, 2), np.nan)
-            else:
-                uv2 = as_vertex_uv(self.cad_uv2, "cad_uv2", n, defined=face2 >= 0)
-            if self.cad_uv2 is None and (face2 >= 0).any():
-                raise ValueError("cad_uv2 is missing but cad_face2 gives second faces")
-        except ValueError as exc:
-            raise GridReadError(str(exc)) from None
-        orphan = (face2 >= 0) & (face < 0)
-        if orphan.any():
-            i = int(np.flatnonzero(orphan)[0])
-            raise GridReadError(f"cad_face2: vertex {i} has a second face ({face2[i]}) but no "
-                                f"first face (cad_face = -1)")
-        for name, arr in (("cad_face", face), ("cad_uv", uv), ("cad_face2", face2), ("cad_uv2", uv2)):
-            # A private, read-only copy: the caller's arrays stay writable and
-            # later changes to them cannot reach the association.
-            arr = np.array(arr, copy=True)
-            arr.setflags(write=False)
-            object.__setattr__(self, name, arr)
-
-    @property
-    def n_vertices(self) -> int:
-        """Number of vertices N."""
-        return int(self.cad_face.shape[0])
-
-    @property
-    def on_cad(self) -> np.ndarray:
-        """(N,) bool: vertices on a CAD face (``cad_face >= 0``)."""
-        return self.cad_face >= 0
-
-    @classmethod
-    def unassociated(cls, n: int) -> Association:
-        """An association of ``n`` vertices none of which is on the CAD."""
-        return cls(np.full(n, -1, dtype=np.int32), np.full((n, 2), np.nan))
-
-    def __repr__(self) -> str:
-        return (f"Association(n_vertices={self.n_vertices}, on_cad={int(self.on_cad.sum())}, "
-                f"on_two_faces={int((self.cad_face2 >= 0).sum())})")
-
-
-def _vtk_array(data, name):
-    """The array ``name`` of a vtkFieldData as numpy, or None when absent."""
-    from vtkmodules.util.numpy_support import vtk_to_numpy
-
-    arr = data.GetAbstractArray(name)
-    if arr is None:
-        return None
-    if not arr.IsNumeric():
-        raise GridReadError(f"{name} must be a numeric point-data array, got a {arr.GetClassName()}")
-    return vtk_to_numpy(arr)
-
-
-def association(grid) -> Association | None:
-    """The association arrays of ``grid``, coerced and checked.
-
-    Parameters
-    ----------
-    grid : pyvista.DataSet
-        A grid with N vertices.
-
-    Returns
-    -------
-    Association or None
-        None when the grid has no ``cad_face`` point data (not associated:
-        the caller associates it by point inversion). ``cad_face2`` and
-        ``cad_uv2`` default to "no second face" when absent.
-
-    Raises
-    ------
-    GridReadError
-        An array has the wrong length, shape or dtype, holds a NaN (u, v)
-        where the vertex is on a face, is cell data instead of point data, or
-        ``cad_uv`` is missing; the message names the array and the first bad
-        vertex.
-    """
-    n = grid.GetNumberOfPoints()
-    pd, cd = grid.GetPointData(), grid.GetCellData()
-    for name in ASSOCIATION_ARRAYS:
-        if cd.GetAbstractArray(name) is not None and pd.GetAbstractArray(name) is None:
-            raise GridReadError(f"{name} is cell data; the association must be point data "
-                                f"(one value per vertex)")
-    raw = {name: _vtk_array(pd, name) for name in ASSOCIATION_ARRAYS}
-    if raw["cad_face"] is None:
-        present = [k for k, v in raw.items() if v is not None]
-        if present:
-            raise GridReadError(f"{present[0]} is present but cad_face is missing")
-        return None
-    if raw["cad_uv"] is None:
-        raise GridReadError("cad_face is present but cad_uv is missing")
-    for name, arr in raw.items():
-        if arr is not None and arr.shape[0] != n:
-            raise GridReadError(f"{name} has {arr.shape[0]} values, but the grid has {n} vertices")
-    return Association(**raw)
-
-
-def set_association(grid, assoc: Association) -> None:
-    """Write ``assoc`` into ``grid`` as its four point-data arrays (in place).
-
-    Parameters
-    ----------
-    grid : pyvista.DataSet
-        A grid with N vertices; existing association arrays are replaced.
-    assoc : Association
-        N vertices.
-
-    Raises
-    ------
-    GridReadError
-        ``assoc`` does not have one entry per vertex of ``grid``.
-    """
-    if not isinstance(assoc, Association):
-        raise TypeError(f"assoc must be an Association, got {type(assoc).__name__}")
-    if assoc.n_vertices != grid.n_points:
-        raise GridReadError(f"cad_face has {assoc.n_vertices} values, but the grid has "
-                            f"{grid.n_points} vertices")
-    for name in ASSOCIATION_ARRAYS:
-        # A writable copy: VTK keeps a pointer to the buffer, the Association
-        # must stay immutable.
-        grid.point_data[name] = np.array(getattr(assoc, name))
-
-
-def strip_association(grid):
-    """A deep copy of ``grid`` without the four association arrays.
-
-    Parameters
-    ----------
-    grid : pyvista.DataSet
-
-    Returns
-    -------
-    pyvista.DataSet
-        Same type, topology, points and other data; ``grid`` is untouched.
-    """
-    out = grid.copy(deep=True)
-    for name in ASSOCIATION_ARRAYS:
-        if name in out.point_data:
-            del out.point_data[name]
-    return out
-
-
-def surface_triangles(grid, *, return_cells: bool = False):
-    """The vertices and triangles of a triangle and/or quad surface grid.
-
-    Each quad ``(a, b, c, d)`` is split along its diagonal a-c into the two
-    triangles ``(a, b, c)`` and ``(a, c, d)`` (same orientation). Triangles
-    come in cell order, a quad's two triangles one after the other.
-
-    Parameters
-    ----------
-    grid : pyvista.DataSet
-        A grid whose cells are all triangles or quads.
-    return_cells : bool
-        Also return, for every triangle, the index of the cell it comes from.
-
-    Returns
-    -------
-    points : numpy.ndarray, float64 (N, 3)
-        The grid's vertices (a copy).
-    triangles : numpy.ndarray, int64 (M, 3)
-        Vertex indices of each triangle.
-    cells : numpy.ndarray, int64 (M,)
-        Only with ``return_cells``: the cell of each triangle.
-
-    Raises
-    ------
-    GridReadError
-        A cell is neither a triangle nor a quad (the message names the first).
-    """
-    ug = _as_unstructured(grid)
-    types = np.asarray(ug.celltypes)
-    bad = (types != _TRIANGLE) & (types != _QUAD)
-    if bad.any():
-        c = int(np.flatnonzero(bad)[0])
-        raise GridReadError(f"a surface grid of triangles and quads is needed, but cell {c} "
-                            f"is a {_cell_type_name(types[c])}")
-    conn = np.asarray(ug.cell_connectivity, dtype=np.int64)
-    offs = np.asarray(ug.cell_offsets, dtype=np.int64)[:-1]
-    is_quad = types == _QUAD
-    per_cell = np.where(is_quad, 2, 1)
-    cell_of = np.repeat(np.arange(ug.n_cells, dtype=np.int64), per_cell)
-    # second: 0 for a cell's first triangle, 1 for a quad's second.
-    second = np.arange(cell_of.size) - np.repeat(np.cumsum(per_cell) - per_cell, per_cell)
-    base = offs[cell_of]
-    a = conn[base]
-    b = conn[base + 1 + second]
-    c = conn[base + 2 + second]
-    tris = np.column_stack([a, b, c])
-    points = np.array(ug.points, dtype=np.float64)
-    return (points, tris, cell_of) if return_cells else (points, tris)
-
-
-def _as_unstructured(grid):
-    import pyvista as pv
-
-    if isinstance(grid, pv.UnstructuredGrid):
-        return grid
-    if isinstance(grid, pv.PolyData):
-        return _polydata_to_unstructured(grid)
-    if isinstance(grid, pv.DataSet):
-        return grid.cast_to_unstructured_grid()
-    wrapped = pv.wrap(grid)
-    if wrapped is None or not isinstance(wrapped, pv.DataSet):
-        raise TypeError(f"expected a pyvista grid, got {type(grid).__name__}")
-    return _as_unstructured(wrapped)
-
 
 # ---------------------------------------------------------------------------
 # Loading
@@ -569,36 +291,9 @@ def _read_vtp(path: Path):
     reader.SetFileName(str(path))
     poly = pv.wrap(_vtk_run(path, reader, _FORMAT_NAMES["vtp"]), validate=False)
     try:
-        return _polydata_to_unstructured(poly)
+        return as_unstructured(poly)
     except GridReadError as err:
         raise GridReadError(f"{path}: {err}") from None
-
-
-def _polydata_to_unstructured(poly):
-    """PolyData polygons as an UnstructuredGrid, cell order and data kept.
-
-    Built at the VTK level (the same vtkPoints and cell array, the data
-    shallow-copied) rather than through numpy views of VTK memory, which VTK
-    9.6's Python wrapping does not survive (see _prepared).
-    """
-    import pyvista as pv
-    from vtkmodules.util.numpy_support import numpy_to_vtk, vtk_to_numpy
-    from vtkmodules.vtkCommonCore import VTK_UNSIGNED_CHAR
-
-    if poly.GetNumberOfLines() or poly.GetNumberOfVerts() or poly.GetNumberOfStrips():
-        raise GridReadError("the polydata holds lines, vertices or strips besides polygons; only "
-                            "polygonal polydata is supported (an unstructured grid, .vtu, may hold any cells)")
-    polys = poly.GetPolys()
-    sizes = np.diff(vtk_to_numpy(polys.GetOffsetsArray()).astype(np.int64))
-    types = np.where(sizes == 3, _TRIANGLE, np.where(sizes == 4, _QUAD, _POLYGON)).astype(np.uint8)
-    grid = pv.UnstructuredGrid()
-    if poly.GetPoints() is not None:
-        grid.SetPoints(poly.GetPoints())
-    grid.SetCells(numpy_to_vtk(types, deep=True, array_type=VTK_UNSIGNED_CHAR), polys)
-    grid.GetPointData().ShallowCopy(poly.GetPointData())
-    grid.GetCellData().ShallowCopy(poly.GetCellData())
-    grid.GetFieldData().ShallowCopy(poly.GetFieldData())
-    return grid
 
 
 def _read_vtk(path: Path):
@@ -620,7 +315,7 @@ def _read_vtk(path: Path):
     if out is None:
         raise GridReadError(f"{path}: not a valid {_FORMAT_NAMES['vtk']} file: VTK read no dataset")
     try:
-        return _as_unstructured(pv.wrap(out, validate=False))
+        return as_unstructured(pv.wrap(out, validate=False))
     except GridReadError as err:
         raise GridReadError(f"{path}: {err}") from None
 
@@ -726,7 +421,7 @@ def _read_msh(path: Path):
     # The entity of each node is Gmsh bookkeeping, not data.
     mesh.point_data.pop("gmsh:dim_tags", None)
     # Gmsh stores only 1, 3 or 9 components: (u, v) was padded with a zero.
-    for name in ("cad_uv", "cad_uv2"):
+    for name in ASSOCIATION_ARRAYS[1::2]:
         v = mesh.point_data.get(name)
         if v is not None and v.ndim == 2 and v.shape[1] == 3 and not np.any(v[:, 2]):
             mesh.point_data[name] = v[:, :2]
@@ -945,7 +640,7 @@ def _read_msh2(path: Path):
         full = np.full((size, vals.shape[1]), np.nan)
         full[where] = vals
         full = full[:, 0] if full.shape[1] == 1 else full
-        if name in ("cad_uv", "cad_uv2") and full.ndim == 2 and full.shape[1] == 3 and not np.any(full[:, 2]):
+        if name in ASSOCIATION_ARRAYS[1::2] and full.ndim == 2 and full.shape[1] == 3 and not np.any(full[:, 2]):
             full = full[:, :2]  # (u, v) padded to Gmsh's 3 components
         (grid.point_data if section == "NodeData" else grid.cell_data)[name] = full
     if names:
@@ -1030,11 +725,11 @@ def _su2_cells(lines: _Lines, count: int, what: str):
             vals = [int(t) for t in tok]
         except ValueError:
             lines.fail(f"{what}: element {k}: expected integers, got {' '.join(tok)[:60]!r}")
-        nn = _LINEAR_NODES.get(vals[0])
-        if nn is None or vals[0] == _VERTEX:
+        nn = C.LINEAR_NODES.get(vals[0])
+        if nn is None or vals[0] == C.VERTEX:
             lines.fail(f"{what}: element {k}: unknown SU2 element type {vals[0]}")
         if len(vals) not in (nn + 1, nn + 2):
-            lines.fail(f"{what}: element {k}: a {_cell_type_name(vals[0])} needs {nn} vertices, "
+            lines.fail(f"{what}: element {k}: a {C.type_name(vals[0])} needs {nn} vertices, "
                        f"the line has {len(vals) - 1} numbers")
         types[k] = vals[0]
         flat.append(nn)
@@ -1366,12 +1061,12 @@ def _lattice_cells(dims, offset: int):
         fast, slow = varying
         lat = np.moveaxis(idx, (slow, fast), (0, 1)).reshape(idx.shape[slow], idx.shape[fast])
         v = [lat[:-1, :-1], lat[:-1, 1:], lat[1:, 1:], lat[1:, :-1]]
-        npts, ctype = 4, _QUAD
+        npts, ctype = 4, C.QUAD
     elif len(varying) == 3:
         a, b = idx[:-1], idx[1:]
         v = [a[:, :-1, :-1], a[:, :-1, 1:], a[:, 1:, 1:], a[:, 1:, :-1],
              b[:, :-1, :-1], b[:, :-1, 1:], b[:, 1:, 1:], b[:, 1:, :-1]]
-        npts, ctype = 8, _HEXAHEDRON
+        npts, ctype = 8, C.HEXAHEDRON
     else:
         return None
     conn = np.stack([x.ravel() for x in v], axis=1)
@@ -1462,7 +1157,7 @@ def save_grid(grid, path, *, inputs=(), binary: bool = True, msh_version: str = 
 
 def _prepared(grid, path: Path):
     """A shallow copy of ``grid`` ready to write: float64 points, checked arrays."""
-    ug = _as_unstructured(grid)
+    ug = as_unstructured(grid)
     out = ug.copy(deep=False) if ug is grid else ug
     if out.n_points == 0:
         raise GridWriteError(f"{path}: nothing to write: the grid has no points")
@@ -1479,6 +1174,12 @@ def _prepared(grid, path: Path):
         raise GridWriteError(f"{path}: not written: {exc}") from None
     if assoc is not None:
         set_association(out, assoc)
+        for name in ASSOCIATION_ARRAYS[1::2]:
+            # A slot no vertex uses is written as (0, 0), not NaN: VTK's XML
+            # writer records an all-NaN array's range as "-nan", which its
+            # own reader then refuses. Reading gives NaN again.
+            if np.isnan(out.point_data[name]).all():
+                out.point_data[name] = np.zeros((out.n_points, 2))
     return out
 
 
@@ -1529,12 +1230,12 @@ def _runs(values) -> list[tuple[int, int]]:
 def _linear_cells(out, path: Path, fmt: str, allowed=None):
     """(types, connectivity (flat), offsets) after checking the cell types."""
     types = np.asarray(out.celltypes)
-    allowed = set(_LINEAR_NODES) if allowed is None else set(allowed)
+    allowed = set(C.LINEAR_NODES) if allowed is None else set(allowed)
     bad = ~np.isin(types, sorted(allowed))
     if bad.any():
         c = int(np.flatnonzero(bad)[0])
         raise GridWriteError(f"{path}: {_FORMAT_NAMES[fmt]} cannot hold cell {c} "
-                             f"({_cell_type_name(types[c])}); write .vtu instead")
+                             f"({C.type_name(types[c])}); write .vtu instead")
     return types, np.asarray(out.cell_connectivity, dtype=np.int64), np.asarray(out.cell_offsets, dtype=np.int64)
 
 
@@ -1565,11 +1266,11 @@ def _write_vtp(out, tmp: Path, path: Path, *, binary: bool, **_):
     # PolyData stores vertices, lines and polygons in separate lists: only an
     # all-polygon grid keeps its cell order.
     types = np.asarray(out.celltypes)
-    bad = ~np.isin(types, [_TRIANGLE, _QUAD, _POLYGON])
+    bad = ~np.isin(types, [C.TRIANGLE, C.QUAD, C.POLYGON])
     if bad.any():
         c = int(np.flatnonzero(bad)[0])
         raise GridWriteError(f"{path}: .vtp keeps the cell order of polygonal grids only; cell {c} is a "
-                             f"{_cell_type_name(types[c])}: write .vtu instead")
+                             f"{C.type_name(types[c])}: write .vtu instead")
     # Shared at the VTK level (same vtkPoints, same cell array), not through
     # numpy views (see _prepared).
     poly = pv.PolyData()
@@ -1600,10 +1301,10 @@ def _write_vtk(out, tmp: Path, path: Path, *, binary: bool, **_):
 
 def _legacy_ascii_safe(out, path: Path):
     """VTK's legacy ASCII reader cannot read back NaN: (u, v) of vertices
-    without a face (NaN, meaningless) are written as 0; NaN anywhere else is
-    refused."""
+    without a face in that slot (NaN, meaningless) are written as 0; NaN
+    anywhere else is refused."""
     out = out.copy(deep=False)
-    for name, face in (("cad_uv", "cad_face"), ("cad_uv2", "cad_face2")):
+    for name, face in zip(ASSOCIATION_ARRAYS[1::2], ASSOCIATION_ARRAYS[0::2]):
         if name in out.point_data and face in out.point_data:
             uv = np.array(out.point_data[name])
             uv[np.asarray(out.point_data[face]) < 0] = 0.0
@@ -1655,7 +1356,7 @@ def _write_cgns(out, tmp: Path, path: Path, **_):
 
     if _h5py_missing():
         raise GridWriteError(f"{path}: CGNS needs h5py: pip install h5py")
-    types, conn, _ = _linear_cells(out, path, "cgns", allowed=(_TETRA,))
+    types, conn, _ = _linear_cells(out, path, "cgns", allowed=(C.TETRA,))
     log.warning("%s: meshio's CGNS writer keeps no point data: the association is not written", path)
     mesh = meshio.Mesh(np.asarray(out.points), [("tetra", conn.reshape(-1, 4))])
     _meshio_write(path, tmp, mesh, "cgns", "cgns")
@@ -1663,8 +1364,8 @@ def _write_cgns(out, tmp: Path, path: Path, **_):
 
 # -- Gmsh --------------------------------------------------------------------
 
-_GMSH_TYPE = {_VERTEX: 15, _LINE: 1, _TRIANGLE: 2, _QUAD: 3, _TETRA: 4, _HEXAHEDRON: 5,
-              _WEDGE: 6, _PYRAMID: 7}
+_GMSH_TYPE = {C.VERTEX: 15, C.LINE: 1, C.TRIANGLE: 2, C.QUAD: 3, C.TETRA: 4, C.HEXAHEDRON: 5,
+              C.WEDGE: 6, C.PYRAMID: 7}
 
 
 def _gmsh_values(name: str, arr, path: Path):
@@ -1814,7 +1515,7 @@ def _write_msh41(out, tmp, path, types, conn, offs, binary):
     points = np.asarray(out.points, dtype=np.float64)
     n, m = len(points), len(types)
     geo, phys = _gmsh_tags(out)
-    dims = np.array([_LINEAR_DIM[int(t)] for t in types])
+    dims = np.array([C.LINEAR_DIMENSION[int(t)] for t in types])
     # Element blocks: runs of one element type on one entity (dim, tag). Runs,
     # not groups, so that the cells keep their order.
     runs = _runs(types.astype(np.int64) * (1 << 40) + geo)
@@ -1885,13 +1586,13 @@ def _write_gmsh_data(w, out, n: int, m: int, path: Path) -> None:
 # -- SU2 ---------------------------------------------------------------------
 
 def _write_su2(out, tmp: Path, path: Path, **_):
-    allowed = (_LINE, _TRIANGLE, _QUAD, _TETRA, _HEXAHEDRON, _WEDGE, _PYRAMID)
+    allowed = (C.LINE, C.TRIANGLE, C.QUAD, C.TETRA, C.HEXAHEDRON, C.WEDGE, C.PYRAMID)
     types, conn, offs = _linear_cells(out, path, "su2", allowed=allowed)
     ndime_fd = out.field_data.get("su2:ndime")
     ndime = int(np.asarray(ndime_fd).ravel()[0]) if ndime_fd is not None else 3
     if ndime not in (2, 3):
         ndime = 3
-    dims = np.array([_LINEAR_DIM[int(t)] for t in types])
+    dims = np.array([C.LINEAR_DIMENSION[int(t)] for t in types])
     marker = out.cell_data.get("su2:marker")
     names_fd = out.field_data.get("su2:marker_names")
     if marker is not None and np.size(marker) == len(types):
@@ -1909,7 +1610,7 @@ def _write_su2(out, tmp: Path, path: Path, **_):
     bad = ((marker < 0) & (dims != ndime)) | ((marker >= 0) & (dims != ndime - 1))
     if bad.any():
         c = int(np.flatnonzero(bad)[0])
-        raise GridWriteError(f"{path}: SU2 ({ndime}-D) cannot hold cell {c} ({_cell_type_name(types[c])}) "
+        raise GridWriteError(f"{path}: SU2 ({ndime}-D) cannot hold cell {c} ({C.type_name(types[c])}) "
                              f"{'as an element' if marker[c] < 0 else 'on a marker'}")
     order = np.concatenate([np.flatnonzero(marker == k) for k in range(-1, n_mark)])
     if (order != np.arange(len(types))).any():
@@ -1922,7 +1623,7 @@ def _write_su2(out, tmp: Path, path: Path, **_):
         for a, b in _runs(types[sel]):
             idx = sel[a:b]
             t = int(types[idx[0]])
-            yield t, conn[offs[idx][:, None] + np.arange(_LINEAR_NODES[t])]
+            yield t, conn[offs[idx][:, None] + np.arange(C.LINEAR_NODES[t])]
 
     with open(tmp, "w") as fh:
         inner = np.flatnonzero(marker == -1)

@@ -1,0 +1,165 @@
+"""Cells of grids: VTK's cell type ids, surface cells, edges, quality, orientation.
+
+Every module of cadadapt that needs a cell type id, a cell's node count, the
+triangles of a triangle/quad surface, its edges or its quality takes them
+from here. The ids are VTK's (``vtkCellType.h``, which SU2 shares and
+``pyvista.CellType`` names; a test checks they agree), written out so that
+importing the grid stage loads no VTK.
+
+A surface grid's cells are held as ``types`` (M,) uint8 and ``cells`` (M, 4)
+int64: the vertex ids of each triangle or quad, a triangle's fourth entry
+``-1``. Cells keep their type through adaptation; the triangles are only an
+internal view (a quad ``(a, b, c, d)`` splits along its diagonal a-c into
+``(a, b, c)`` and ``(a, c, d)``, same orientation).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["VERTEX", "LINE", "TRIANGLE", "POLYGON", "QUAD", "TETRA", "VOXEL", "HEXAHEDRON", "WEDGE",
+           "PYRAMID", "LINEAR_NODES", "LINEAR_DIMENSION", "VOLUME_NODES", "type_name", "triangulate", "edges",
+           "quality", "normal_signs"]
+
+VERTEX, LINE, TRIANGLE, POLYGON, QUAD = 1, 3, 5, 7, 9
+TETRA, VOXEL, HEXAHEDRON, WEDGE, PYRAMID = 10, 11, 12, 13, 14
+
+#: Nodes of each linear cell type the grid files hold (a voxel is read as a
+#: hexahedron by every format but VTK's own).
+LINEAR_NODES = {VERTEX: 1, LINE: 2, TRIANGLE: 3, QUAD: 4, TETRA: 4, HEXAHEDRON: 8, WEDGE: 6, PYRAMID: 5}
+#: Topological dimension of each of them.
+LINEAR_DIMENSION = {VERTEX: 0, LINE: 1, TRIANGLE: 2, QUAD: 2, TETRA: 3, HEXAHEDRON: 3, WEDGE: 3, PYRAMID: 3}
+#: Nodes of each 3-D cell type a volume grid may hold.
+VOLUME_NODES = {TETRA: 4, VOXEL: 8, HEXAHEDRON: 8, WEDGE: 6, PYRAMID: 5}
+
+
+def type_name(t: int) -> str:
+    """VTK's name of cell type ``t`` (``"TRIANGLE"``), for messages."""
+    import pyvista as pv
+
+    try:
+        return pv.CellType(int(t)).name
+    except ValueError:
+        return f"VTK cell type {int(t)}"
+
+
+def triangulate(types: np.ndarray, cells: np.ndarray):
+    """Triangles of a triangle/quad surface, in cell order.
+
+    Parameters
+    ----------
+    types : (M,) uint8
+        TRIANGLE or QUAD.
+    cells : (M, 4) int64
+        Vertex ids; ``-1`` fourth entry for a triangle.
+
+    Returns
+    -------
+    triangles : (T, 3) int64
+        A quad's two triangles follow each other.
+    cell_of : (T,) int64
+        The cell each triangle comes from.
+    """
+    quad = np.asarray(types) == QUAD
+    per = np.where(quad, 2, 1)
+    cell_of = np.repeat(np.arange(len(types), dtype=np.int64), per)
+    second = np.arange(cell_of.size) - np.repeat(np.cumsum(per) - per, per)
+    c = cells[cell_of]
+    tris = np.column_stack([c[:, 0], c[np.arange(len(c)), 1 + second], c[np.arange(len(c)), 2 + second]])
+    return tris.astype(np.int64), cell_of
+
+
+def edges(types: np.ndarray, cells: np.ndarray) -> np.ndarray:
+    """Unique undirected edges (E, 2) of a triangle/quad surface (the cells'
+    own edges: a quad's diagonal is not one), sorted by (low, high) vertex."""
+    quad = np.asarray(types) == QUAD
+    k = np.where(quad, 4, 3)
+    a = np.concatenate([cells[:, j] for j in range(4)])
+    b = np.concatenate([np.where(k > j + 1, cells[:, (j + 1) % 4], cells[:, 0]) for j in range(4)])
+    keep = np.concatenate([k > j for j in range(4)])
+    a, b = a[keep], b[keep]
+    lo, hi = np.minimum(a, b), np.maximum(a, b)
+    # A 1-D key: np.unique(axis=0) sorts rows lexicographically, several
+    # times slower than on one integer column.
+    n = int(hi.max(initial=0)) + 1
+    key = np.unique(lo * n + hi)
+    return np.column_stack([key // n, key % n]).astype(np.int64)
+
+
+def quality(points: np.ndarray, types: np.ndarray, cells: np.ndarray) -> dict:
+    """Minimum angle (deg) and scaled Jacobian of the cells (VTK's measures,
+    through pyvista's ``cell_quality``), and their worst values.
+
+    Returns
+    -------
+    dict
+        ``min_angle_deg``, ``mean_min_angle_deg``, ``min_scaled_jacobian``,
+        ``p01_min_angle_deg`` (the 1st percentile of the cells' minimum angle).
+    """
+    q = cell_measures(points, types, cells, ("min_angle", "scaled_jacobian"))
+    ma, sj = q["min_angle"], q["scaled_jacobian"]
+    return {"min_angle_deg": float(ma.min()), "mean_min_angle_deg": float(ma.mean()),
+            "min_scaled_jacobian": float(sj.min()), "p01_min_angle_deg": float(np.percentile(ma, 1))}
+
+
+def cell_measures(points, types, cells, measures) -> dict:
+    """VTK's per-cell quality ``measures`` (names of pyvista's
+    ``cell_quality``) of a triangle/quad surface: {name: (M,) float}."""
+    ug = to_unstructured(points, types, cells)
+    q = ug.cell_quality(list(measures))
+    return {m: np.asarray(q.cell_data[m]) for m in measures}
+
+
+def to_unstructured(points, types, cells):
+    """A ``pyvista.UnstructuredGrid`` of a triangle/quad surface."""
+    import pyvista as pv
+
+    types = np.asarray(types, dtype=np.uint8)
+    k = np.where(types == QUAD, 4, 3)
+    flat = np.concatenate([k[:, None], cells], axis=1).ravel()
+    flat = flat[np.concatenate([np.ones((len(k), 1), bool), cells >= 0], axis=1).ravel()]
+    return pv.UnstructuredGrid(flat, types, np.asarray(points, dtype=float))
+
+
+def normal_signs(cad, points, triangles, faces, uv) -> np.ndarray:
+    """Sign of each triangle's normal against its face's outward CAD normal.
+
+    The face of a triangle is the first face (in the first corner's slot
+    order) that all three corners carry; its normal is taken at the mean
+    of the corners' (u, v) on it.
+
+    Parameters
+    ----------
+    cad : CadModel
+    points : (N, 3) float
+    triangles : (T, 3) int
+    faces : (N, K) int32
+        Association slots (``-1`` empty).
+    uv : (N, K, 2) float
+
+    Returns
+    -------
+    (T,) float
+        +1 or -1 (+1 for a triangle of zero area or on no common face).
+    """
+    tri = np.asarray(triangles)
+    p = points
+    n_tri = np.cross(p[tri[:, 1]] - p[tri[:, 0]], p[tri[:, 2]] - p[tri[:, 0]])
+    sign = np.zeros(len(tri))
+    from .carrier import uv_on_face
+
+    for f in np.unique(faces[tri]):
+        if f < 0:
+            continue
+        has = np.all(np.any(faces[tri] == f, axis=2), axis=1)
+        sel = np.flatnonzero(has & (sign == 0))
+        if not len(sel):
+            continue
+        corner = tri[sel].ravel()
+        cuv = uv_on_face(faces, uv, int(f), corner)
+        face = cad.faces[int(f)]
+        centre = face.wrap(cuv).reshape(-1, 3, 2).mean(axis=1)
+        s = np.sign(np.einsum("ij,ij->i", n_tri[sel], face.normal(centre)))
+        sign[sel] = np.where(s == 0, 1.0, s)
+    sign[sign == 0] = 1.0
+    return sign
