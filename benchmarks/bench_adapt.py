@@ -35,10 +35,9 @@ def main(argv=None):
     cad = ca.load_cad(args.cad)
     m = mesh_surface(cad, vertices=args.vertices)
     L = cad.size
-    arrays = (m.points, m.triangles, m.cad_face, m.cad_uv, m.cad_face2, m.cad_uv2)
 
     t0 = time.perf_counter()
-    ad = Adapter(cad, *arrays)
+    ad = Adapter(cad, m.grid)
     t_setup = time.perf_counter() - t0
     bump, amp = paper_bump(cad)
     ad.adapt(bump, check=False)
@@ -53,10 +52,10 @@ def main(argv=None):
     t_loop = time.perf_counter() - t0
     t0 = time.perf_counter()
     for s in scales[:3]:
-        Adapter(cad, *arrays).adapt(paper_bump(cad, scale=s)[0], check=False)
+        Adapter(cad, m.grid).adapt(paper_bump(cad, scale=s)[0], check=False)
     t_fresh = (time.perf_counter() - t0) / 3 * 10
 
-    print(f"grid              {m.n_vertices:,} vertices, {len(m.triangles):,} triangles ({args.cad.name})")
+    print(f"grid              {m.grid.n_vertices:,} vertices, {len(m.grid.triangles):,} triangles ({args.cad.name})")
     print(f"set-up            {t_setup:.2f} s (intersection chains, smoothing factorisations)")
     print(f"one adaptation    {t_one:.3f} s deform + intersection + smoothing + evaluation (issue: <= 2 s, goal 1 s)")
     print(f"10 amplitudes     {t_loop:.2f} s through one Adapter (issue: <= 5 s, goal 3 s); "

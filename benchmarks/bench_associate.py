@@ -36,7 +36,7 @@ def main(argv=None):
 
     cad = ca.load_cad(args.cad)
     mesh = mesh_surface(cad, vertices=args.vertices)
-    pts, truth = mesh.points, mesh.cad_face
+    pts, truth = mesh.grid.points, mesh.grid.association.cad_face
     n = len(pts)
 
     times = []
@@ -60,8 +60,8 @@ def main(argv=None):
         _occt.occt_project(cad.faces[f]._occ_face, pts[sel])
     t_occt = (time.perf_counter() - t0) * n / len(idx)
 
-    right = (inv.cad_face == mesh.cad_face) | (inv.cad_face == mesh.cad_face2) | (
-        (inv.cad_face2 >= 0) & ((inv.cad_face2 == mesh.cad_face) | (inv.cad_face2 == mesh.cad_face2)))
+    right = (inv.cad_face == mesh.grid.association.cad_face) | (inv.cad_face == mesh.grid.association.cad_face2) | (
+        (inv.cad_face2 >= 0) & ((inv.cad_face2 == mesh.grid.association.cad_face) | (inv.cad_face2 == mesh.grid.association.cad_face2)))
     print(f"grid            {n:,} vertices of {args.cad.name}")
     print(f"cadadapt        {t_ours:.2f} s for the whole association, best of 2 "
           f"(seed tree {inv.stats['timings_s']['seed_tree']:.2f} s, Newton {inv.stats['timings_s']['newton']:.2f} s)")

@@ -45,25 +45,24 @@ def main(argv=None):
     cad = ca.load_cad(args.cad)
     L = cad.size
     m = mesh_surface(cad, vertices=args.vertices)
-    arrays = (m.points, m.triangles, m.cad_face, m.cad_uv, m.cad_face2, m.cad_uv2)
     bump, amp = paper_bump(cad)
 
     # 1. Speed (set-up included), then memory in a second run (tracing
     # allocations slows the first down), then the NURBS baseline.
     t0 = time.perf_counter()
-    ad = RBFAdapter(cad, *arrays)
+    ad = RBFAdapter(cad, m.grid)
     res = ad.adapt(bump, check=False)
     t_rbf = time.perf_counter() - t0
     info = res.report["rbf"]
     tracemalloc.start()
-    RBFAdapter(cad, *arrays).adapt(bump, check=False)
+    RBFAdapter(cad, m.grid).adapt(bump, check=False)
     peak = tracemalloc.get_traced_memory()[1]
     tracemalloc.stop()
     t0 = time.perf_counter()
-    Adapter(cad, *arrays).adapt(bump, check=False)
+    Adapter(cad, m.grid).adapt(bump, check=False)
     t_nurbs = time.perf_counter() - t0
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    print(f"grid              {m.n_vertices:,} vertices, {len(m.triangles):,} triangles ({args.cad.name})")
+    print(f"grid              {m.grid.n_vertices:,} vertices, {len(m.grid.triangles):,} triangles ({args.cad.name})")
     print(f"RBF adaptation    {t_rbf:.2f} s set-up included (issue: <= 10 s -> {t_rbf / 10:.2f} of it); "
           f"NURBS same grid {t_nurbs:.2f} s -> RBF/NURBS {t_rbf / t_nurbs:.1f}x")
     print(f"memory            peak {peak / 2**20:.0f} MiB traced (issue: <= 4 GB), process max RSS {rss:.0f} MiB")
@@ -78,23 +77,22 @@ def main(argv=None):
     # fresh greedy reduction each time, in the same run.
     scales = np.linspace(0.1, 1.0, 10)
     fixed = RBFOptions(fixed_radius=info["radius"])
-    loop = RBFAdapter(cad, *arrays, options=fixed)
+    loop = RBFAdapter(cad, m.grid, options=fixed)
     t0 = time.perf_counter()
     for s in scales:
         loop.adapt(paper_bump(cad, scale=s)[0], check=False)
     t_loop = time.perf_counter() - t0
     t0 = time.perf_counter()
     for s in scales[:2]:
-        RBFAdapter(cad, *arrays, options=fixed).adapt(paper_bump(cad, scale=s)[0], check=False)
+        RBFAdapter(cad, m.grid, options=fixed).adapt(paper_bump(cad, scale=s)[0], check=False)
     t_fresh = (time.perf_counter() - t0) / 2 * 10
     print(f"10 amplitudes     {t_loop:.2f} s through one RBFAdapter (fixed radius: reduction once, coupling route "
           f"reused); fresh each time {t_fresh:.1f} s -> {t_fresh / t_loop:.1f}x")
 
     # 2. Reduced against dense, on a grid where dense fits.
     md = mesh_surface(cad, vertices=args.dense_vertices)
-    add = RBFAdapter(cad, md.points, md.triangles, md.cad_face, md.cad_uv, md.cad_face2, md.cad_uv2)
-    add.adapt(bump, check=False)
-    centres, values, free = add.last_problem
+    add = RBFAdapter(cad, md.grid)
+    centres, values, free = add.problem(bump).arrays(md.grid.points)
     dmax = float(np.linalg.norm(values, axis=1).max())
     t0 = time.perf_counter()
     dense = RBFInterpolator(centres, values, kernel="linear", degree=1)(free)
@@ -104,13 +102,13 @@ def main(argv=None):
     reduced = interp(free)
     t_red = time.perf_counter() - t0
     gap = float(np.linalg.norm(reduced - dense, axis=1).max())
-    print(f"dense reference   {md.n_vertices:,}-vertex grid, {len(centres):,} candidates, {len(free):,} "
+    print(f"dense reference   {md.grid.n_vertices:,}-vertex grid, {len(centres):,} candidates, {len(free):,} "
           f"interpolated: |reduced - dense| max {gap / dmax:.2e} of the largest displacement (issue: <= 1e-3); "
           f"dense {t_dense:.1f} s, reduced {t_red:.1f} s ({len(sel)} greedy centres, greedy error "
           f"{interp.greedy_error / dmax:.1e})")
 
     # 3. The three cases by both methods.
-    nurbs = Adapter(cad, *arrays)
+    nurbs = Adapter(cad, m.grid)
     print(f"{'case':<26} {'method':<6} {'valid':<6} {'wing dev/L':>10} {'fus dev/L':>10} {'|P-Q|/L':>10} "
           f"{'inv':>4} {'cov':>4} {'min angle':>16} {'p01 angle':>14} {'time s':>7}")
     for name, d in f6_cases(cad).items():

@@ -1,19 +1,20 @@
 """The Python API of the contract: mesh, associate, adapt (grids in, grids out).
 
-Grids are pyvista datasets carrying the four association arrays as point
-data (see :mod:`cadadapt.grid`); the stages below them work on plain arrays.
-The command line calls these functions and nothing else.
+Grids are pyvista datasets carrying the association arrays as point data
+(see :mod:`cadadapt.grid`); inside, the stages take the carrier they are
+turned into once (:class:`cadadapt.grid.SurfaceGrid`). The command line
+calls these functions and nothing else.
 """
 
 from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass, field
 
 import numpy as np
 
-from .errors import AdaptationInvalid, UserInputError
+from .adaptation.result import Result
+from .errors import UserInputError
 from .tolerances import DEFAULT_TOLERANCES, Tolerances
 
 log = logging.getLogger(__name__)
@@ -25,32 +26,31 @@ __all__ = ["mesh", "associate", "adapt", "compare_methods", "comparison_table", 
 METHODS = ("nurbs", "rbf")
 
 
-def mesh(cad, *, size: float | None = None, vertices: int | None = None,
-         tolerances: Tolerances = DEFAULT_TOLERANCES):
+def mesh(cad, *, size: float | None = None, vertices: int | None = None, tolerances: Tolerances = DEFAULT_TOLERANCES,
+         return_report: bool = False):
     """Surface grid of ``cad`` by gmsh, association included.
+
+    Parameters
+    ----------
+    cad : CadModel
+    size : float, optional
+        Element size away from edges (model units).
+    vertices : int, optional
+        Target vertex count instead of a size.
+    return_report : bool
+        Also return the meshing statistics (sizes, counts, timings, worst
+        distance to the CAD).
 
     Returns
     -------
-    pyvista.UnstructuredGrid
-        Triangles; point data ``cad_face``, ``cad_uv``, ``cad_face2``,
-        ``cad_uv2``; cell data ``cad_cell_face``; the meshing statistics in
-        ``grid._cadadapt_stats``.
+    pyvista.UnstructuredGrid, or (pyvista.UnstructuredGrid, dict)
+        Triangles; the association's point data; cell data ``cad_cell_face``.
     """
     from .grid.mesh import mesh_surface
 
     m = mesh_surface(cad, size=size, vertices=vertices, tolerances=tolerances)
     grid = m.to_pyvista()
-    # A private attribute (pyvista allows those): the meshing statistics,
-    # not carried by copies or files.
-    grid._cadadapt_stats = m.stats
-    return grid
-
-
-def _points_and_cells(grid):
-    from .grid import surface_triangles
-
-    points, cells = surface_triangles(grid)
-    return np.asarray(points, dtype=float), np.asarray(cells, dtype=np.int64)
+    return (grid, m.stats) if return_report else grid
 
 
 def associate(grid, cad, *, tolerances: Tolerances = DEFAULT_TOLERANCES, seeds: str = "kdtree",
@@ -63,7 +63,6 @@ def associate(grid, cad, *, tolerances: Tolerances = DEFAULT_TOLERANCES, seeds: 
         Any surface grid of this CAD (its own association, if any, is
         replaced).
     cad : CadModel
-
     return_report : bool
         Also return the association report (counts, vertices on no face,
         worst distance, timings).
@@ -71,59 +70,33 @@ def associate(grid, cad, *, tolerances: Tolerances = DEFAULT_TOLERANCES, seeds: 
     Returns
     -------
     pyvista.DataSet, or (pyvista.DataSet, dict)
-        A copy of ``grid`` with the four association arrays (and the report).
+        A copy of ``grid`` with the association arrays (and the report).
 
     Raises
     ------
     NotOnCadError
         Too many vertices are on no face (exit 2 on the command line).
     """
-    from .grid import Association, set_association
     from .adaptation.associate import invert_points
+    from .grid import set_association
 
     inv = invert_points(cad, np.asarray(grid.points, dtype=float), tolerances=tolerances, seeds=seeds,
                         refuse=refuse)
     out = grid.copy()
-    set_association(out, Association(inv.cad_face, inv.cad_uv, inv.cad_face2, inv.cad_uv2))
+    set_association(out, inv.association)
     return (out, inv.stats) if return_report else out
 
 
-@dataclass
-class Result:
-    """What :func:`adapt` returns.
+def _adapter_class(method: str):
+    if method not in METHODS:
+        raise UserInputError(f"method {method!r} is not available: choose one of {', '.join(METHODS)}")
+    if method == "rbf":
+        from .adaptation.rbf_method import RBFAdapter
 
-    Attributes
-    ----------
-    grid : pyvista.DataSet
-        The adapted grid: same topology, new points, updated association,
-        and two more point arrays: ``displacement`` (N, 3), the motion of
-        every vertex, and ``cad_distance`` (N,), its distance to its
-        deformed face(s) by projection (model units).
-    cad : CadModel
-        The deformed CAD.
-    report : dict
-        The contract's report.
-    before : pyvista.DataSet
-        The grid it started from.
-    volume : pyvista.UnstructuredGrid or None
-        The volume grid moved with the surface, when one was given.
-    """
+        return RBFAdapter
+    from .adaptation.nurbs import Adapter
 
-    grid: object
-    cad: object
-    report: dict
-    before: object = field(repr=False, default=None)
-    volume: object = field(repr=False, default=None)
-
-    @property
-    def valid(self) -> bool:
-        return bool(self.report["valid"])
-
-    def plot(self, path=None, **kwargs):
-        """Before/after pictures of the grid (pyvista); see :mod:`cadadapt.viz`."""
-        from .viz import render_before_after
-
-        return render_before_after(self.before, self.grid, path=path, **kwargs)
+    return Adapter
 
 
 def adapt(grid, cad, deformations, method: str = "nurbs", *, tolerances: Tolerances = DEFAULT_TOLERANCES,
@@ -133,7 +106,7 @@ def adapt(grid, cad, deformations, method: str = "nurbs", *, tolerances: Toleran
 
     Parameters
     ----------
-    grid : pyvista.DataSet
+    grid : pyvista.DataSet or SurfaceGrid
         Surface grid; associated first when it carries no association.
     cad : CadModel
         The undeformed CAD.
@@ -141,12 +114,12 @@ def adapt(grid, cad, deformations, method: str = "nurbs", *, tolerances: Toleran
         From :func:`cadadapt.read_deformations` or
         :func:`cadadapt.deform.parse_deformations`.
     method : {"nurbs", "rbf"}
-        ``"nurbs"``: re-evaluate from (u, v), re-find the intersection,
-        smooth in parameter space (eq. 4-10). ``"rbf"``: move the grid by
-        the volume spline (eq. 11-17), then put it back on the CAD.
+        ``"nurbs"``: re-find the intersection, smooth in parameter space,
+        re-evaluate from (u, v) (eq. 4-10). ``"rbf"``: move the grid by the
+        volume spline (eq. 11-17), then put it back on the CAD.
     adapter : Adapter or RBFAdapter, optional
         Reuse the set-up of an earlier call (``result.adapter``) for
-        repeated deformations (optimisation loops).
+        repeated deformations (optimisation loops); its grid is used.
     raise_invalid : bool
         Raise :class:`AdaptationInvalid` (exit 3) instead of returning an
         invalid result.
@@ -171,65 +144,26 @@ def adapt(grid, cad, deformations, method: str = "nurbs", *, tolerances: Toleran
     -------
     Result
     """
-    from .adaptation.nurbs import Adapter
-    from .grid import Association, association, set_association
-
-    from .adaptation.rbf import RBFOptions
-    from .adaptation.rbf_method import RBFAdapter
-
-    if method not in METHODS:
-        raise UserInputError(f"method {method!r} is not available: choose one of {', '.join(METHODS)}")
-    options = rbf_options if rbf_options is not None else RBFOptions()
+    cls = _adapter_class(method)
     t0 = time.perf_counter()
     timings = {"load_cad": cad.timings_s.get("total", 0.0)}
-    assoc = association(grid)
-    if assoc is None or np.any(assoc.cad_face < 0):
-        t1 = time.perf_counter()
-        grid = associate(grid, cad, tolerances=tolerances)
-        assoc = association(grid)
-        timings["associate"] = time.perf_counter() - t1
-    else:
-        timings["associate"] = 0.0
-    cls = RBFAdapter if method == "rbf" else Adapter
     if adapter is None or type(adapter) is not cls:
-        points, cells = _points_and_cells(grid)
-        kw = {"options": options} if method == "rbf" else {}
-        adapter = cls(cad, points, cells, assoc.cad_face, assoc.cad_uv, assoc.cad_face2, assoc.cad_uv2,
-                      tolerances=tolerances, **kw)
-    log.info("adapting %d vertices by the %s method", len(adapter.points0), method.upper())
-    res = adapter.adapt(deformations, reproject=reproject) if method == "rbf" else adapter.adapt(deformations)
-    out = grid.copy()
-    points0 = np.array(grid.points, dtype=float)
-    out.points = res.points
-    set_association(out, Association(res.cad_face, res.cad_uv, res.cad_face2, res.cad_uv2))
-    out.point_data["displacement"] = res.points - points0
-    if res.cad_distance is not None:
-        out.point_data["cad_distance"] = res.cad_distance
-    report = res.report
-    t = report.pop("timings_s", {})
-    timings.update(deform=t.get("deform", 0.0), intersection=t.get("intersection", 0.0),
-                   smooth=t.get("smooth", 0.0) + t.get("evaluate", 0.0) + t.get("reproject", 0.0),
-                   check=t.get("check", 0.0), rbf=t.get("rbf", 0.0), volume=0.0)
-    moved_volume = None
-    if volume is not None:
-        from .adaptation.volume import propagate
+        kw = {"options": rbf_options if rbf_options is not None else _rbf_options()} if method == "rbf" else {}
+        adapter = cls(cad, grid, tolerances=tolerances, **kw)
+        timings["associate"] = adapter.setup.timings_s["associate"]
+        timings["setup"] = time.perf_counter() - t0 - timings["associate"]
+    else:
+        timings.update(associate=0.0, setup=0.0)
+    log.info("adapting %d vertices by the %s method", adapter.grid.n_vertices, method.upper())
+    kw = {"reproject": reproject} if method == "rbf" else {}
+    return adapter.adapt(deformations, volume=volume, volume_options=volume_options, volume_name=volume_name,
+                         raise_invalid=raise_invalid, timings=timings, **kw)
 
-        t5 = time.perf_counter()
-        log.info("moving the volume grid (%d nodes) with the surface", volume.n_points)
-        moved_volume, report["volume"] = propagate(volume, points0, res.points, model_size=cad.size,
-                                                   options=volume_options, tolerances=tolerances,
-                                                   name=volume_name)
-        timings["volume"] = time.perf_counter() - t5
-        if report["volume"]["n_inverted"]:
-            report["reasons"].append(f"{report['volume']['n_inverted']} inverted volume cells")
-            report["valid"] = False
-    timings["total"] = time.perf_counter() - t0 + timings["load_cad"]
-    report["timings_s"] = timings
-    result = Result(out, res.cad, report, before=grid, volume=moved_volume)
-    result.adapter = adapter
-    if raise_invalid and not result.valid:
-        raise AdaptationInvalid("; ".join(report["reasons"]), report)
-    return result
+
+def _rbf_options():
+    from .adaptation.rbf import RBFOptions
+
+    return RBFOptions()
 
 
 def compare_methods(grid, cad, deformations, methods=METHODS, **kwargs) -> dict:
@@ -237,12 +171,10 @@ def compare_methods(grid, cad, deformations, methods=METHODS, **kwargs) -> dict:
 
     Keyword arguments go to :func:`adapt`. The grid is associated once.
     """
-    from .grid import association
+    from .adaptation.setup import as_surface_grid
 
-    assoc = association(grid)
-    if assoc is None or np.any(assoc.cad_face < 0):
-        grid = associate(grid, cad, tolerances=kwargs.get("tolerances", DEFAULT_TOLERANCES))
-    return {m: adapt(grid, cad, deformations, method=m, **kwargs) for m in methods}
+    surface, _ = as_surface_grid(grid, cad, kwargs.get("tolerances", DEFAULT_TOLERANCES))
+    return {m: adapt(surface, cad, deformations, method=m, **kwargs) for m in methods}
 
 
 #: (label, getter) rows of :func:`comparison_table`.

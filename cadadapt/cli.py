@@ -209,10 +209,9 @@ def _cmd_mesh(args) -> int:
     with _Outputs([args.cad]) as out:
         target = out.path(args.output, "grid")
         cad = load_cad(args.cad, components=_components(args.component))
-        grid = mesh(cad, size=args.size, vertices=args.vertices)
+        grid, stats = mesh(cad, size=args.size, vertices=args.vertices, return_report=True)
         save_grid(grid, target)
         out.commit()
-    stats = grid._cadadapt_stats
     if args.json:
         sys.stdout.write(json.dumps(stats, indent=2, default=json_default) + "\n")
     else:

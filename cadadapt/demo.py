@@ -106,8 +106,7 @@ def run_demo(out_dir="cadadapt_demo", *, coarse: bool = False, vertices: int | N
     cad = load_cad(path)
     bar.update()
     step(1)
-    grid = mesh(cad, vertices=n)
-    mesh_stats = grid._cadadapt_stats
+    grid, mesh_stats = mesh(cad, vertices=n, return_report=True)
     bar.update()
     deformations, amplitude = paper_bump(cad)
     results = {}

@@ -470,12 +470,13 @@ _MEASURE_LABELS = {"min_angle": "minimum angle (deg)", "max_angle": "maximum ang
 
 
 def _cell_quality(mesh, measure: str) -> np.ndarray:
+    from .grid.cells import cell_measures
+
     _pyvista()
     try:
-        q = mesh.cell_quality(measure, null_value=np.nan)
+        v = cell_measures(mesh, [measure], null_value=np.nan)[measure]
     except (ValueError, KeyError, TypeError) as exc:
         raise UserInputError(f"cell quality measure {measure!r}: {exc}") from None
-    v = np.asarray(q.cell_data[measure], dtype=float)
     return v[np.isfinite(v)]
 
 

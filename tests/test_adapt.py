@@ -21,7 +21,7 @@ def setup_case(name, n, components=None, **mesh_options):
     if key not in _CACHE:
         cad = load_cached(name) if components is None else ca.load_cad(shared_file(name), components=components)
         m = mesh_surface(cad, vertices=n, **mesh_options) if n else mesh_surface(cad, **mesh_options)
-        _CACHE[key] = (cad, m, Adapter(cad, m.points, m.triangles, m.cad_face, m.cad_uv, m.cad_face2, m.cad_uv2))
+        _CACHE[key] = (cad, m, Adapter(cad, m.grid))
     return _CACHE[key]
 
 
@@ -52,7 +52,7 @@ def assert_valid(report, cad):
 def test_zero_deformation_returns_the_grid_unchanged():
     cad, m, ad = f6()
     res = ad.adapt(parse_deformations({"deform": [{"kind": "translate", "component": "wing", "vector": [0, 0, 0]}]}))
-    assert np.abs(res.points - m.points).max() <= 1e-12 * cad.size
+    assert np.abs(res.points - m.grid.points).max() <= 1e-12 * cad.size
     assert res.report["valid"]
 
 
@@ -62,8 +62,8 @@ def test_paper_bump_on_the_upper_inboard_patch():
     assert_valid(res.report, cad)
     assert res.report["intersection"]["n_vertices"] >= 10
     # The junction moved: fuselage vertices near it were re-arranged.
-    fus = np.isin(res.cad_face, cad.components["fuselage"]) & (res.cad_face2 < 0)
-    assert np.abs(res.points[fus] - m.points[fus]).max() > 1e-4 * cad.size
+    fus = np.isin(res.surface.association.cad_face, cad.components["fuselage"]) & (res.surface.association.cad_face2 < 0)
+    assert np.abs(res.points[fus] - m.grid.points[fus]).max() > 1e-4 * cad.size
 
 
 def test_rigid_translation_aft_by_five_percent_root_chord():
@@ -72,8 +72,8 @@ def test_rigid_translation_aft_by_five_percent_root_chord():
     dx = 0.05 * np.linalg.norm(root[1] - root[0])
     res = ad.adapt(parse_deformations({"deform": [{"kind": "translate", "component": "wing", "vector": [dx, 0, 0]}]}))
     assert_valid(res.report, cad)
-    wing = np.isin(res.cad_face, cad.components["wing"]) & (res.cad_face2 < 0)
-    np.testing.assert_allclose(res.points[wing] - m.points[wing], np.tile([dx, 0, 0], (wing.sum(), 1)),
+    wing = np.isin(res.surface.association.cad_face, cad.components["wing"]) & (res.surface.association.cad_face2 < 0)
+    np.testing.assert_allclose(res.points[wing] - m.grid.points[wing], np.tile([dx, 0, 0], (wing.sum(), 1)),
                                atol=1e-9 * cad.size)
 
 
@@ -96,15 +96,15 @@ def test_onera_m6_bump_at_the_root_on_the_symmetry_plane():
                                                    "profile": "sine", "taper_axis": [0, 1, 0]}]}))
     assert_valid(res.report, cad)
     assert res.report["intersection"]["n_vertices"] >= 20      # face 3's root on the plane
-    on_plane = (res.cad_face2 == 1) | (res.cad_face == 1)
+    on_plane = (res.surface.association.cad_face2 == 1) | (res.surface.association.cad_face == 1)
     assert np.abs(res.points[on_plane, 1]).max() <= 1e-9 * cad.size      # still in the plane
 
 
 def test_newton_converges_quadratically():
     cad, m, ad = f6()
     dcad = deform_cad(cad, bump(cad))
-    idx = ad.inter[np.isin(m.cad_face[ad.inter], [0]) & (m.cad_face2[ad.inter] == 8)]
-    sol = solve_pairs(dcad, m.cad_face[idx], m.cad_uv[idx], m.cad_face2[idx], m.cad_uv2[idx],
+    idx = ad.setup.junction.vertices[np.isin(m.grid.association.cad_face[ad.setup.junction.vertices], [0]) & (m.grid.association.cad_face2[ad.setup.junction.vertices] == 8)]
+    sol = solve_pairs(dcad, m.grid.association.cad_face[idx], m.grid.association.cad_uv[idx], m.grid.association.cad_face2[idx], m.grid.association.cad_uv2[idx],
                       tol=1e-15 * cad.size, max_iter=10)
     h = np.array(sol.history) / cad.size
     h = h[h > 1e-14]
@@ -117,9 +117,9 @@ def test_newton_converges_quadratically():
 
 def test_smoothing_keeps_a_grid_whose_boundary_did_not_move():
     cad, m, ad = f6()
-    for f, sm in ad.smoothers.items():
+    for f, sm in ad.smoothing.smoothers.items():
         idx = sm.vertices
-        uv = np.where((m.cad_face[idx] == f)[:, None], m.cad_uv[idx], m.cad_uv2[idx])
+        uv = np.where((m.grid.association.cad_face[idx] == f)[:, None], m.grid.association.cad_uv[idx], m.grid.association.cad_uv2[idx])
         fixed = ~sm.free
         d = sm.displace(uv[fixed], np.zeros((fixed.sum(), 2)), np.ones(fixed.sum(), bool), uv[sm.free])
         assert np.abs(d).max(initial=0.0) == 0.0
@@ -127,9 +127,9 @@ def test_smoothing_keeps_a_grid_whose_boundary_did_not_move():
 
 def test_smoothing_reproduces_an_affine_motion():
     cad, m, ad = f6()
-    sm = ad.smoothers[8]
+    sm = ad.smoothing.smoothers[8]
     idx = sm.vertices
-    uv = np.where((m.cad_face[idx] == 8)[:, None], m.cad_uv[idx], m.cad_uv2[idx])
+    uv = np.where((m.grid.association.cad_face[idx] == 8)[:, None], m.grid.association.cad_uv[idx], m.grid.association.cad_uv2[idx])
     A = np.array([[1e-3, 2e-3], [-1e-3, 5e-4]])
     fixed = ~sm.free
     d = sm.displace(uv[fixed], uv[fixed] @ A, np.ones(fixed.sum(), bool), uv[sm.free])
@@ -156,13 +156,18 @@ def test_occt_intersection_fallback_recovers_lost_vertices():
     motion) are put back on the intersection by OCCT's GeomAPI_IntSS."""
     cad, m, ad = f6()
     dcad = deform_cad(cad, bump(cad))
-    idx = ad.inter[(m.cad_face[ad.inter] == 0) & (m.cad_face2[ad.inter] == 8)]
-    uv, uv2 = m.cad_uv.copy(), m.cad_uv2.copy()
-    uv2[idx] += [0.05, 0.05]                  # the fuselage pair far off the new curve
+    from cadadapt.adaptation.intersection import occt_fallback
+    from cadadapt.adaptation.setup import evaluate_slot
+
+    faces = m.grid.association.faces
+    j = ad.setup.junction.vertices
+    idx = j[(faces[j, 0] == 0) & (faces[j, 1] == 8)]
+    uv = np.array(m.grid.association.uv)
+    uv[idx, 1] += [0.05, 0.05]                  # the fuselage pair far off the new curve
     tol = 1e-10 * cad.size
-    placed = ad._occt_fallback(dcad, idx, uv, uv2, tol)
+    placed = occt_fallback(ad.setup, dcad, idx, uv, tol)
     assert placed == len(idx)
-    r = np.linalg.norm(ad._eval_pairs(dcad, idx, uv, m.cad_face) - ad._eval_pairs(dcad, idx, uv2, m.cad_face2), axis=1)
+    r = np.linalg.norm(evaluate_slot(dcad, faces, uv, 0, idx) - evaluate_slot(dcad, faces, uv, 1, idx), axis=1)
     assert r.max() <= tol
 
 
@@ -185,11 +190,11 @@ def test_the_fuselage_grid_moves_no_more_than_the_junction():
     cad, m, ad = f6()
     res = ad.adapt(bump(cad))
     fus = cad.components["fuselage"]
-    free = np.isin(m.cad_face, fus) & (m.cad_face2 < 0)
-    junction = ad.inter[np.isin(m.cad_face2[ad.inter], fus) | np.isin(m.cad_face[ad.inter], fus)]
-    on_fus = lambda uv, uv2, idx: np.where(np.isin(m.cad_face[idx], fus)[:, None], uv[idx], uv2[idx])  # noqa: E731
-    d_free = np.linalg.norm(res.cad_uv[free] - m.cad_uv[free], axis=1)
-    d_junction = np.linalg.norm(on_fus(res.cad_uv, res.cad_uv2, junction) - on_fus(m.cad_uv, m.cad_uv2, junction),
+    free = np.isin(m.grid.association.cad_face, fus) & (m.grid.association.cad_face2 < 0)
+    junction = ad.setup.junction.vertices[np.isin(m.grid.association.cad_face2[ad.setup.junction.vertices], fus) | np.isin(m.grid.association.cad_face[ad.setup.junction.vertices], fus)]
+    on_fus = lambda uv, uv2, idx: np.where(np.isin(m.grid.association.cad_face[idx], fus)[:, None], uv[idx], uv2[idx])  # noqa: E731
+    d_free = np.linalg.norm(res.surface.association.cad_uv[free] - m.grid.association.cad_uv[free], axis=1)
+    d_junction = np.linalg.norm(on_fus(res.surface.association.cad_uv, res.surface.association.cad_uv2, junction) - on_fus(m.grid.association.cad_uv, m.grid.association.cad_uv2, junction),
                                 axis=1)
     assert d_free.max() <= 1.05 * d_junction.max()
     q = res.report["quality"]
@@ -202,17 +207,17 @@ def test_pair_order_of_intersection_vertices_does_not_matter():
     # (u, v) of different faces when re-spacing the chain folded cells.
     cad, m, ad = f6()
     ref = ad.adapt(bump(cad))
-    f, uv, f2, uv2 = m.cad_face.copy(), m.cad_uv.copy(), m.cad_face2.copy(), m.cad_uv2.copy()
-    swap = ad.inter[::2]
-    f[swap], f2[swap] = m.cad_face2[swap], m.cad_face[swap]
-    uv[swap], uv2[swap] = m.cad_uv2[swap], m.cad_uv[swap]
-    res = Adapter(cad, m.points, m.triangles, f, uv, f2, uv2).adapt(bump(cad))
+    f, uv, f2, uv2 = m.grid.association.cad_face.copy(), m.grid.association.cad_uv.copy(), m.grid.association.cad_face2.copy(), m.grid.association.cad_uv2.copy()
+    swap = ad.setup.junction.vertices[::2]
+    f[swap], f2[swap] = m.grid.association.cad_face2[swap], m.grid.association.cad_face[swap]
+    uv[swap], uv2[swap] = m.grid.association.cad_uv2[swap], m.grid.association.cad_uv[swap]
+    res = Adapter.from_arrays(cad, m.grid.points, m.grid.triangles, f, uv, f2, uv2).adapt(bump(cad))
     assert_valid(res.report, cad)
     assert np.abs(res.points - ref.points).max() <= 1e-9 * cad.size
 
 
 def test_in_order_drops_a_vertex_sent_back_along_the_chain():
-    from cadadapt.adaptation.nurbs import _in_order
+    from cadadapt.adaptation.intersection import _in_order
 
     p0 = np.c_[np.arange(10.0), np.zeros(10), np.zeros(10)]
     p = p0 + [0.0, 0.0, 1.0]                         # the chain moved up by 1 ...

@@ -33,12 +33,12 @@ def right_face(inv, m, cad=None):
     """The found face is one the vertex lies on: one of the mesher's two, or
     (at a corner of three faces, where the mesher keeps two) a face the
     clean vertex lies on to 1e-9 L."""
-    ok = ((inv.cad_face == m.cad_face) | (inv.cad_face == m.cad_face2)
-          | ((inv.cad_face2 >= 0) & ((inv.cad_face2 == m.cad_face) | (inv.cad_face2 == m.cad_face2))))
+    ok = ((inv.cad_face == m.grid.association.cad_face) | (inv.cad_face == m.grid.association.cad_face2)
+          | ((inv.cad_face2 >= 0) & ((inv.cad_face2 == m.grid.association.cad_face) | (inv.cad_face2 == m.grid.association.cad_face2))))
     if cad is not None:
         for f in np.unique(inv.cad_face[~ok & (inv.cad_face >= 0)]):
             sel = np.flatnonzero(~ok & (inv.cad_face == f))
-            _, d = project_to_face(cad.faces[f], m.points[sel], inv.cad_uv[sel])
+            _, d = project_to_face(cad.faces[f], m.grid.points[sel], inv.cad_uv[sel])
             ok[sel] = d <= 1e-9 * cad.size
     return ok
 
@@ -55,11 +55,11 @@ def max_deviation(cad, inv, points):
 @pytest.mark.parametrize("name,n", CASES)
 def test_strip_and_reassociate(name, n):
     cad, m = case(name, n)
-    inv = invert_points(cad, m.points)
+    inv = invert_points(cad, m.grid.points)
     assert inv.stats["n_off_cad"] == 0
     assert right_face(inv, m, cad).mean() >= 0.999
-    assert max_deviation(cad, inv, m.points) <= 1e-9 * cad.size
-    two = m.cad_face2 >= 0
+    assert max_deviation(cad, inv, m.grid.points) <= 1e-9 * cad.size
+    two = m.grid.association.cad_face2 >= 0
     got_both = (inv.cad_face2 >= 0) & (right_face(inv, m))
     assert got_both[two].mean() >= 0.99
 
@@ -68,9 +68,9 @@ def test_strip_and_reassociate(name, n):
 def test_points_with_noise_still_find_their_face(name, n):
     cad, m = case(name, n)
     rng = np.random.default_rng(11)
-    noise = rng.normal(size=m.points.shape)
+    noise = rng.normal(size=m.grid.points.shape)
     noise *= 1e-6 * cad.size / np.linalg.norm(noise, axis=1, keepdims=True)
-    inv = invert_points(cad, m.points + noise)
+    inv = invert_points(cad, m.grid.points + noise)
     assert inv.stats["n_off_cad"] == 0
     assert right_face(inv, m, cad).mean() >= 0.999
     # The distance to the face is at most the noise (1e-6 L); vertices put on
@@ -81,22 +81,22 @@ def test_points_with_noise_still_find_their_face(name, n):
 
 def test_control_polyhedron_seeds():
     cad, m = case(str(STEP_MODELS / "f6_wingbody_coarse.step"), 4000)
-    inv = invert_points(cad, m.points, seeds="polyhedron")
+    inv = invert_points(cad, m.grid.points, seeds="polyhedron")
     assert right_face(inv, m).mean() >= 0.999
     with pytest.raises(ValueError, match="seeds"):
-        invert_points(cad, m.points[:10], seeds="guess")
+        invert_points(cad, m.grid.points[:10], seeds="guess")
 
 
 def test_a_grid_far_from_the_cad_is_refused():
     cad, m = case(str(STEP_MODELS / "f6_wingbody_coarse.step"), 4000)
     with pytest.raises(NotOnCadError, match=r"of \d+ vertices .* farther than") as err:
-        invert_points(cad, m.points * 1.1)         # a grid of another size (units)
+        invert_points(cad, m.grid.points * 1.1)         # a grid of another size (units)
     assert isinstance(err.value, UserInputError)
 
 
 def test_a_grid_partly_off_the_cad_is_reported():
     cad, m = case(str(STEP_MODELS / "f6_wingbody_coarse.step"), 4000)
-    pts = m.points.copy()
+    pts = m.grid.points.copy()
     off = np.arange(0, len(pts), 2000)[:2]                 # two vertices, well under the refusal threshold
     pts[off] += np.array([0.0, 0.0, 0.01 * cad.size])
     inv = invert_points(cad, pts)
@@ -121,7 +121,7 @@ def test_projection_inverts_evaluation_on_non_unit_domains(rng):
 def test_seed_tree_is_reusable():
     cad, m = case(str(STEP_MODELS / "f6_wingbody_coarse.step"), 4000)
     tree = SeedTree.build(cad)
-    a = invert_points(cad, m.points, seed_tree=tree)
-    b = invert_points(cad, m.points, seed_tree=tree)
+    a = invert_points(cad, m.grid.points, seed_tree=tree)
+    b = invert_points(cad, m.grid.points, seed_tree=tree)
     np.testing.assert_array_equal(a.cad_face, b.cad_face)
     np.testing.assert_array_equal(a.cad_uv, b.cad_uv)

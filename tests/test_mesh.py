@@ -30,19 +30,19 @@ def meshed(name, n):
 @pytest.mark.parametrize("name,n", CASES)
 def test_every_vertex_lies_on_its_faces(name, n, rng):
     cad, m = meshed(name, n)
-    assert abs(m.n_vertices - n) <= 0.15 * n
-    assert np.all(m.cad_face >= 0) and np.all(np.isfinite(m.cad_uv))
-    assert cad_deviation(cad, m) <= 1e-9 * cad.size
+    assert abs(m.grid.n_vertices - n) <= 0.15 * n
+    assert np.all(m.grid.association.cad_face >= 0) and np.all(np.isfinite(m.grid.association.cad_uv))
+    assert cad_deviation(cad, m.grid) <= 1e-9 * cad.size
     # Independently of cadadapt's evaluator: OCCT's own D0 at the same (u, v).
-    for faces, uvs in ((m.cad_face, m.cad_uv), (m.cad_face2, m.cad_uv2)):
+    for faces, uvs in ((m.grid.association.cad_face, m.grid.association.cad_uv), (m.grid.association.cad_face2, m.grid.association.cad_uv2)):
         for f in np.unique(faces[faces >= 0]):
             sel = np.flatnonzero(faces == f)
             ref = _occt.occt_evaluate(cad.faces[f]._occ_face, uvs[sel])
-            assert np.linalg.norm(ref - m.points[sel], axis=1).max() <= 1e-9 * cad.size
+            assert np.linalg.norm(ref - m.grid.points[sel], axis=1).max() <= 1e-9 * cad.size
     # And OCCT's projector finds the interior vertices on their surface.
-    inner = np.flatnonzero(m.cad_face2 < 0)
+    inner = np.flatnonzero(m.grid.association.cad_face2 < 0)
     for k in rng.choice(inner, 100, replace=False):
-        d, _ = _occt.occt_project(cad.faces[m.cad_face[k]]._occ_face, m.points[k:k + 1])
+        d, _ = _occt.occt_project(cad.faces[m.grid.association.cad_face[k]]._occ_face, m.grid.points[k:k + 1])
         assert d[0] <= 1e-9 * cad.size
 
 
@@ -50,30 +50,30 @@ def test_every_vertex_lies_on_its_faces(name, n, rng):
 def test_conforming_at_shared_edges(name, n):
     cad, m = meshed(name, n)
     # One vertex per location: no two vertices closer than 1e-9 L.
-    assert len(cKDTree(m.points).query_pairs(1e-9 * cad.size)) == 0
+    assert len(cKDTree(m.grid.points).query_pairs(1e-9 * cad.size)) == 0
     # Every vertex of a triangle is used, every edge has at most two triangles.
-    assert np.array_equal(np.unique(m.triangles), np.arange(m.n_vertices))
-    edges = np.sort(np.vstack([m.triangles[:, [0, 1]], m.triangles[:, [1, 2]], m.triangles[:, [2, 0]]]), axis=1)
+    assert np.array_equal(np.unique(m.grid.triangles), np.arange(m.grid.n_vertices))
+    edges = np.sort(np.vstack([m.grid.triangles[:, [0, 1]], m.grid.triangles[:, [1, 2]], m.grid.triangles[:, [2, 0]]]), axis=1)
     _, counts = np.unique(edges, axis=0, return_counts=True)
     assert counts.max() <= 2
     # Vertices on both faces of every shared edge.
-    pairs = {tuple(sorted(p)) for p in zip(m.cad_face[m.cad_face2 >= 0].tolist(), m.cad_face2[m.cad_face2 >= 0].tolist())}
+    pairs = {tuple(sorted(p)) for p in zip(m.grid.association.cad_face[m.grid.association.cad_face2 >= 0].tolist(), m.grid.association.cad_face2[m.grid.association.cad_face2 >= 0].tolist())}
     assert set(cad.shared_edges) <= pairs
 
 
 def test_closed_solid_grid_is_watertight_and_outward(rng):
     cad, m = meshed(str(STEP_MODELS / "f6_wingbody_coarse.step"), 4000)
-    edges = np.sort(np.vstack([m.triangles[:, [0, 1]], m.triangles[:, [1, 2]], m.triangles[:, [2, 0]]]), axis=1)
+    edges = np.sort(np.vstack([m.grid.triangles[:, [0, 1]], m.grid.triangles[:, [1, 2]], m.grid.triangles[:, [2, 0]]]), axis=1)
     _, counts = np.unique(edges, axis=0, return_counts=True)
     assert np.all(counts == 2)                       # closed: every edge twice
-    p = m.points[m.triangles]
+    p = m.grid.points[m.grid.triangles]
     volume = np.einsum("ij,ij->i", p[:, 0], np.cross(p[:, 1], p[:, 2])).sum() / 6.0
     assert volume > 0                                # outward normals
 
 
 def test_intersection_vertices_carry_both_components():
     cad, m = meshed(str(STEP_MODELS / "f6_wingbody_coarse.step"), 4000)
-    on_both = (m.cad_face2 >= 0) & np.isin(m.cad_face, [0, 1, 4]) & (m.cad_face2 == 8)
+    on_both = (m.grid.association.cad_face2 >= 0) & np.isin(m.grid.association.cad_face, [0, 1, 4]) & (m.grid.association.cad_face2 == 8)
     assert on_both.sum() >= 20                      # the wing-fuselage junction
 
 

@@ -20,7 +20,7 @@ _RBF: dict = {}
 def rbf_f6():
     cad, m, _ = f6()
     if "f6" not in _RBF:
-        _RBF["f6"] = RBFAdapter(cad, m.points, m.triangles, m.cad_face, m.cad_uv, m.cad_face2, m.cad_uv2)
+        _RBF["f6"] = RBFAdapter(cad, m.grid)
     return cad, m, _RBF["f6"]
 
 
@@ -40,7 +40,7 @@ def assert_on_cad(report, cad):
 def test_zero_deformation_is_the_identity():
     cad, m, ad = rbf_f6()
     res = ad.adapt(parse_deformations({"deform": [{"kind": "translate", "component": "wing", "vector": [0, 0, 0]}]}))
-    assert np.abs(res.points - m.points).max() <= 1e-12 * cad.size
+    assert np.abs(res.points - m.grid.points).max() <= 1e-12 * cad.size
     assert res.report["valid"] and res.report["method"] == "rbf"
 
 
@@ -59,11 +59,11 @@ def test_the_nurbs_cases_by_rbf_stay_on_the_cad(case):
     info = res.report["rbf"]
     assert info["n_interpolated"] > 100                 # the fuselage grid did re-arrange
     assert info["max_error"] <= 1e-9 * cad.size           # exact at every centre (two levels)
-    fus = np.isin(m.cad_face, cad.components["fuselage"]) & (m.cad_face2 < 0)
-    moved = np.linalg.norm(res.points - m.points, axis=1)
+    fus = np.isin(m.grid.association.cad_face, cad.components["fuselage"]) & (m.grid.association.cad_face2 < 0)
+    moved = np.linalg.norm(res.points - m.grid.points, axis=1)
     assert moved[fus].max() > 1e-3 * cad.size            # fuselage vertices near the junction moved
     # ... and the fuselage far from the junction did not.
-    far = fus & (np.linalg.norm(m.points - m.points[ad.inter].mean(axis=0), axis=1) > 0.25 * cad.size)
+    far = fus & (np.linalg.norm(m.grid.points - m.grid.points[ad.setup.junction.vertices].mean(axis=0), axis=1) > 0.25 * cad.size)
     assert far.sum() > 200 and moved[far].max() == 0.0
 
 
@@ -87,15 +87,14 @@ def test_rigid_translation_is_reproduced_exactly():
     vec = np.array([0.0, 0.0, 3.0])
     res = ad.adapt(parse_deformations({"deform": [{"kind": "translate", "component": "wing",
                                                    "vector": vec.tolist()}]}), reproject=False)
-    wing = np.isin(m.cad_face, cad.components["wing"]) & (m.cad_face2 < 0)
-    np.testing.assert_allclose(res.points[wing] - m.points[wing], np.broadcast_to(vec, (wing.sum(), 3)),
+    wing = np.isin(m.grid.association.cad_face, cad.components["wing"]) & (m.grid.association.cad_face2 < 0)
+    np.testing.assert_allclose(res.points[wing] - m.grid.points[wing], np.broadcast_to(vec, (wing.sum(), 3)),
                                atol=1e-12 * cad.size)
 
 
 def test_reduced_interpolant_matches_the_dense_reference():
     cad, m, ad = rbf_f6()
-    ad.adapt(bump(cad))
-    centres, values, free = ad.last_problem
+    centres, values, free = ad.problem(bump(cad)).arrays(m.grid.points)
     dmax = np.linalg.norm(values, axis=1).max()
     ref = RBFInterpolator(centres, values, kernel="linear", degree=1)(free)
     _, interp, err = reduce(centres, values, RBFOptions())
@@ -133,7 +132,7 @@ def test_onera_m6_root_bump_by_rbf():
     wing = list(range(2, 12))
     cad, m, _ = setup_case("onera-m6-sharp-te.stp", None, components={"wing": wing}, size=25.0,
                            face_sizes={i: 0.03 for i in wing})
-    ad = RBFAdapter(cad, m.points, m.triangles, m.cad_face, m.cad_uv, m.cad_face2, m.cad_uv2)
+    ad = RBFAdapter(cad, m.grid)
     res = ad.adapt(parse_deformations({"deform": [{"kind": "bump", "faces": [3], "amplitude": 0.03,
                                                    "direction": [0, 0, 1], "chord_axis": [1, 0, 0],
                                                    "profile": "sine", "taper_axis": [0, 1, 0]}]}))
@@ -142,14 +141,14 @@ def test_onera_m6_root_bump_by_rbf():
     # The CAD's own corner gaps (about 7e-10 L) bound the intersection's distance.
     assert r["cad_deviation"]["max"] <= 1e-9 * cad.size
     assert r["quality"]["n_inverted"] == 0 and r["n_covered"] == 0
-    on_plane = (res.cad_face2 == 1) | (res.cad_face == 1)
+    on_plane = (res.surface.association.cad_face2 == 1) | (res.surface.association.cad_face == 1)
     assert np.abs(res.points[on_plane, 1]).max() <= 1e-9 * cad.size      # the plane's grid stays in it
     assert r["rbf"]["n_interpolated"] > 0
 
 
 def test_fixed_radius_reuses_the_factorised_coupling_route():
     cad, m, _ = f6()
-    ad = RBFAdapter(cad, m.points, m.triangles, m.cad_face, m.cad_uv, m.cad_face2, m.cad_uv2,
+    ad = RBFAdapter(cad, m.grid,
                     options=RBFOptions(fixed_radius=0.08 * cad.size))
     first = ad.adapt(bump(cad, amplitude=6.0))
     assert first.report["rbf"]["route"] == "greedy + local"

@@ -222,7 +222,7 @@ def test_compare_fields_names_the_field_and_the_grid_missing_it(case):
 def test_quality_histograms_one_step_histogram_per_grid(case, tmp_path):
     from matplotlib.figure import Figure
 
-    from cadadapt.adaptation.nurbs import cell_quality
+    from cadadapt.grid import cells
     from cadadapt.viz import is_blank, quality_histograms
 
     grid, after = case["grid"], case["after"]
@@ -235,7 +235,8 @@ def test_quality_histograms_one_step_histogram_per_grid(case, tmp_path):
     assert legend[0].startswith("before: min ") and legend[1].startswith("after NURBS: min ")
     assert f"{worst:.3g}" in legend[1]
     tri = after.cells.reshape(-1, 4)[:, 1:]
-    assert np.isclose(cell_quality(np.asarray(after.points), tri)["min_angle_deg"], worst)
+    q = cells.quality(np.asarray(after.points), np.full(len(tri), cells.TRIANGLE), np.c_[tri, np.full(len(tri), -1)])
+    assert np.isclose(q["min_angle_deg"], worst)
     # a dict of three grids, the scaled Jacobian, written to a PNG
     out = quality_histograms({"before": grid, "after A": after, "after B": after}, tmp_path / "q.png",
                              measure="scaled_jacobian", log_counts=True)

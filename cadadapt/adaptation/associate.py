@@ -68,6 +68,18 @@ class Inversion:
         """Indices of the vertices on no face."""
         return np.flatnonzero(self.cad_face < 0)
 
+    @property
+    def association(self):
+        """The result as the pipeline's :class:`~cadadapt.grid.carrier.Association`."""
+        from ..grid.carrier import SLOTS, Association
+
+        n = len(self.cad_face)
+        faces = np.full((n, SLOTS), -1, dtype=np.int32)
+        uv = np.full((n, SLOTS, 2), np.nan)
+        faces[:, 0], faces[:, 1] = self.cad_face, self.cad_face2
+        uv[:, 0], uv[:, 1] = self.cad_uv, self.cad_uv2
+        return Association.from_slots(faces, uv)
+
 
 # ----------------------------------------------------------------------------
 # Seeds

@@ -22,7 +22,7 @@ invariance), so the deformed faces are exactly the moved CAD.
 
 from __future__ import annotations
 
-import copy
+import dataclasses
 import json
 import logging
 import math
@@ -351,15 +351,12 @@ def deform_cad(cad, deformations, *, hold_edges: bool = True):
             comp = cad.faces[i].component
             still = [j for a, b in cad.shared_edges for j in ((b,) if a == i else (a,) if b == i else ())
                      if j not in moved and cad.faces[j].component == comp]
-            sides = cad.held_sides(i, still)
+            sides = cad.iso_sides(i, still)
             for direction, end in sides:
                 row = (slice(None), 0 if end == 0 else -1) if direction == 1 else (0 if end == 0 else -1,)
                 d[row] = 0.0
             held[i] = sides
-    new = copy.copy(cad)
-    new.faces = list(cad.faces)
+    faces = list(cad.faces)
     for i, d in disp.items():
-        new.faces[i] = cad.faces[i].with_poles(cad.faces[i].poles + d)
-    new.deformed_faces = sorted(disp)
-    new.held_sides = held
-    return new
+        faces[i] = cad.faces[i].with_poles(cad.faces[i].poles + d)
+    return dataclasses.replace(cad, faces=faces, deformed_faces=tuple(sorted(disp)), held_sides=held)

@@ -30,7 +30,7 @@ their settings as one :class:`RBFOptions`.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import logging
 
@@ -45,7 +45,7 @@ from ..coerce import as_points
 
 log = logging.getLogger(__name__)
 
-__all__ = ["KERNELS", "RBFOptions", "RBFInterpolant", "LocalInterpolant", "TwoLevel", "LinearPlan", "fit",
+__all__ = ["KERNELS", "wendland_c2", "RBFOptions", "RBFInterpolant", "LocalInterpolant", "TwoLevel", "LinearPlan", "fit",
            "fit_local", "coupling_matrix", "greedy_centres", "reduce"]
 
 
@@ -63,9 +63,14 @@ def _gaussian(r, support):
     return np.exp(-(r / support) ** 2)
 
 
+def wendland_c2(t):
+    """Wendland's C2 function (1 - t)^4 (4 t + 1) of t = r / support, zero for t >= 1."""
+    t = np.clip(t, 0.0, 1.0)
+    return (1.0 - t) ** 4 * (4.0 * t + 1.0)
+
+
 def _wendland_c2(r, support):
-    t = np.clip(1.0 - r / support, 0.0, None)
-    return t ** 4 * (4.0 * r / support + 1.0)
+    return wendland_c2(r / support)
 
 
 #: Kernels phi(r, support); ``support`` is the shape radius where one applies.
@@ -322,25 +327,35 @@ class LocalInterpolant:
     centres: np.ndarray
     weights: np.ndarray
     support: float
+    tree: cKDTree = field(init=False, repr=False)
 
     def __post_init__(self):
-        self._tree = cKDTree(self.centres)
+        self.tree = cKDTree(self.centres)
 
     def __call__(self, x, chunk: int = 200_000) -> np.ndarray:
         """Values at (m, 3) points; zero farther than ``support`` from every centre."""
         x = as_points(x, "x")
         out = np.zeros((len(x), self.weights.shape[1]))
         for s in range(0, len(x), chunk):
-            out[s:s + chunk] = _wendland_matrix(x[s:s + chunk], self._tree, self.support) @ self.weights
+            out[s:s + chunk] = _wendland_matrix(x[s:s + chunk], self.tree, self.support) @ self.weights
         return out
 
 
-@dataclass
+@dataclass(frozen=True)
 class TwoLevel:
-    """The greedy global level plus the local Wendland level (:func:`reduce`)."""
+    """The greedy global level plus the local Wendland level (:func:`reduce`).
+
+    Attributes
+    ----------
+    coarse : RBFInterpolant
+    local : LocalInterpolant or None
+    greedy_error : float
+        Largest error of the greedy level alone at the candidates.
+    """
 
     coarse: RBFInterpolant
     local: LocalInterpolant | None
+    greedy_error: float = 0.0
 
     def __call__(self, x) -> np.ndarray:
         out = self.coarse(x)
@@ -385,13 +400,12 @@ def reduce(points, values, options: RBFOptions = RBFOptions()):
     values = np.asarray(values, dtype=float).reshape(len(points), -1)
     sel, coarse, err = greedy_centres(points, values, tol=options.tolerance, kernel=options.kernel,
                                       support=options.support, max_centres=options.max_centres)
-    interp = TwoLevel(coarse, None)
-    interp.greedy_error = err
+    interp = TwoLevel(coarse, None, err)
     scale = float(np.abs(values).max()) or 1.0
     if options.correct and err > 1e-12 * scale:
         residual = values - coarse(points)
         support = _local_support(points, options)
-        interp.local = fit_local(points, residual, support)
+        interp = TwoLevel(coarse, fit_local(points, residual, support), err)
         err = float(np.linalg.norm(interp(points) - values, axis=1).max())
         log.debug("RBF: %d greedy centres (error %.2e), local level on %d candidates (support %.3g)",
                   len(sel), interp.greedy_error, len(points), support)

@@ -29,43 +29,113 @@ from __future__ import annotations
 
 import logging
 import time
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .nurbs import AdaptResult, Adapter
-from .deform import deform_cad
+from ..cad.pairs import beyond, surface_range
 from ..cad.project import project_to_face
-from .rbf import LinearPlan, RBFOptions, reduce
+from ..grid.carrier import SurfaceGrid
 from ..tolerances import DEFAULT_TOLERANCES, Tolerances
+from . import intersection
+from .deform import deform_cad
+from .rbf import LinearPlan, RBFOptions, reduce
+from .result import Result, finish
+from .setup import Setup, evaluate_slot, positions
 
 log = logging.getLogger(__name__)
 
-__all__ = ["RBFAdapter"]
+__all__ = ["RBFAdapter", "RBFProblem"]
 
 
-class RBFAdapter(Adapter):
-    """Reusable RBF adaptation of one associated surface grid.
+@dataclass(frozen=True, eq=False)
+class RBFProblem:
+    """One RBF interpolation of the method: where the displacement is known
+    and where it is wanted.
 
-    Same parameters as :class:`cadadapt.adaptation.Adapter`, plus
-    ``options`` (:class:`cadadapt.rbf.RBFOptions`). The set-up (association,
-    intersection chains, orientations) is shared with the NURBS method; no
-    spring systems are factorised.
+    Attributes
+    ----------
+    candidates : (n,) int
+        Vertices whose displacement is known and that may become centres
+        (those within the radius of an interpolated vertex).
+    targets : (m,) int
+        Vertices moved by the interpolated displacement.
+    known : (N, 3) float
+        The known displacement of every vertex (zero on the fixed
+        components, exact on the moved one, the new junction).
+    radius : float
+        Fixed vertices farther than this from the moving junction keep
+        their place (zero-displacement centres).
+    slide : float
+        How far the junction slid across the moved component.
+    """
+
+    candidates: np.ndarray
+    targets: np.ndarray
+    known: np.ndarray
+    radius: float
+    slide: float
+
+    def arrays(self, points0):
+        """(centres, values, targets): the candidates' positions and known
+        displacements and the targets' positions (a dense reference takes these)."""
+        return points0[self.candidates], self.known[self.candidates], points0[self.targets]
+
+
+@dataclass
+class _Plan:
+    """The last reduction's candidates, targets and greedy centres, and
+    its factorised coupling route once the same sets come again."""
+
+    candidates: np.ndarray
+    targets: np.ndarray
+    selected: np.ndarray
+    plan: LinearPlan | None = None
+
+
+class RBFAdapter:
+    """Reusable RBF adaptation of one surface grid.
+
+    Parameters
+    ----------
+    cad : CadModel
+    grid : pyvista.DataSet or SurfaceGrid
+        As for :class:`cadadapt.adaptation.nurbs.Adapter`.
+    tolerances : Tolerances
+    options : RBFOptions
+        Kernel, greedy tolerance, centres (:class:`cadadapt.adaptation.rbf.RBFOptions`).
+
+    Attributes
+    ----------
+    setup : Setup
+        The set-up shared with the NURBS method (no spring systems here).
+    options : RBFOptions
     """
 
     method = "rbf"
 
-    def __init__(self, cad, points, cells, cad_face, cad_uv, cad_face2, cad_uv2, *,
-                 tolerances: Tolerances = DEFAULT_TOLERANCES, options: RBFOptions = RBFOptions()):
-        super().__init__(cad, points, cells, cad_face, cad_uv, cad_face2, cad_uv2, tolerances=tolerances,
-                         smoothing=False)
+    def __init__(self, cad, grid, *, tolerances: Tolerances = DEFAULT_TOLERANCES,
+                 options: RBFOptions = RBFOptions()):
+        self.setup = Setup.build(cad, grid, tolerances)
         self.options = options
-        # The last reduction's candidates, targets and centres; its
-        # factorised coupling route once the same sets come again.
-        self._last = None
+        self._plan: _Plan | None = None
 
-    def adapt(self, deformations=None, *, deformed_cad=None, check: bool = True,
-              reproject: bool = True) -> AdaptResult:
+    @classmethod
+    def from_arrays(cls, cad, points, cells, cad_face, cad_uv, cad_face2=None, cad_uv2=None, cad_face3=None,
+                    cad_uv3=None, **kwargs):
+        """The adapter of plain arrays (see :meth:`cadadapt.Adapter.from_arrays`)."""
+        return cls(cad, SurfaceGrid.from_arrays(points, cells, cad_face, cad_uv, cad_face2, cad_uv2, cad_face3,
+                                                cad_uv3), **kwargs)
+
+    @property
+    def grid(self) -> SurfaceGrid:
+        """The (undeformed) grid this adapter works on."""
+        return self.setup.grid
+
+    def adapt(self, deformations=None, *, deformed_cad=None, check: bool = True, reproject: bool = True,
+              volume=None, volume_options=None, volume_name: str = "volume grid", raise_invalid: bool = False,
+              timings: dict | None = None) -> Result:
         """Adapt the grid to ``deformations`` (or to an already deformed CAD).
 
         Parameters
@@ -73,54 +143,113 @@ class RBFAdapter(Adapter):
         deformations : list of Deformation
         deformed_cad : CadModel, optional
         check : bool
-            Compute the report.
+            Run the checks.
         reproject : bool
             Put the interpolated vertices back on their faces and re-solve
             the intersection (default); False is the paper's plain RBF.
+        volume, volume_options, volume_name, raise_invalid, timings
+            As for :meth:`cadadapt.adaptation.nurbs.Adapter.adapt`.
+
+        Returns
+        -------
+        Result
+            ``report.rbf`` gives the interpolation's figures.
         """
+        s = self.setup
         t = {}
         t0 = time.perf_counter()
-        dcad = deformed_cad if deformed_cad is not None else deform_cad(self.cad, deformations or [])
+        dcad = deformed_cad if deformed_cad is not None else deform_cad(s.cad, deformations or [])
         t["deform"] = time.perf_counter() - t0
-        moved = np.asarray(getattr(dcad, "deformed_faces", []), dtype=int)
-        self._moving = self.inter[np.isin(self.face[self.inter], moved) | np.isin(self.face2[self.inter], moved)]
-        comp = {f.index: f.component for f in dcad.faces}
-        moved_comps = {comp[int(f)] for f in moved}
-        n = len(self.points0)
-        uv, uv2 = self.uv.copy(), self.uv2.copy()
-
-        # Exact positions of the moved components' vertices from their (u, v).
         t1 = time.perf_counter()
-        exact = self._evaluate(dcad, uv, uv2)
-        on_moved = np.isin(self.component, list(moved_comps))
-        c2 = np.array([comp.get(int(f)) for f in self.face2], dtype=object)
-        on_moved |= np.isin(c2, list(moved_comps)) & (self.face2 >= 0)
-        I = self._moving
-        if reproject:
-            inter_info = self._intersection(dcad, uv, uv2)
-            target_I = 0.5 * (self._eval_pairs(dcad, I, uv, self.face) + self._eval_pairs(dcad, I, uv2, self.face2))
-        else:
-            # The first face of the pair on the moved component, or the second.
-            first_moves = np.isin(self.component[I], list(moved_comps))
-            inter_info = self._paper_intersection(dcad, I, uv, uv2, first_moves)
-            target_I = np.where(first_moves[:, None], self._eval_pairs(dcad, I, uv, self.face),
-                                self._eval_pairs(dcad, I, uv2, self.face2))
-            inter_info["exempt"] = True
+        uv = np.array(s.grid.association.uv)
+        moving = s.moving(dcad.deformed_faces)
+        exact, inter_info, target_I = self._junction(dcad, uv, moving, reproject)
         t["intersection"] = time.perf_counter() - t1
 
-        # Who is interpolated: fixed single-face vertices near the junction,
-        # and (re-projecting) the moved component's single-face vertices in
-        # the band the intersection slid across.
         t2 = time.perf_counter()
-        disp_exact = exact - self.points0
-        single = self.face2 < 0
+        problem = self._problem(dcad, exact, moving, target_I, reproject)
+        points = s.grid.points + problem.known
+        info = {"kernel": self.options.kernel, "reproject": bool(reproject), "radius": problem.radius,
+                "intersection_slide": problem.slide, "n_interpolated": int(len(problem.targets)),
+                "n_candidates": int(len(problem.candidates)), "n_centres": 0, "max_error": 0.0,
+                "tolerance": self.options.tolerance}
+        if len(problem.targets):
+            h = self._interpolate(problem, dcad.size, info)
+            points[problem.targets] = s.grid.points[problem.targets] + h
+        t["rbf"] = time.perf_counter() - t2
+
+        # Back onto the CAD: every interpolated vertex onto its own face.
+        t3 = time.perf_counter()
+        faces = s.grid.association.faces
+        idx = problem.targets
+        outside = []
+        for f in np.unique(faces[idx, 0]):
+            sel = idx[faces[idx, 0] == f]
+            face = dcad.faces[f]
+            new_uv, _ = project_to_face(face, points[sel], uv[sel, 0], tol_dist=1e-15 * dcad.size)
+            outside.extend(sel[_clamped(face, new_uv, uv[sel, 0])].tolist())
+            uv[sel, 0] = new_uv
+            if reproject:
+                points[sel] = face.evaluate(new_uv)
+        t["smooth"] = time.perf_counter() - t3
+        exempt = () if reproject else sorted(set(s.face_component) - {s.face_component[f] for f in
+                                                                       dcad.deformed_faces})
+        return finish(self, dcad, points, uv, inter_info, np.asarray(sorted(outside), dtype=int), moving,
+                      check=check, volume=volume, volume_options=volume_options, volume_name=volume_name,
+                      raise_invalid=raise_invalid, timings=t, before=timings, t_start=t0, exempt=exempt, rbf=info)
+
+    def problem(self, deformations=None, *, deformed_cad=None, reproject: bool = True) -> RBFProblem:
+        """The interpolation :meth:`adapt` solves for ``deformations``: its
+        candidate centres, known displacements and targets (e.g. to compare
+        the reduced interpolant with a dense one)."""
+        dcad = deformed_cad if deformed_cad is not None else deform_cad(self.setup.cad, deformations or [])
+        uv = np.array(self.setup.grid.association.uv)
+        moving = self.setup.moving(dcad.deformed_faces)
+        exact, _, target_I = self._junction(dcad, uv, moving, reproject)
+        return self._problem(dcad, exact, moving, target_I, reproject)
+
+    # ------------------------------------------------------------------ steps
+    def _junction(self, dcad, uv, moving, reproject):
+        """Exact positions from (u, v) on the deformed CAD, and the moving
+        junction's new positions: re-solved on both faces, or (the paper's
+        plain RBF) where the moved face's (u, v) put them."""
+        s = self.setup
+        faces = s.grid.association.faces
+        exact = positions(dcad, faces, uv)
+        deformed = np.asarray(dcad.deformed_faces, dtype=int)
+        if reproject:
+            inter_info = intersection.solve(s, dcad, uv, moving)
+            target = 0.5 * (evaluate_slot(dcad, faces, uv, 0, moving) + evaluate_slot(dcad, faces, uv, 1, moving))
+        else:
+            # The first face of the pair on the moved component, or the second.
+            moved_comps = {s.face_component[f] for f in deformed}
+            first_moves = np.isin(s.vertex_components(0)[moving], list(moved_comps))
+            inter_info = _paper_intersection(dcad, faces, uv, moving, first_moves)
+            target = np.where(first_moves[:, None], evaluate_slot(dcad, faces, uv, 0, moving),
+                              evaluate_slot(dcad, faces, uv, 1, moving))
+            inter_info["exempt"] = True
+        return exact, inter_info, target
+
+    def _problem(self, dcad, exact, moving, target_I, reproject) -> RBFProblem:
+        """Who is interpolated: fixed single-face vertices near the junction,
+        and (re-projecting) the moved component's single-face vertices in
+        the band the intersection slid across."""
+        s = self.setup
+        points0 = s.grid.points
+        n = len(points0)
+        moved_comps = {s.face_component[f] for f in dcad.deformed_faces}
+        on_moved = np.isin(s.vertex_components(0), list(moved_comps))
+        on_moved |= np.isin(s.vertex_components(1), list(moved_comps))
+        disp_exact = exact - points0
+        single = s.grid.association.n_faces == 1
         free = np.zeros(n, dtype=bool)
         radius = slide = 0.0
+        I = moving
         if len(I):
-            dmax = float(np.linalg.norm(np.r_[disp_exact[on_moved], target_I - self.points0[I]], axis=1).max())
-            extent = float(np.linalg.norm(np.ptp(self.points0[I], axis=0)))
+            dmax = float(np.linalg.norm(np.r_[disp_exact[on_moved], target_I - points0[I]], axis=1).max())
+            extent = float(np.linalg.norm(np.ptp(points0[I], axis=0)))
             radius = self.options.fixed_radius or max(10.0 * dmax, 0.25 * extent)
-            d_I, _ = cKDTree(self.points0[I]).query(self.points0, distance_upper_bound=radius)
+            d_I, _ = cKDTree(points0[I]).query(points0, distance_upper_bound=radius)
             free |= single & ~on_moved & (d_I < radius)
             if reproject:
                 slide = float(np.linalg.norm(target_I - exact[I], axis=1).max())
@@ -130,100 +259,71 @@ class RBFAdapter(Adapter):
                 band = 0.25 * self.options.fixed_radius if self.options.fixed_radius else 4.0 * slide
                 if band > 0:
                     free |= single & on_moved & (d_I < band)
-        known = ~free
-        known_disp = np.zeros((n, 3))
-        known_disp[on_moved] = disp_exact[on_moved]
-        known_disp[I] = target_I - self.points0[I]
-        points = self.points0 + known_disp
-        info = {"kernel": self.options.kernel, "reproject": bool(reproject), "radius": radius,
-                "intersection_slide": slide, "n_interpolated": int(free.sum()), "n_candidates": int(known.sum()),
-                "n_centres": 0, "max_error": 0.0, "tolerance": self.options.tolerance}
+        known = np.zeros((n, 3))
+        known[on_moved] = disp_exact[on_moved]
+        known[I] = target_I - points0[I]
+        cand = np.zeros(0, dtype=np.int64)
         if free.any():
             # Only the interpolated vertices are evaluated, so only centres
             # around them matter: the known vertices within the radius of one.
-            d_free, _ = cKDTree(self.points0[free]).query(self.points0, distance_upper_bound=radius)
-            cand = np.flatnonzero(known & (d_free < radius))
-            fidx = np.flatnonzero(free)
-            info["n_candidates"] = int(len(cand))
-            options = self.options.for_model(dcad.size)
-            last = self._last
-            if last is not None and np.array_equal(last["cand"], cand) and np.array_equal(last["free"], fidx):
-                # The same centres and targets as last time (an optimisation
-                # loop): the coupling route, factorised once (eq. 16, route a).
-                if last.get("plan") is None:
-                    last["plan"] = LinearPlan(self.points0[cand], self.points0[fidx], last["sel"], options)
-                h, err = last["plan"](known_disp[cand])
-                points[fidx] = self.points0[fidx] + h
-                info.update(n_centres=int(len(last["sel"])), max_error=err, route="coupling (reused)")
-            else:
-                log.info("RBF: reducing %d candidate centres for %d vertices (%s kernel)", len(cand), len(fidx),
-                         options.kernel)
-                sel, interp, err = reduce(self.points0[cand], known_disp[cand], options)
-                log.info("RBF: %d greedy centres (error %.2g of the largest displacement) and the local level",
-                         len(sel), interp.greedy_error / max(float(np.abs(known_disp[cand]).max()), 1e-300))
-                points[fidx] = self.points0[fidx] + interp(self.points0[fidx])
-                self._last = {"cand": cand, "free": fidx, "sel": sel}
-                info.update(n_centres=int(len(sel)), max_error=float(err), route="greedy + local")
-            # Kept for checks against a dense reference (tests, benchmarks).
-            self.last_problem = (self.points0[cand], known_disp[cand], self.points0[fidx])
-        t["rbf"] = time.perf_counter() - t2
+            d_free, _ = cKDTree(points0[free]).query(points0, distance_upper_bound=radius)
+            cand = np.flatnonzero(~free & (d_free < radius))
+        return RBFProblem(cand, np.flatnonzero(free), known, radius, slide)
 
-        # Back onto the CAD: every interpolated vertex onto its own face.
-        t3 = time.perf_counter()
-        idx = np.flatnonzero(free)
-        outside = []
-        for f in np.unique(self.face[idx]):
-            sel = idx[self.face[idx] == f]
-            face = dcad.faces[f]
-            new_uv, _ = project_to_face(face, points[sel], uv[sel], tol_dist=1e-15 * dcad.size)
-            outside.extend(sel[_clamped(face, new_uv, uv[sel])].tolist())
-            uv[sel] = new_uv
-            if reproject:
-                points[sel] = face.evaluate(new_uv)
-        t["reproject"] = time.perf_counter() - t3
-        result = AdaptResult(points, self.face.copy(), uv, self.face2.copy(), uv2, dcad, {}, self.cells)
-        if check:
-            t4 = time.perf_counter()
-            fixed = () if reproject else sorted({comp[f.index] for f in dcad.faces} - moved_comps)
-            result.report = self.report(result, inter_info, np.asarray(sorted(outside), dtype=int), exempt=fixed)
-            t["check"] = time.perf_counter() - t4
-        result.report["rbf"] = info
-        t["total"] = time.perf_counter() - t0
-        result.report.setdefault("timings_s", {}).update(t)
-        return result
+    def _interpolate(self, problem: RBFProblem, model_size: float, info: dict) -> np.ndarray:
+        """The interpolated displacement (m, 3) of the targets; the route
+        and its figures go into ``info``."""
+        points0 = self.setup.grid.points
+        cand, fidx, known = problem.candidates, problem.targets, problem.known
+        options = self.options.for_model(model_size)
+        last = self._plan
+        if last is not None and np.array_equal(last.candidates, cand) and np.array_equal(last.targets, fidx):
+            # The same centres and targets as last time (an optimisation
+            # loop): the coupling route, factorised once (eq. 16, route a).
+            if last.plan is None:
+                last.plan = LinearPlan(points0[cand], points0[fidx], last.selected, options)
+            h, err = last.plan(known[cand])
+            info.update(n_centres=int(len(last.selected)), max_error=err, route="coupling (reused)")
+            return h
+        log.info("RBF: reducing %d candidate centres for %d vertices (%s kernel)", len(cand), len(fidx),
+                 options.kernel)
+        sel, interp, err = reduce(points0[cand], known[cand], options)
+        log.info("RBF: %d greedy centres (error %.2g of the largest displacement) and the local level",
+                 len(sel), interp.greedy_error / max(float(np.abs(known[cand]).max()), 1e-300))
+        self._plan = _Plan(cand, fidx, sel)
+        info.update(n_centres=int(len(sel)), max_error=float(err), route="greedy + local")
+        return interp(points0[fidx])
 
-    def _paper_intersection(self, dcad, idx, uv, uv2, a_moves) -> dict:
-        """The paper's plain RBF leaves the intersection vertices where the
-        moved component's (u, v) put them: report how far they are from the
-        other face (|P - Q| after projecting P onto it)."""
-        info = {"n_vertices": int(len(idx)), "max_residual": 0.0, "max_iterations": 0, "converged": True}
-        if not len(idx):
-            return info
-        res = np.zeros(len(idx))
-        for side_moves, fm, um, ff, uf in ((a_moves, self.face, uv, self.face2, uv2),
-                                          (~a_moves, self.face2, uv2, self.face, uv)):
-            s = np.flatnonzero(side_moves)
-            if not len(s):
-                continue
-            k = idx[s]
-            p = self._eval_pairs(dcad, k, um, fm)
-            for f in np.unique(ff[k]):
-                m = ff[k] == f
-                new_uv, d = project_to_face(dcad.faces[f], p[m], uf[k[m]], tol_dist=1e-15 * dcad.size)
-                uf[k[m]] = new_uv
-                res[s[m]] = d
-        info.update(max_residual=float(res.max()), converged=False)
+
+def _paper_intersection(dcad, faces, uv, idx, a_moves) -> dict:
+    """The paper's plain RBF leaves the intersection vertices where the
+    moved component's (u, v) put them: report how far they are from the
+    other face (|P - Q| after projecting P onto it)."""
+    info = {"n_vertices": int(len(idx)), "max_residual": 0.0, "max_iterations": 0, "converged": True}
+    if not len(idx):
         return info
+    res = np.zeros(len(idx))
+    for side_moves, moved_slot, fixed_slot in ((a_moves, 0, 1), (~a_moves, 1, 0)):
+        s = np.flatnonzero(side_moves)
+        if not len(s):
+            continue
+        k = idx[s]
+        p = evaluate_slot(dcad, faces, uv, moved_slot, k)
+        for f in np.unique(faces[k, fixed_slot]):
+            m = faces[k, fixed_slot] == f
+            new_uv, d = project_to_face(dcad.faces[f], p[m], uv[k[m], fixed_slot], tol_dist=1e-15 * dcad.size)
+            uv[k[m], fixed_slot] = new_uv
+            res[s[m]] = d
+    info.update(max_residual=float(res.max()), converged=False)
+    return info
 
 
 def _clamped(face, uv_new, uv_old) -> np.ndarray:
     """Vertices whose foot point stopped at the edge of the surface's
     parameter range without starting there: they would have to cross onto
     another patch (the NURBS method's "outside their face's range")."""
-    u0, u1, v0, v1 = face.surface_bounds
-    lo, hi = np.array([u0, v0]), np.array([u1, v1])
-    eps = 1e-12 * (hi - lo)
-    per = np.array([bool(p) for p in face.period])
-    at_new = ((uv_new <= lo + eps) | (uv_new >= hi - eps)) & ~per
-    at_old = ((uv_old <= lo + eps) | (uv_old >= hi - eps)) & ~per
-    return np.any(at_new & ~at_old, axis=1)
+    lo, hi = surface_range(face)
+    eps = 1e-12 * np.where(np.isfinite(hi - lo), hi - lo, 1.0)
+    new_lo, new_hi = beyond(uv_new, lo, hi, eps)
+    old_lo, old_hi = beyond(uv_old, lo, hi, eps)
+    return np.any((new_lo | new_hi) & ~(old_lo | old_hi), axis=1)

@@ -22,14 +22,10 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.linalg import splu
 
-__all__ = ["FaceSmoother", "grid_edges"]
+from ..cad.pairs import beyond, surface_range
+from ..grid.carrier import set_uv_on_face, uv_on_face
 
-
-def grid_edges(cells: np.ndarray) -> np.ndarray:
-    """Unique undirected edges (E, 2) of triangle (M, 3) or quad (M, 4) cells."""
-    k = cells.shape[1]
-    e = np.vstack([cells[:, [j, (j + 1) % k]] for j in range(k)])
-    return np.unique(np.sort(e, axis=1), axis=0)
+__all__ = ["FaceSmoother", "Smoothing"]
 
 
 @dataclass
@@ -178,3 +174,81 @@ def _affine_fit(x, d):
     else:
         M = np.zeros((2, 2))
     return lambda y: dm + (np.asarray(y) - c) @ M
+
+
+def _periodic_delta(face, delta):
+    """(u, v) differences brought into (-period/2, period/2] where periodic."""
+    for k, per in enumerate(face.period):
+        if per:
+            delta[:, k] = (delta[:, k] + 0.5 * per) % per - 0.5 * per
+    return delta
+
+
+@dataclass(frozen=True, eq=False)
+class Smoothing:
+    """The spring systems of every face the junction touches (eq. 8-10),
+    factorised once for a grid.
+
+    Attributes
+    ----------
+    smoothers : dict of int to FaceSmoother
+    """
+
+    smoothers: dict
+
+    @classmethod
+    def build(cls, setup) -> "Smoothing":
+        """One :class:`FaceSmoother` per face the junction's vertices lie on:
+        free vertices are those on that face only; the face's edges (seams,
+        the intersection, corners) are Dirichlet values."""
+        grid = setup.grid
+        faces, uv = grid.association.faces, grid.association.uv
+        j = setup.junction.vertices
+        touched = sorted(set(faces[j, 0].tolist()) | set(faces[j, 1].tolist()))
+        n_faces = (faces >= 0).sum(axis=1)
+        smoothers = {}
+        for f in touched:
+            idx = grid.association.vertices_on(f)
+            mask = np.zeros(grid.n_vertices, dtype=bool)
+            mask[idx] = True
+            e = grid.edges[mask[grid.edges[:, 0]] & mask[grid.edges[:, 1]]]
+            face = setup.cad.faces[f]
+            smoothers[f] = FaceSmoother.build(f, idx, face.wrap(uv_on_face(faces, uv, f, idx)), n_faces[idx] == 1, e)
+        return cls(smoothers)
+
+    def apply(self, setup, dcad, uv: np.ndarray, moving: np.ndarray) -> np.ndarray:
+        """Smooth every touched face's free vertices in (u, v), in place.
+
+        Parameters
+        ----------
+        setup : Setup
+        dcad : CadModel
+            The deformed CAD.
+        uv : (N, 3, 2) float
+            Working (u, v) slots, the moving junction already re-solved.
+        moving : (n,) int
+            The moving junction vertices.
+
+        Returns
+        -------
+        (k,) int
+            Vertices pushed out of their face's parameter range (they would
+            have to cross a patch edge).
+        """
+        faces = setup.grid.association.faces
+        uv0 = setup.grid.association.uv
+        outside = []
+        for f, sm in self.smoothers.items():
+            idx = sm.vertices
+            face = dcad.faces[f]
+            cur, old = uv_on_face(faces, uv, f, idx), uv_on_face(faces, uv0, f, idx)
+            delta = _periodic_delta(face, face.wrap(cur) - face.wrap(old))
+            fixed = ~sm.free
+            d_free = sm.displace(face.wrap(old[fixed]), delta[fixed], np.isin(idx[fixed], moving),
+                                 face.wrap(old[sm.free]))
+            new = old[sm.free] + d_free
+            set_uv_on_face(faces, uv, f, idx[sm.free], new)
+            if len(new):
+                below, above = beyond(new, *surface_range(face))
+                outside.extend(idx[sm.free][np.any(below | above, axis=1)].tolist())
+        return np.asarray(sorted(outside), dtype=int)

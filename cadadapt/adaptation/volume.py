@@ -41,7 +41,8 @@ from scipy.spatial import cKDTree
 
 from ..coerce import as_points
 from ..errors import GridReadError, UserInputError
-from .rbf import RBFOptions, reduce
+from ..grid import cells as C
+from .rbf import RBFOptions, reduce, wendland_c2
 from ..tolerances import DEFAULT_TOLERANCES, Tolerances
 
 log = logging.getLogger(__name__)
@@ -49,10 +50,6 @@ log = logging.getLogger(__name__)
 __all__ = ["propagate", "signed_corner_volumes", "count_inverted", "boundary_nodes", "VOLUME_RBF", "CORNER_TETS",
            "CELL_FACES"]
 
-# VTK cell types (vtkCellType.h).
-_TETRA, _VOXEL, _HEXAHEDRON, _WEDGE, _PYRAMID = 10, 11, 12, 13, 14
-_NAMES = {_TETRA: "tetra", _VOXEL: "voxel", _HEXAHEDRON: "hexahedron", _WEDGE: "wedge", _PYRAMID: "pyramid"}
-_N_NODES = {_TETRA: 4, _VOXEL: 8, _HEXAHEDRON: 8, _WEDGE: 6, _PYRAMID: 5}
 
 #: Corner tetrahedra (corner, a, b, c) of each cell type, in VTK's local
 #: numbering: a, b, c are the corner's three edge-neighbours, ordered so that
@@ -61,22 +58,22 @@ _N_NODES = {_TETRA: 4, _VOXEL: 8, _HEXAHEDRON: 8, _WEDGE: 6, _PYRAMID: 5}
 #: edge-neighbours and no corner tetrahedron of its own: the four of its base
 #: corners are the four tetrahedra of the base's two diagonal splits.
 CORNER_TETS = {
-    _TETRA: ((0, 1, 2, 3),),
-    _PYRAMID: ((0, 1, 3, 4), (1, 2, 0, 4), (2, 3, 1, 4), (3, 0, 2, 4)),
-    _WEDGE: ((0, 2, 1, 3), (1, 0, 2, 4), (2, 1, 0, 5), (3, 0, 4, 5), (4, 3, 1, 5), (5, 2, 3, 4)),
-    _HEXAHEDRON: ((0, 1, 3, 4), (1, 2, 0, 5), (2, 3, 1, 6), (3, 0, 2, 7),
+    C.TETRA: ((0, 1, 2, 3),),
+    C.PYRAMID: ((0, 1, 3, 4), (1, 2, 0, 4), (2, 3, 1, 4), (3, 0, 2, 4)),
+    C.WEDGE: ((0, 2, 1, 3), (1, 0, 2, 4), (2, 1, 0, 5), (3, 0, 4, 5), (4, 3, 1, 5), (5, 2, 3, 4)),
+    C.HEXAHEDRON: ((0, 1, 3, 4), (1, 2, 0, 5), (2, 3, 1, 6), (3, 0, 2, 7),
                   (4, 5, 0, 7), (5, 1, 4, 6), (6, 2, 5, 7), (7, 4, 3, 6)),
-    _VOXEL: ((0, 1, 2, 4), (1, 3, 0, 5), (2, 0, 3, 6), (3, 2, 1, 7),
+    C.VOXEL: ((0, 1, 2, 4), (1, 3, 0, 5), (2, 0, 3, 6), (3, 2, 1, 7),
              (4, 5, 0, 6), (5, 1, 4, 7), (6, 4, 2, 7), (7, 3, 5, 6)),
 }
 
 #: Faces of each cell type (local numbering; orientation irrelevant here).
 CELL_FACES = {
-    _TETRA: ((0, 1, 2), (0, 1, 3), (1, 2, 3), (0, 2, 3)),
-    _PYRAMID: ((0, 1, 2, 3), (0, 1, 4), (1, 2, 4), (2, 3, 4), (3, 0, 4)),
-    _WEDGE: ((0, 1, 2), (3, 4, 5), (0, 1, 4, 3), (1, 2, 5, 4), (2, 0, 3, 5)),
-    _HEXAHEDRON: ((0, 1, 2, 3), (4, 5, 6, 7), (0, 1, 5, 4), (1, 2, 6, 5), (2, 3, 7, 6), (3, 0, 4, 7)),
-    _VOXEL: ((0, 1, 3, 2), (4, 5, 7, 6), (0, 1, 5, 4), (2, 3, 7, 6), (0, 2, 6, 4), (1, 3, 7, 5)),
+    C.TETRA: ((0, 1, 2), (0, 1, 3), (1, 2, 3), (0, 2, 3)),
+    C.PYRAMID: ((0, 1, 2, 3), (0, 1, 4), (1, 2, 4), (2, 3, 4), (3, 0, 4)),
+    C.WEDGE: ((0, 1, 2), (3, 4, 5), (0, 1, 4, 3), (1, 2, 5, 4), (2, 0, 3, 5)),
+    C.HEXAHEDRON: ((0, 1, 2, 3), (4, 5, 6, 7), (0, 1, 5, 4), (1, 2, 6, 5), (2, 3, 7, 6), (3, 0, 4, 7)),
+    C.VOXEL: ((0, 1, 3, 2), (4, 5, 7, 6), (0, 1, 5, 4), (2, 3, 7, 6), (0, 2, 6, 4), (1, 3, 7, 5)),
 }
 
 _MAX_CORNERS = 8
@@ -118,14 +115,8 @@ def _cell_dimension(t: int) -> int:
 
 
 def _type_name(t: int) -> str:
-    if int(t) in _NAMES:
-        return _NAMES[int(t)]
-    import pyvista as pv
-
-    try:
-        return pv.CellType(int(t)).name.lower()
-    except ValueError:
-        return f"VTK cell type {int(t)}"
+    name = C.type_name(t)
+    return name if name.startswith("VTK") else name.lower()
 
 
 def _cells_by_type(celltypes, connectivity, offset, name: str = "volume grid"):
@@ -140,8 +131,8 @@ def _cells_by_type(celltypes, connectivity, offset, name: str = "volume grid"):
     out = {}
     for t in np.unique(celltypes).tolist():
         ids = np.flatnonzero(celltypes == t)
-        if t in _N_NODES:
-            k = _N_NODES[t]
+        if t in C.VOLUME_NODES:
+            k = C.VOLUME_NODES[t]
             sizes = offset[ids + 1] - offset[ids]
             if np.any(sizes != k):
                 c = int(ids[np.flatnonzero(sizes != k)[0]])
@@ -313,7 +304,7 @@ def _sorted_faces(cells: dict):
     quads (F4, 4)) as lists of column tuples."""
     tris, quads = [], []
     for t, (_, nodes) in cells.items():
-        if t == _TETRA:
+        if t == C.TETRA:
             # The four faces of a tetrahedron are the four triples of its
             # sorted nodes: one sort per cell instead of one per face.
             s = _sort4(*nodes.T)
@@ -545,11 +536,6 @@ def _spaced_subset(points, cap: int, h0: float, distance=None) -> np.ndarray:
         c *= math.sqrt(2.0)
 
 
-def _wendland_c2(t):
-    t = np.clip(t, 0.0, 1.0)
-    return (1.0 - t) ** 4 * (4.0 * t + 1.0)
-
-
 def _correction_radius(r_max: float) -> float:
     """Radius R_c of the residual correction r(x) W(d / R_c).
 
@@ -775,7 +761,7 @@ def propagate(volume, surface_points0, surface_points1, *, model_size: float, op
             btree = cKDTree(pu[bnd_u])
             d, k = btree.query(pu[interior_u], distance_upper_bound=radius, workers=-1)
             close = np.flatnonzero(d < radius)
-            disp[interior_u[close]] += residual[k[close]] * _wendland_c2(d[close] / radius)[:, None]
+            disp[interior_u[close]] += residual[k[close]] * wendland_c2(d[close] / radius)[:, None]
         timings["correct"] = time.perf_counter() - t0
     else:
         timings.update(rbf=0.0, evaluate=0.0, correct=0.0)

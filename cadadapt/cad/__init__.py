@@ -7,7 +7,8 @@ leaves it is numpy arrays, plain Python values and the :class:`CadModel` /
 """
 
 from .model import CadModel, Face
+from .occt import intersection_polylines as surface_intersection
 from .read import CAD_SUFFIXES, IGES_SUFFIXES, STEP_SUFFIXES, load_cad, parse_component_spec
 
 __all__ = ["CadModel", "Face", "load_cad", "parse_component_spec", "CAD_SUFFIXES", "STEP_SUFFIXES",
-           "IGES_SUFFIXES"]
+           "IGES_SUFFIXES", "surface_intersection"]

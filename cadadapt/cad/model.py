@@ -270,6 +270,12 @@ class CadModel:
     tolerances : Tolerances
     timings_s : dict
         Wall times of the loading steps.
+    deformed_faces : tuple of int
+        Faces whose poles a deformation moved (empty for a model as read;
+        see :func:`cadadapt.adaptation.deform.deform_cad`).
+    held_sides : dict of int to list of (int, int)
+        Per deformed face, the iso-parametric boundaries whose pole rows were
+        held to keep the component watertight (:meth:`iso_sides`).
     """
 
     path: str
@@ -281,6 +287,8 @@ class CadModel:
     bbox: np.ndarray
     tolerances: Tolerances = DEFAULT_TOLERANCES
     timings_s: dict = field(default_factory=dict)
+    deformed_faces: tuple = ()
+    held_sides: dict = field(default_factory=dict)
     _shape: object = field(default=None, repr=False)
     _topo: tuple = field(default=None, repr=False)
     _edge_uv: dict | None = field(default=None, repr=False)
@@ -294,7 +302,7 @@ class CadModel:
     def n_faces(self) -> int:
         return len(self.faces)
 
-    def held_sides(self, face: int, neighbours) -> list[tuple[int, int]]:
+    def iso_sides(self, face: int, neighbours) -> list[tuple[int, int]]:
         """Iso-parametric boundaries of ``face`` along which it shares an edge
         with any face of ``neighbours``: a list of (direction, end), direction
         0 for u, 1 for v, end 0 (minimum) or 1 (maximum). Holding the poles of
@@ -353,7 +361,7 @@ class CadModel:
         if target.suffix.lower() not in STEP_SUFFIXES:
             raise GridWriteError(f"{path}: the deformed CAD is written as STEP (.step or .stp)")
         refuse_inputs(target, inputs, GridWriteError)
-        surfaces = {i: occt.bspline_surface(self.faces[i]) for i in getattr(self, "deformed_faces", [])}
+        surfaces = {i: occt.bspline_surface(self.faces[i]) for i in self.deformed_faces}
         with atomic_path(target) as tmp:
             occt.write_step_with_surfaces(self._shape, surfaces, self.components, str(tmp),
                                            self.tolerances.absolute("on_cad", self.size))

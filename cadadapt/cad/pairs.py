@@ -24,7 +24,7 @@ from ..coerce import as_face_ids, as_uv
 
 log = logging.getLogger(__name__)
 
-__all__ = ["PairSolution", "solve_pairs"]
+__all__ = ["PairSolution", "solve_pairs", "alternating_newton", "parameter_bounds", "surface_range", "beyond"]
 
 
 @dataclass
@@ -61,16 +61,44 @@ class PairSolution:
         return self.residual <= self.tol
 
 
-def parameter_bounds(face):
-    """(lo, hi) of each parameter: the surface's range (a plane may be left
-    by its own extent, the plane goes on; a periodic direction is free)."""
+def surface_range(face):
+    """(lo, hi) (2,) of each parameter over the face's whole surface
+    (``-inf``/``inf`` in a periodic direction, which has no bound)."""
     u0, u1, v0, v1 = face.surface_bounds
-    if face.surface_type == "plane":
-        du, dv = u1 - u0, v1 - v0
-        u0, u1, v0, v1 = u0 - du, u1 + du, v0 - dv, v1 + dv
     lo = np.array([-np.inf if face.periodic[0] else u0, -np.inf if face.periodic[1] else v0])
     hi = np.array([np.inf if face.periodic[0] else u1, np.inf if face.periodic[1] else v1])
     return lo, hi
+
+
+def parameter_bounds(face):
+    """(lo, hi) the solvers keep each parameter in: the surface's range (a
+    plane may be left by its own extent, the plane goes on; a periodic
+    direction is free)."""
+    lo, hi = surface_range(face)
+    if face.surface_type == "plane":
+        d = hi - lo
+        lo, hi = lo - d, hi + d
+    return lo, hi
+
+
+def beyond(uv, lo, hi, margin=0.0):
+    """Which parameters are past (or within ``margin`` of) a bound.
+
+    Parameters
+    ----------
+    uv : (n, 2) float
+    lo, hi : (2,) float
+        Bounds (infinite where there is none).
+    margin : float or (2,) float
+        Distance inside a bound that counts as reaching it (0: strictly beyond).
+
+    Returns
+    -------
+    below, above : (n, 2) bool
+        ``uv < lo + margin`` and ``uv > hi - margin``.
+    """
+    uv = np.asarray(uv, dtype=float)
+    return uv < lo + margin, uv > hi - margin
 
 
 def solve_pairs(cad, face_a, uv_a, face_b, uv_b, *, tol: float, max_iter: int = 30) -> PairSolution:

@@ -19,7 +19,7 @@ import numpy as np
 
 __all__ = ["VERTEX", "LINE", "TRIANGLE", "POLYGON", "QUAD", "TETRA", "VOXEL", "HEXAHEDRON", "WEDGE",
            "PYRAMID", "LINEAR_NODES", "LINEAR_DIMENSION", "VOLUME_NODES", "type_name", "triangulate", "edges",
-           "quality", "normal_signs"]
+           "quality", "cell_measures", "to_unstructured", "normal_signs"]
 
 VERTEX, LINE, TRIANGLE, POLYGON, QUAD = 1, 3, 5, 7, 9
 TETRA, VOXEL, HEXAHEDRON, WEDGE, PYRAMID = 10, 11, 12, 13, 14
@@ -96,18 +96,18 @@ def quality(points: np.ndarray, types: np.ndarray, cells: np.ndarray) -> dict:
         ``min_angle_deg``, ``mean_min_angle_deg``, ``min_scaled_jacobian``,
         ``p01_min_angle_deg`` (the 1st percentile of the cells' minimum angle).
     """
-    q = cell_measures(points, types, cells, ("min_angle", "scaled_jacobian"))
+    q = cell_measures(to_unstructured(points, types, cells), ("min_angle", "scaled_jacobian"))
     ma, sj = q["min_angle"], q["scaled_jacobian"]
     return {"min_angle_deg": float(ma.min()), "mean_min_angle_deg": float(ma.mean()),
             "min_scaled_jacobian": float(sj.min()), "p01_min_angle_deg": float(np.percentile(ma, 1))}
 
 
-def cell_measures(points, types, cells, measures) -> dict:
+def cell_measures(grid, measures, null_value: float = -1.0) -> dict:
     """VTK's per-cell quality ``measures`` (names of pyvista's
-    ``cell_quality``) of a triangle/quad surface: {name: (M,) float}."""
-    ug = to_unstructured(points, types, cells)
-    q = ug.cell_quality(list(measures))
-    return {m: np.asarray(q.cell_data[m]) for m in measures}
+    ``cell_quality``) of a pyvista grid: {name: (M,) float}, ``null_value``
+    where a measure does not apply to a cell's type."""
+    q = grid.cell_quality(list(measures), null_value=null_value)
+    return {m: np.asarray(q.cell_data[m], dtype=float) for m in measures}
 
 
 def to_unstructured(points, types, cells):
@@ -121,12 +121,12 @@ def to_unstructured(points, types, cells):
     return pv.UnstructuredGrid(flat, types, np.asarray(points, dtype=float))
 
 
-def normal_signs(cad, points, triangles, faces, uv) -> np.ndarray:
+def normal_signs(cad, points, triangles, faces, uv, triangle_face=None) -> np.ndarray:
     """Sign of each triangle's normal against its face's outward CAD normal.
 
-    The face of a triangle is the first face (in the first corner's slot
-    order) that all three corners carry; its normal is taken at the mean
-    of the corners' (u, v) on it.
+    The face of a triangle is ``triangle_face`` when given (a mesher knows
+    it), else the lowest-numbered face all three corners carry; its normal is
+    taken at the mean of the corners' (u, v) on it.
 
     Parameters
     ----------
@@ -136,6 +136,7 @@ def normal_signs(cad, points, triangles, faces, uv) -> np.ndarray:
     faces : (N, K) int32
         Association slots (``-1`` empty).
     uv : (N, K, 2) float
+    triangle_face : (T,) int, optional
 
     Returns
     -------
@@ -148,17 +149,26 @@ def normal_signs(cad, points, triangles, faces, uv) -> np.ndarray:
     sign = np.zeros(len(tri))
     from .carrier import uv_on_face
 
-    for f in np.unique(faces[tri]):
+    for f in np.unique(faces[tri] if triangle_face is None else triangle_face):
         if f < 0:
             continue
-        has = np.all(np.any(faces[tri] == f, axis=2), axis=1)
+        if triangle_face is None:
+            has = np.all(np.any(faces[tri] == f, axis=2), axis=1)
+        else:
+            has = triangle_face == f
         sel = np.flatnonzero(has & (sign == 0))
         if not len(sel):
             continue
         corner = tri[sel].ravel()
         cuv = uv_on_face(faces, uv, int(f), corner)
         face = cad.faces[int(f)]
-        centre = face.wrap(cuv).reshape(-1, 3, 2).mean(axis=1)
+        # A corner of a mesher's triangle may not carry its face (a vertex
+        # on three faces of which two are stored): the others place it.
+        known = np.isfinite(cuv[:, 0])
+        cuv[known] = face.wrap(cuv[known])
+        centre = np.nanmean(cuv.reshape(-1, 3, 2), axis=1)
+        ok = np.isfinite(centre[:, 0])
+        sel, centre = sel[ok], centre[ok]
         s = np.sign(np.einsum("ij,ij->i", n_tri[sel], face.normal(centre)))
         sign[sel] = np.where(s == 0, 1.0, s)
     sign[sign == 0] = 1.0

@@ -15,11 +15,12 @@ S(u, v), so each vertex lies on its face(s) to round-off.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import tempfile
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -27,6 +28,8 @@ import numpy as np
 from ..cad import occt as _occt
 from ..errors import UserInputError
 from ..cad.pairs import solve_pairs
+from .carrier import SurfaceGrid
+from .cells import normal_signs
 from ..tolerances import DEFAULT_TOLERANCES, Tolerances
 
 log = logging.getLogger(__name__)
@@ -34,67 +37,47 @@ log = logging.getLogger(__name__)
 __all__ = ["SurfaceMesh", "mesh_surface", "VolumeMesh", "mesh_volume"]
 
 
-@dataclass
+@dataclass(frozen=True, eq=False)
 class SurfaceMesh:
-    """A triangulated surface grid with its CAD association (arrays only).
+    """A gmsh surface grid of a CAD, association included.
 
     Attributes
     ----------
-    points : (N, 3) float
-    triangles : (M, 3) int
-        Vertex indices, oriented with the faces' outward normals.
-    cad_face, cad_face2 : (N,) int32
-    cad_uv, cad_uv2 : (N, 2) float
-        The contract's association arrays.
+    grid : SurfaceGrid
+        Triangles oriented with the faces' outward normals; every vertex on
+        its face(s) to round-off.
     triangle_face : (M,) int32
         Face of each triangle (cell data ``cad_cell_face`` in pyvista).
     stats : dict
         Sizes used, counts, timings, worst CAD deviation.
     """
 
-    points: np.ndarray
-    triangles: np.ndarray
-    cad_face: np.ndarray
-    cad_uv: np.ndarray
-    cad_face2: np.ndarray
-    cad_uv2: np.ndarray
+    grid: SurfaceGrid
     triangle_face: np.ndarray
-    stats: dict = field(default_factory=dict)
-
-    @property
-    def n_vertices(self) -> int:
-        return len(self.points)
+    stats: dict
 
     def to_pyvista(self):
-        """The grid as a ``pyvista.UnstructuredGrid`` with the four arrays."""
-        import pyvista as pv
-
-        cells = np.hstack([np.full((len(self.triangles), 1), 3), self.triangles]).ravel()
-        grid = pv.UnstructuredGrid(cells, np.full(len(self.triangles), pv.CellType.TRIANGLE, dtype=np.uint8),
-                                   self.points)
-        grid.point_data["cad_face"] = self.cad_face
-        grid.point_data["cad_uv"] = self.cad_uv
-        grid.point_data["cad_face2"] = self.cad_face2
-        grid.point_data["cad_uv2"] = self.cad_uv2
-        grid.cell_data["cad_cell_face"] = self.triangle_face
-        return grid
+        """The grid as a ``pyvista.UnstructuredGrid`` with the association
+        arrays and the cell data ``cad_cell_face``."""
+        out = self.grid.to_pyvista()
+        out.cell_data["cad_cell_face"] = self.triangle_face
+        return out
 
 
-class _Gmsh:
-    """gmsh session, silent (its terminal output would break ``--json``)."""
+@contextlib.contextmanager
+def gmsh_session(threads: int = 1):
+    """A gmsh session, silent (its terminal output would break ``--json``),
+    with ``threads`` threads; finalised on exit, whatever happens."""
+    import gmsh
 
-    def __enter__(self):
-        import gmsh
-
-        self.gmsh = gmsh
-        gmsh.initialize(readConfigFiles=False, interruptible=False)
+    gmsh.initialize(readConfigFiles=False, interruptible=False)
+    try:
         gmsh.option.setNumber("General.Terminal", 0)
         gmsh.option.setNumber("General.Verbosity", 1)
-        return gmsh
-
-    def __exit__(self, *exc):
-        self.gmsh.finalize()
-        return False
+        gmsh.option.setNumber("General.NumThreads", int(threads))
+        yield gmsh
+    finally:
+        gmsh.finalize()
 
 
 def _gmsh_shape(cad, tolerances: Tolerances):
@@ -118,11 +101,6 @@ def _match_surfaces(gmsh, cad, tol: float) -> dict[int, int]:
         xyz = np.asarray(gmsh.model.getValue(2, tag, uv.ravel().tolist())).reshape(-1, 3)
         matches = []
         for face in cad.faces:
-            margin = tol + 1e-6 * cad.size
-            if np.any(xyz < face.bbox[0] - margin - 0.5 * (face.bbox[1] - face.bbox[0])) or \
-               np.any(xyz > face.bbox[1] + margin + 0.5 * (face.bbox[1] - face.bbox[0])):
-                # Far outside the face's box: cannot be this face (a cheap filter).
-                pass
             dev = np.linalg.norm(face.evaluate(uv) - xyz, axis=1).max()
             if dev <= tol:
                 matches.append(face.index)
@@ -155,6 +133,7 @@ def _face_sizes(gmsh, mapping: dict, face_sizes: dict | None) -> float | None:
 
 def _set_sizes(gmsh, h: float, edge_factor: float, curvature: int, smallest: float | None = None) -> None:
     gmsh.option.setNumber("Mesh.MeshSizeMax", h)
+    gmsh.option.setNumber("Mesh.MeshSizeFromCurvature", int(curvature))
     # Without a floor, curvature sizing runs away at degenerate points.
     gmsh.option.setNumber("Mesh.MeshSizeMin", min(h, smallest or h) * edge_factor * 0.5)
     for tag in list(gmsh.model.mesh.field.list()):
@@ -315,23 +294,16 @@ def _split_shared_chords(cad, tris, tri_face, assoc):
 def _orient(cad, points, tris, tri_face, assoc):
     """Flip triangles whose normal opposes the face's outward normal."""
     cad_face, cad_uv, cad_face2, cad_uv2 = assoc
-    n_tri = np.cross(points[tris[:, 1]] - points[tris[:, 0]], points[tris[:, 2]] - points[tris[:, 0]])
-    flip = np.zeros(len(tris), dtype=bool)
-    for f in np.unique(tri_face):
-        sel = np.flatnonzero(tri_face == f)
-        # Every corner carries (u, v) on the triangle's face, as its first or
-        # second pair; the mean is inside the triangle's (u, v) image.
-        corner = tris[sel]
-        uv = np.where((cad_face[corner] == f)[..., None], cad_uv[corner], cad_uv2[corner])
-        normal = cad.faces[f].normal(cad.faces[f].wrap(uv.reshape(-1, 2)).reshape(-1, 3, 2).mean(axis=1))
-        flip[sel] = np.einsum("ij,ij->i", n_tri[sel], normal) < 0
+    faces = np.c_[cad_face, cad_face2]
+    uv = np.stack([cad_uv, cad_uv2], axis=1)
+    flip = normal_signs(cad, points, tris, faces, uv, triangle_face=tri_face) < 0
     out = tris.copy()
     out[flip] = out[flip][:, ::-1]
     return out
 
 
 def mesh_surface(cad, *, size: float | None = None, vertices: int | None = None,
-                 edge_factor: float = 0.35, curvature: int = 24, max_passes: int = 4,
+                 edge_factor: float = 0.35, curvature: int = 0, max_passes: int = 4,
                  face_sizes: dict | None = None,
                  tolerances: Tolerances = DEFAULT_TOLERANCES) -> SurfaceMesh:
     """Triangulate every face of ``cad`` with gmsh, association included.
@@ -348,7 +320,8 @@ def mesh_surface(cad, *, size: float | None = None, vertices: int | None = None,
         Size near every CAD edge (intersections, leading/trailing edges, tip)
         as a fraction of H.
     curvature : int
-        Elements per 2 pi of curvature (leading edges, fuselage nose).
+        Elements per 2 pi of curvature (gmsh's ``Mesh.MeshSizeFromCurvature``:
+        leading edges, fuselage nose); 0 (default) sizes by H and the edges only.
     face_sizes : dict of int to float, optional
         Element size on given faces (e.g. a wing inside a far-field box).
     tolerances : Tolerances
@@ -367,7 +340,7 @@ def mesh_surface(cad, *, size: float | None = None, vertices: int | None = None,
         raise UserInputError(f"--vertices must be at least 20, got {vertices}")
     t0 = time.perf_counter()
     shape = _gmsh_shape(cad, tolerances)
-    with tempfile.TemporaryDirectory(prefix="cadadapt-mesh-") as tmp, _Gmsh() as gmsh:
+    with tempfile.TemporaryDirectory(prefix="cadadapt-mesh-") as tmp, gmsh_session(threads=2) as gmsh:
         brep = str(Path(tmp) / "model.brep")
         _occt.write_brep(shape, brep)
         gmsh.model.add("cadadapt")
@@ -377,7 +350,6 @@ def mesh_surface(cad, *, size: float | None = None, vertices: int | None = None,
         smallest = _face_sizes(gmsh, mapping, face_sizes)
         area = sum(gmsh.model.occ.getMass(2, t) for t in mapping)
         gmsh.option.setNumber("Mesh.Algorithm", 6)
-        gmsh.option.setNumber("General.NumThreads", 2)
         gmsh.option.setNumber("Mesh.MaxNumThreads2D", 2)
         target = int(vertices) if vertices is not None else None
         if size is None:
@@ -414,26 +386,28 @@ def mesh_surface(cad, *, size: float | None = None, vertices: int | None = None,
     points, info = _snap_to_cad(cad, coords, cad_face, cad_uv, cad_face2, cad_uv2, tolerances)
     info["n_split_chords"] = int(len(add_face))
     tris = _orient(cad, points, tris, tri_face, (cad_face, cad_uv, cad_face2, cad_uv2))
-    mesh = SurfaceMesh(points, tris.astype(np.int64), cad_face, cad_uv, cad_face2, cad_uv2,
-                       tri_face.astype(np.int32))
-    dev = cad_deviation(cad, mesh)
-    mesh.stats = {
+    grid = SurfaceGrid.from_arrays(points, tris, cad_face, cad_uv, cad_face2, cad_uv2)
+    dev = cad_deviation(cad, grid)
+    stats = {
         "size": size, "passes": passes, "n_vertices": len(points), "n_triangles": len(tris),
         "n_corner_vertices": int((nfaces > 2).sum()), "max_cad_deviation": dev,
         "max_cad_deviation_over_L": dev / cad.size, "seconds": time.perf_counter() - t0, **info,
     }
     log.info("mesh: %d vertices, %d triangles, max CAD deviation %.2e L, %.1f s",
-             len(points), len(tris), dev / cad.size, mesh.stats["seconds"])
-    return mesh
+             len(points), len(tris), dev / cad.size, stats["seconds"])
+    return SurfaceMesh(grid, tri_face.astype(np.int32), stats)
 
 
-def cad_deviation(cad, mesh) -> float:
-    """Largest |S(u, v) - x| over every vertex and each of its faces."""
+def cad_deviation(cad, grid) -> float:
+    """Largest |S(u, v) - x| over every vertex of ``grid`` (SurfaceGrid) and
+    each of its faces."""
+    faces, uv = grid.association.faces, grid.association.uv
     worst = 0.0
-    for faces, uvs in ((mesh.cad_face, mesh.cad_uv), (mesh.cad_face2, mesh.cad_uv2)):
-        for f in np.unique(faces[faces >= 0]):
-            sel = faces == f
-            worst = max(worst, float(np.linalg.norm(cad.faces[f].evaluate(uvs[sel]) - mesh.points[sel], axis=1).max()))
+    for slot in range(faces.shape[1]):
+        for f in np.unique(faces[:, slot][faces[:, slot] >= 0]):
+            sel = faces[:, slot] == f
+            d = np.linalg.norm(cad.faces[f].evaluate(uv[sel, slot]) - grid.points[sel], axis=1)
+            worst = max(worst, float(d.max()))
     return worst
 
 
@@ -485,12 +459,7 @@ def mesh_volume(cad_path, *, body_size: float, far_size: float, grading: float |
     threads : int
         gmsh threads (1: the same grid on every run).
     """
-    import gmsh
-
-    gmsh.initialize(readConfigFiles=False, interruptible=False)
-    try:
-        gmsh.option.setNumber("General.Terminal", 0)
-        gmsh.option.setNumber("General.NumThreads", int(threads))
+    with gmsh_session(threads) as gmsh:
         occ = gmsh.model.occ
         body = occ.importShapes(str(cad_path))
         occ.synchronize()
@@ -533,5 +502,3 @@ def mesh_volume(cad_path, *, body_size: float, far_size: float, grading: float |
             types, _, nodes = gmsh.model.mesh.getElements(2, s)
             tris += [index[np.asarray(n, dtype=np.int64)].reshape(-1, 3) for t, n in zip(types, nodes) if t == 2]
         return VolumeMesh(np.asarray(xyz, dtype=float).reshape(-1, 3), tets, np.concatenate(tris))
-    finally:
-        gmsh.finalize()
