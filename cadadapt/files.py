@@ -1,17 +1,25 @@
-"""Atomic writes: a temporary file in the target's folder, then a rename.
+"""Output files, written all together or not at all; input-file checks.
 
-No partial output is ever left behind: on any error the temporary file is
-removed and the target is untouched.
+Every file cadadapt writes (grids, reports, pictures, web pages, STEP) goes
+through :class:`Outputs`: each target is first written to a hidden temporary
+file beside it (same folder, same suffix, so a writer that picks its format
+by suffix picks the same one), and only :meth:`Outputs.commit` renames the
+temporary files onto their targets. On any error the temporary files and the
+folders made for them are removed and every target is left as it was.
+:func:`atomic_path` is the one-target case.
 """
 
 from __future__ import annotations
 
 import contextlib
 import os
+import stat
 import tempfile
 from pathlib import Path
 
-__all__ = ["atomic_path", "atomic_write_text", "check_input_file", "refuse_inputs", "json_default"]
+from .errors import UserInputError
+
+__all__ = ["Outputs", "atomic_path", "atomic_write_text", "check_input_file", "refuse_inputs", "json_default"]
 
 
 def refuse_inputs(path, inputs, error) -> None:
@@ -51,23 +59,165 @@ def check_input_file(path: Path) -> None:
         raise InputFileNotFound(f"{path}: not readable (permission denied)")
 
 
+# The temporary files of the transactions now open (absolute path -> its
+# transaction): a writer handed one of them writes it in place, and the
+# transaction that staged it renames it at its commit.
+_STAGED: dict[str, "Outputs"] = {}
+
+
+class Outputs:
+    """Several output files, written all together or not at all.
+
+    :meth:`stage` checks a target and gives the temporary path to write it
+    to; :meth:`commit` renames every staged file onto its target. Leaving
+    the ``with`` block without a commit (an exception, a failure in the last
+    of the outputs) removes the temporary files and the folders made for
+    them: no output is left, and never an output of this run beside stale
+    ones. A committed file gets the mode of the file it replaces, or else
+    the usual mode of a new file (``0o666`` less the umask; ``mkstemp``
+    alone would leave ``0o600``).
+
+    Parameters
+    ----------
+    inputs : iterable of path-like
+        The input files: staging any of them (same path, symbolic or hard
+        link) is refused.
+    error : type
+        The exception raised when a target is refused or cannot be written.
+
+    Examples
+    --------
+    >>> with Outputs([cad_path]) as out:                  # doctest: +SKIP
+    ...     grid_tmp = out.stage("adapted.vtu")
+    ...     report_tmp = out.stage("report.json")
+    ...     save_grid(grid, grid_tmp)
+    ...     atomic_write_text(report_tmp, text)
+    ...     out.commit()
+    """
+
+    def __init__(self, inputs=(), *, error=UserInputError):
+        self.inputs = [Path(p) for p in inputs]
+        self.error = error
+        self._staged: list[tuple[Path, Path]] = []  # (temporary, target)
+        self._created: list[Path] = []  # folders made for the targets
+
+    def __enter__(self):
+        return self
+
+    def stage(self, target, *, check=None) -> Path:
+        """The temporary path to write ``target`` to.
+
+        ``target`` is refused (``error``) when it is an input, a folder or
+        already staged here; ``check(target)``, if given, may refuse it too
+        (e.g. by its suffix). All of this happens before any work is done.
+        A missing folder is created (and removed again without a commit),
+        and an empty hidden file ``.<name>.<random><suffix>`` is made beside
+        the target.
+
+        Raises
+        ------
+        error
+            The target is refused, or its folder or temporary file cannot be
+            created. One line, naming the target.
+        """
+        target = Path(target)
+        refuse_inputs(target, self.inputs, self.error)
+        if target.is_dir():
+            raise self.error(f"{target}: is a folder, not a file")
+        if any(os.path.abspath(t) == os.path.abspath(target) for _, t in self._staged):
+            raise self.error(f"{target}: given for two outputs")
+        if check is not None:
+            check(target)
+        self._make_folder(target)
+        try:
+            fd, name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=target.suffix, dir=target.parent)
+        except OSError as exc:
+            raise self.error(f"{target}: cannot write: {exc.strerror or exc}") from None
+        os.close(fd)
+        # Spelt like the target (relative stays relative): messages naming
+        # it are turned back into the target's name on error.
+        tmp = target.parent / os.path.basename(name)
+        self._staged.append((tmp, target))
+        _STAGED[os.path.abspath(tmp)] = self
+        return tmp
+
+    def commit(self) -> None:
+        """Rename every staged file onto its target.
+
+        Raises
+        ------
+        error
+            A rename failed (the targets renamed before it stay written).
+        """
+        new_mode = _new_file_mode()
+        while self._staged:
+            tmp, target = self._staged[0]
+            try:
+                mode = stat.S_IMODE(target.stat().st_mode) if target.exists() else new_mode
+                with contextlib.suppress(OSError):
+                    os.chmod(tmp, mode)
+                os.replace(tmp, target)
+            except OSError as exc:
+                raise self.error(f"{target}: cannot write: {exc.strerror or exc}") from None
+            self._staged.pop(0)
+            _STAGED.pop(os.path.abspath(tmp), None)
+        self._created = []
+
+    def __exit__(self, exc_type, exc, tb):
+        for tmp, target in self._staged:
+            _STAGED.pop(os.path.abspath(tmp), None)
+            with contextlib.suppress(OSError):
+                tmp.unlink()
+            # A writer's message names the file it was given: name the target.
+            if exc is not None and exc.args and isinstance(exc.args[0], str):
+                exc.args = (exc.args[0].replace(str(tmp), str(target)),) + exc.args[1:]
+        self._staged = []
+        for folder in sorted(set(self._created), key=lambda p: len(p.parts), reverse=True):
+            with contextlib.suppress(OSError):  # not empty: someone else's file is there
+                folder.rmdir()
+        self._created = []
+        return False
+
+    def _make_folder(self, target: Path) -> None:
+        missing = []
+        parent = target.absolute().parent
+        while not parent.exists():
+            missing.append(parent)
+            parent = parent.parent
+        try:
+            target.absolute().parent.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            for folder in missing:  # deepest first
+                with contextlib.suppress(OSError):
+                    folder.rmdir()
+            raise self.error(f"{target}: cannot create the folder: {exc.strerror or exc}") from None
+        self._created += missing
+
+
+def _new_file_mode() -> int:
+    # The umask can only be read by setting it: set it back at once.
+    umask = os.umask(0o022)
+    os.umask(umask)
+    return 0o666 & ~umask
+
+
 @contextlib.contextmanager
-def atomic_path(target, suffix: str | None = None):
-    """Yield a temporary path beside ``target``; rename it onto ``target`` on
-    success, delete it on failure. ``suffix`` (default: the target's) keeps
-    writers that choose a format by suffix happy."""
-    target = Path(target)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=suffix if suffix is not None else target.suffix,
-                               dir=target.parent)
-    os.close(fd)
-    try:
-        yield Path(tmp)
-        os.replace(tmp, target)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
+def atomic_path(target, *, inputs=(), error=UserInputError):
+    """Yield the path to write ``target`` to, atomically: the one-target
+    case of :class:`Outputs` (renamed onto ``target`` on success, removed on
+    failure, with the folders made for it).
+
+    A ``target`` that is itself a staged temporary file of an open
+    :class:`Outputs` (as the command line hands to :func:`save_grid`) is
+    yielded as it is: its transaction renames it at its commit.
+    """
+    if os.path.abspath(target) in _STAGED:
+        yield Path(target)
+        return
+    with Outputs(inputs, error=error) as out:
+        tmp = out.stage(target)
+        yield tmp
+        out.commit()
 
 
 def atomic_write_text(target, text: str) -> None:
