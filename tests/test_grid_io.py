@@ -7,6 +7,7 @@ check points, cells and the four association arrays bit for bit.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import stat
 import struct
@@ -20,7 +21,8 @@ import pytest
 
 pv = pytest.importorskip("pyvista")
 
-from cadadapt.grid import io as G  # noqa: E402
+from cadadapt.grid import formats as F  # noqa: E402
+from cadadapt.grid.formats import cgns  # noqa: E402
 from cadadapt.errors import GridReadError, GridWriteError, InputFileNotFound, UserInputError  # noqa: E402
 from cadadapt.grid import (ASSOCIATION_ARRAYS, Association, association, load_grid, save_grid,  # noqa: E402
                            set_association, strip_association, surface_triangles)
@@ -388,7 +390,7 @@ def test_su2_hand_written_2d_with_extra_sections(tmp_path):
 
 def test_cgns_without_h5py_is_a_clear_error(tmp_path, monkeypatch):
     # Whether or not h5py is installed here: pretend it is not.
-    monkeypatch.setattr(G, "_h5py_missing", lambda: True)
+    monkeypatch.setattr(cgns, "_h5py_missing", lambda: True)
     path = write_bytes(tmp_path / "g.cgns", b"\x89HDF\r\n\x1a\n" + bytes(64))
     with pytest.raises(GridReadError, match="CGNS needs h5py: pip install h5py"):
         load_grid(path)
@@ -397,7 +399,7 @@ def test_cgns_without_h5py_is_a_clear_error(tmp_path, monkeypatch):
     assert not (tmp_path / "out.cgns").exists()
 
 
-@pytest.mark.skipif(G._h5py_missing(), reason="h5py is not installed (CGNS then raises a clear error)")
+@pytest.mark.skipif(cgns._h5py_missing(), reason="h5py is not installed (CGNS then raises a clear error)")
 def test_cgns_round_trip_of_tetrahedra(tmp_path):  # pragma: no cover - needs h5py
     g = tet_volume()
     save_grid(g, tmp_path / "g.cgns")
@@ -836,7 +838,7 @@ def test_no_partial_file_when_the_writer_raises(tmp_path, monkeypatch):
         tmp.write_bytes(b"<?xml half a file")
         raise RuntimeError("disk on fire")
 
-    monkeypatch.setitem(G._WRITERS, "vtu", broken)
+    monkeypatch.setitem(F.FORMATS, "vtu", dataclasses.replace(F.FORMATS["vtu"], write=broken))
     with pytest.raises(RuntimeError, match="disk on fire"):
         save_grid(sphere(), target)
     assert os.listdir(tmp_path) == []  # neither the file, its temporary, nor the folders
