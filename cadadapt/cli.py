@@ -8,16 +8,14 @@ not give a valid grid; 1 only for a bug.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import logging
-import os
 import sys
 import warnings
 from pathlib import Path
 
 from . import __version__
-from .files import atomic_write_text, json_default, refuse_inputs
+from .files import Outputs, atomic_write_text, json_default
 from .errors import AdaptationInvalid, UserInputError
 
 log = logging.getLogger("cadadapt")
@@ -150,55 +148,23 @@ def _positive_int(text):
     return n
 
 
-class _Outputs:
-    """All of a command's output files, or none of them.
+# A command writes all of its output files or none of them (files.Outputs):
+# a failure in the last one (an unsupported cell type for the format, a full
+# disk) leaves no output at all, and never an output of this run beside stale
+# ones. Each output is refused before any work is done when it is an input or
+# a folder, and grids and STEP files by their suffix (the checks below).
 
-    Each output is written to a hidden temporary file beside its target
-    (same suffix, so the writers pick the same format); only when every one
-    of them is written are they renamed into place. A failure in the last
-    one (an unsupported cell type for the format, a full disk) leaves no
-    output at all, and never an output of this run beside stale ones.
-    """
+def _grid_suffix(final: Path) -> None:
+    from .grid import GRID_SUFFIXES
 
-    def __init__(self, inputs):
-        self.inputs = [Path(p) for p in inputs]
-        self.staged = []
+    if final.suffix.lower() not in GRID_SUFFIXES:
+        raise UserInputError(f"{final}: unsupported grid suffix {final.suffix or '(none)'!r}: expected "
+                             f"one of {', '.join(GRID_SUFFIXES)}")
 
-    def __enter__(self):
-        return self
 
-    def path(self, final, kind: str = "file") -> Path:
-        """The temporary path to write ``final`` to; ``kind`` "grid" or
-        "step" checks the suffix now, before any work is done."""
-        final = Path(final)
-        refuse_inputs(final, self.inputs, UserInputError)
-        if final.is_dir():
-            raise UserInputError(f"{final}: is a folder, not a file")
-        if kind == "grid":
-            from .grid import GRID_SUFFIXES
-
-            if final.suffix.lower() not in GRID_SUFFIXES:
-                raise UserInputError(f"{final}: unsupported grid suffix {final.suffix or '(none)'!r}: expected "
-                                     f"one of {', '.join(GRID_SUFFIXES)}")
-        elif kind == "step" and final.suffix.lower() not in (".step", ".stp"):
-            raise UserInputError(f"{final}: the deformed CAD is written as STEP (.step or .stp)")
-        tmp = final.with_name(f".{final.stem}.cadadapt-{os.getpid()}-{len(self.staged)}{final.suffix}")
-        self.staged.append((tmp, final))
-        return tmp
-
-    def commit(self) -> None:
-        for tmp, final in self.staged:
-            os.replace(tmp, final)
-        self.staged = []
-
-    def __exit__(self, exc_type, exc, tb):
-        for tmp, final in self.staged:
-            with contextlib.suppress(OSError):
-                tmp.unlink()
-            # A writer's message names the file it was given: name the target.
-            if exc is not None and exc.args and isinstance(exc.args[0], str):
-                exc.args = (exc.args[0].replace(str(tmp), str(final)),) + exc.args[1:]
-        return False
+def _step_suffix(final: Path) -> None:
+    if final.suffix.lower() not in (".step", ".stp"):
+        raise UserInputError(f"{final}: the deformed CAD is written as STEP (.step or .stp)")
 
 
 def _cmd_mesh(args) -> int:
@@ -206,8 +172,8 @@ def _cmd_mesh(args) -> int:
     from .cad import load_cad
     from .grid import save_grid
 
-    with _Outputs([args.cad]) as out:
-        target = out.path(args.output, "grid")
+    with Outputs([args.cad]) as out:
+        target = out.stage(args.output, check=_grid_suffix)
         cad = load_cad(args.cad, components=_components(args.component))
         grid = mesh(cad, size=args.size, vertices=args.vertices)
         save_grid(grid, target)
@@ -226,9 +192,9 @@ def _cmd_associate(args) -> int:
     from .cad import load_cad
     from .grid import load_grid, save_grid
 
-    with _Outputs([args.cad, args.grid]) as outputs:
-        target = outputs.path(args.output, "grid")
-        report = outputs.path(args.report) if args.report else None
+    with Outputs([args.cad, args.grid]) as outputs:
+        target = outputs.stage(args.output, check=_grid_suffix)
+        report = outputs.stage(args.report) if args.report else None
         cad = load_cad(args.cad, components=_components(args.component))
         grid = load_grid(args.grid)
         out, rep = associate(grid, cad, seeds=args.seeds, return_report=True)
@@ -263,10 +229,10 @@ def _cmd_adapt(args) -> int:
     except ValueError as err:
         raise UserInputError(f"--rbf-tolerance/--rbf-kernel: {err}") from None
     inputs = [args.cad, args.grid, args.deform] + ([args.volume] if args.volume else [])
-    with _Outputs(inputs) as outputs:
-        paths = {k: outputs.path(v, kind) for k, v, kind in (
-            ("grid", args.output, "grid"), ("report", args.report, "file"),
-            ("volume", args.volume_out, "grid"), ("cad", args.cad_out, "step")) if v}
+    with Outputs(inputs) as outputs:
+        paths = {k: outputs.stage(v, check=check) for k, v, check in (
+            ("grid", args.output, _grid_suffix), ("report", args.report, None),
+            ("volume", args.volume_out, _grid_suffix), ("cad", args.cad_out, _step_suffix)) if v}
         cad = load_cad(args.cad, components=_components(args.component))
         grid = load_grid(args.grid)
         volume = load_grid(args.volume) if args.volume else None

@@ -71,6 +71,15 @@ def _save(plotter, path):
     return path
 
 
+def _save_figure(fig, path, dpi: int):
+    """A matplotlib figure written atomically to ``path`` as a PNG."""
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=dpi)
+    log.info("wrote %s", path)
+    return path
+
+
 def _aim(plotter, focus, view, length, zoom):
     """Look at ``focus`` from ``view = (direction, up)`` at ``length``."""
     center = np.asarray(focus, dtype=float)
@@ -209,11 +218,7 @@ def parametric_before_after(face: int, triangles, uv_before, uv_after, face_of_v
     if title:
         fig.suptitle(title)
     fig.tight_layout()
-    path = Path(path)
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=130)
-    log.info("wrote %s", path)
-    return path
+    return _save_figure(fig, path, 130)
 
 
 # ----------------------------------------------------------------------------
@@ -539,11 +544,7 @@ def quality_histograms(grids, path=None, *, labels=None, measure: str = "min_ang
         ax.set_title(title)
     if path is None:
         return fig
-    path = Path(path)
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=dpi)
-    log.info("wrote %s", path)
-    return path
+    return _save_figure(fig, path, dpi)
 
 
 # ----------------------------------------------------------------------------

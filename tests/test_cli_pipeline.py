@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import stat
 import subprocess
 import sys
 
@@ -105,6 +106,22 @@ def test_grid_far_from_the_cad_exits_2(grids, capsys):
     err = capsys.readouterr().err
     assert code == 2 and "farther than" in err and len(err.strip().splitlines()) == 1
     assert not (grids / "far_out.vtu").exists()
+
+
+def test_adapt_outputs_get_the_usual_mode(grids, capsys, tmp_path):
+    # Written through temporary files, which mkstemp makes 0o600: the grid,
+    # the report and the STEP file must get 0o666 less the user's umask.
+    old = os.umask(0o027)
+    try:
+        code = main(["adapt", str(CAD), str(grids / "grid.vtu"), "--deform", str(grids / "bump.toml"),
+                     "-o", str(tmp_path / "new" / "a.vtu"), "--report", str(tmp_path / "r.json"),
+                     "--cad-out", str(tmp_path / "d.step")])
+    finally:
+        os.umask(old)
+    assert code == 0, capsys.readouterr().err
+    modes = {p.relative_to(tmp_path).as_posix(): stat.S_IMODE(p.stat().st_mode)
+             for p in tmp_path.rglob("*") if p.is_file()}
+    assert modes == {"new/a.vtu": 0o640, "r.json": 0o640, "d.step": 0o640}    # and no temporary file left
 
 
 def test_writing_onto_an_input_is_refused(grids, capsys):

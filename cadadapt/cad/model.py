@@ -354,7 +354,7 @@ class CadModel:
             raise GridWriteError(f"{path}: the deformed CAD is written as STEP (.step or .stp)")
         refuse_inputs(target, inputs, GridWriteError)
         surfaces = {i: occt.bspline_surface(self.faces[i]) for i in getattr(self, "deformed_faces", [])}
-        with atomic_path(target) as tmp:
+        with atomic_path(target, error=GridWriteError) as tmp:
             occt.write_step_with_surfaces(self._shape, surfaces, self.components, str(tmp),
                                            self.tolerances.absolute("on_cad", self.size))
 
