@@ -341,7 +341,7 @@ def main(argv=None) -> int:
     except _UsageError as err:
         sys.stderr.write(f"{err}\n")
         return EXIT_INPUT
-    if not getattr(args, "command", None):
+    if args.command is None:
         parser.print_help(sys.stderr)
         return EXIT_INPUT
     restore = _setup_logging(args.verbose, args.quiet)

@@ -55,7 +55,9 @@ def _pyvista():
 
 
 def _as_pyvista(grid):
-    return grid.to_pyvista() if hasattr(grid, "to_pyvista") else grid
+    from .grid.carrier import SurfaceGrid
+
+    return grid.to_pyvista() if isinstance(grid, SurfaceGrid) else grid
 
 
 def _save(plotter, path):
@@ -382,6 +384,12 @@ def render_field(grid, field: str, path=None, *, focus=None, zoom: float = 1.0, 
     return _save(plotter, path)
 
 
+def _is_one_grid(obj) -> bool:
+    from .grid.carrier import SurfaceGrid
+
+    return isinstance(obj, SurfaceGrid) or isinstance(obj, _pyvista().DataSet)
+
+
 def _labelled(grids, labels, what: str = "grid"):
     """``(labels, grids)`` from a sequence (labels default ``grid 0``, ...) or
     a mapping label -> grid."""
@@ -389,8 +397,8 @@ def _labelled(grids, labels, what: str = "grid"):
         if labels is None:
             labels = list(grids)
         grids = list(grids.values())
-    elif hasattr(grids, "points") or hasattr(grids, "to_pyvista"):
-        grids = [grids]                 # one grid
+    elif _is_one_grid(grids):
+        grids = [grids]
     else:
         grids = list(grids)
     if not grids:
