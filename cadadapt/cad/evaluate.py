@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.interpolate import NdBSpline
 
-__all__ = ["full_knots", "SplineSurface"]
+__all__ = ["full_knots", "wrap_periodic", "SplineSurface"]
 
 _ORDERS = {0: ((0, 0),), 1: ((0, 0), (1, 0), (0, 1)),
            2: ((0, 0), (1, 0), (0, 1), (2, 0), (1, 1), (0, 2))}
@@ -26,6 +26,35 @@ _ORDERS = {0: ((0, 0),), 1: ((0, 0), (1, 0), (0, 1)),
 def full_knots(knots: np.ndarray, mults: np.ndarray) -> np.ndarray:
     """The full knot vector: each distinct knot repeated by its multiplicity."""
     return np.repeat(np.asarray(knots, dtype=float), np.asarray(mults, dtype=int))
+
+
+def wrap_periodic(uv: np.ndarray, lo, period) -> np.ndarray:
+    """Parameters of a periodic direction brought into [lo, lo + period).
+
+    One rule for both callers, which differ only in ``lo``: the evaluator
+    wraps into its knot range (where the clamped spline is defined), a
+    :class:`~cadadapt.cad.Face` into its trimmed (u, v) range, which may
+    straddle the end of the knot range (a face on [4, 8.5] of a surface
+    periodic on [2, 7]).
+
+    Parameters
+    ----------
+    uv : (M, 2) float
+    lo : (float, float)
+        Start of the range in u and in v.
+    period : (float or None, float or None)
+        Period of each direction; None leaves that direction unchanged.
+
+    Returns
+    -------
+    (M, 2) float
+        A new array.
+    """
+    out = np.array(uv, dtype=float)
+    for k, per in enumerate(period):
+        if per:
+            out[:, k] = lo[k] + np.mod(out[:, k] - lo[k], per)
+    return out
 
 
 @dataclass
@@ -76,15 +105,11 @@ class SplineSurface:
         return (float(tu[p]), float(tu[-p - 1]), float(tv[q]), float(tv[-q - 1]))
 
     def wrap(self, uv: np.ndarray) -> np.ndarray:
-        """Periodic parameters brought into the knot range (others unchanged)."""
+        """Periodic parameters brought into the knot range (others unchanged;
+        ``uv`` itself is returned when no direction is periodic)."""
         if self.period == (None, None):
             return uv
-        uv = uv.copy()
-        lo = self.domain()[0::2]
-        for k, per in enumerate(self.period):
-            if per:
-                uv[:, k] = lo[k] + np.mod(uv[:, k] - lo[k], per)
-        return uv
+        return wrap_periodic(uv, self.domain()[0::2], self.period)
 
     def evaluate(self, uv: np.ndarray, order: int = 0):
         """Point and derivatives at (M, 2) parameters.

@@ -21,7 +21,7 @@ from . import occt
 from ..coerce import as_uv
 from ..errors import ComponentError
 from ..tolerances import DEFAULT_TOLERANCES, Tolerances
-from .evaluate import SplineSurface, full_knots
+from .evaluate import SplineSurface, full_knots, wrap_periodic
 
 log = logging.getLogger(__name__)
 
@@ -162,13 +162,14 @@ class Face:
         return self._loops
 
     def wrap(self, uv) -> np.ndarray:
-        """Periodic parameters brought into the face's own (u, v) range."""
-        uv = as_uv(uv).copy()
-        for k, per in enumerate(self.period):
-            if per:
-                lo = self.uv_bounds[2 * k]
-                uv[:, k] = lo + np.mod(uv[:, k] - lo, per)
-        return uv
+        """Periodic parameters brought into the face's own (u, v) range.
+
+        A periodic direction wraps into [umin, umin + period) of
+        :attr:`uv_bounds`, so a face across the surface's seam keeps
+        contiguous parameters (the evaluator wraps into the knot range
+        instead). Returns a new (M, 2) array.
+        """
+        return wrap_periodic(as_uv(uv), self.uv_bounds[0::2], self.period)
 
     def contains(self, uv, tol: float | None = None, exact: bool = True) -> np.ndarray:
         """Vectorised point-in-face test in (u, v), trimming included.
