@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 import cadadapt as ca
-from cadadapt.cad import occt as _occt
+from cadadapt.cad import kernel
 from cadadapt.adaptation.associate import invert_points
 from cadadapt.grid.mesh import mesh_surface
 
@@ -57,7 +57,7 @@ def main(argv=None):
     t0 = time.perf_counter()
     for f in np.unique(truth[idx]):
         sel = idx[truth[idx] == f]
-        _occt.occt_project(cad.faces[f]._occ_face, pts[sel])
+        kernel.occt_project(cad.faces[f]._occ_face, pts[sel])
     t_occt = (time.perf_counter() - t0) * n / len(idx)
 
     right = (inv.cad_face == mesh.cad_face) | (inv.cad_face == mesh.cad_face2) | (

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 import cadadapt as ca
-from cadadapt.cad import occt as _occt
+from cadadapt.cad import kernel
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -51,9 +51,9 @@ def main(argv=None):
 
     face.evaluate(uv[:16], 1)  # build the evaluator outside the timing
     t_ours = best_of(lambda: face.evaluate(uv, 1), args.repeat)
-    t_occt = best_of(lambda: _occt.occt_evaluate(face._occ_face, uv, 1), 1)
+    t_occt = best_of(lambda: kernel.occt_evaluate(face._occ_face, uv, 1), 1)
     ours = face.evaluate(uv[:1000], 1)
-    ref = _occt.occt_evaluate(face._occ_face, uv[:1000], 1)
+    ref = kernel.occt_evaluate(face._occ_face, uv[:1000], 1)
     err = max(float(np.abs(a - b).max()) for a, b in zip(ours, ref)) / cad.size
 
     print(f"model        {args.cad.name}: face {face.index} ({face.surface_type}, degree "

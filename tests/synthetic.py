@@ -50,9 +50,9 @@ def write_step(shape, path: Path) -> Path:
     from OCP.IFSelect import IFSelect_RetDone
     from OCP.STEPControl import STEPControl_AsIs, STEPControl_Writer
 
-    from cadadapt.cad import occt as _occt
+    from cadadapt.cad.kernel import silence_messages
 
-    _occt.silence_messages()
+    silence_messages()
     writer = STEPControl_Writer()
     writer.Transfer(shape, STEPControl_AsIs)
     assert writer.Write(str(path)) == IFSelect_RetDone

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import cadadapt as ca
-from cadadapt.cad import occt as _occt
+from cadadapt.cad import kernel
 
 from conftest import SHARED_FACE_COUNTS, all_cad_files, load_cached, shared_file
 
@@ -21,7 +21,7 @@ def test_shared_files_load_with_their_face_count(name, count):
     assert cad.n_faces == count
     # The contract's numbering: the i-th entry of TopExp.MapShapes_s over the shape as read.
     assert [f.index for f in cad.faces] == list(range(count))
-    assert len(_occt.map_faces(cad._shape)) == count
+    assert len(kernel.map_faces(cad._shape)) == count
     assert cad.size > 0
 
 
@@ -52,19 +52,19 @@ def test_nurbs_data_is_consistent(cad_file):
 @pytest.mark.parametrize("cad_file", all_cad_files())
 def test_analytic_faces_convert_without_changing_geometry(cad_file, rng):
     cad = load_cached(cad_file)
-    originals = _occt.map_faces(cad._shape)
+    originals = kernel.map_faces(cad._shape)
     converted = [f for f in cad.faces if f.surface_type != "bspline"]
     for f in converted:
         u0, u1, v0, v1 = f.uv_bounds
         uv = np.c_[rng.uniform(u0, u1, 60), rng.uniform(v0, v1, 60)]
         pts = f.evaluate(uv)
-        dist, _ = _occt.occt_project(originals[f.index], pts)
+        dist, _ = kernel.occt_project(originals[f.index], pts)
         assert dist.max() <= 1e-10 * cad.size, f"face {f.index} ({f.surface_type}): {dist.max():.2e}"
         if f.surface_type == "plane":
             # A plane keeps its parameterisation; curved analytic surfaces do
             # not (an angle becomes a rational parameter): cadadapt's (u, v)
             # are always those of the NURBS form.
-            ref = _occt.occt_evaluate(originals[f.index], uv)
+            ref = kernel.occt_evaluate(originals[f.index], uv)
             assert np.abs(pts - ref).max() <= 1e-10 * cad.size
 
 
@@ -143,7 +143,7 @@ def test_point_in_face_respects_trimming(rng):
         u0, u1, v0, v1 = f.surface_bounds if not any(f.periodic) else f.uv_bounds
         uv = np.c_[rng.uniform(u0, u1, 400), rng.uniform(v0, v1, 400)]
         ours = f.contains(uv)
-        exact = _occt.classify_exact(f._occ_face, uv, 1e-12)
+        exact = kernel.classify_exact(f._occ_face, uv, 1e-12)
         assert np.mean(ours == exact) == 1.0, f"face {f.index}"
 
 

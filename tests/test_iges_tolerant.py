@@ -1,4 +1,4 @@
-"""Tolerant IGES reading (cadadapt._iges) on hand-written research-code IGES.
+"""Tolerant IGES reading (cadadapt.cad.iges, cadadapt.cad.iges_read) on hand-written research-code IGES.
 
 Every IGES file here is generated into ``tmp_path`` by the helpers below
 (fixed 80-column S/G/D/P/T records), from B-spline surfaces whose exact
@@ -21,7 +21,8 @@ import numpy as np
 import pytest
 
 from cadadapt.cad import iges as iges_mod
-from cadadapt.cad import occt
+from cadadapt.cad import iges_read
+from cadadapt.cad.kernel import load_fails, silence_messages
 from cadadapt.errors import CadReadError, IgesEntityError
 from OCP.BRepAdaptor import BRepAdaptor_Surface
 from OCP.BRepTools import BRepTools
@@ -453,11 +454,11 @@ def write(tmp_path, name, text):
 def occt_faces(path):
     """Faces OCCT alone gives (IndexedMap order), [] if ReadFile fails."""
     r = IGESControl_Reader()
-    with occt._quiet():
-        if int(r.ReadFile(str(path))) != 1:      # IFSelect_RetDone
-            return []
-        r.TransferRoots()
-        shape = r.OneShape()
+    silence_messages()
+    if int(r.ReadFile(str(path))) != 1:      # IFSelect_RetDone
+        return []
+    r.TransferRoots()
+    shape = r.OneShape()
     return faces_of(shape)
 
 
@@ -529,7 +530,7 @@ def test_occt_alone_behaviour(tmp_path, name):
 def test_tolerant_read_gives_every_surface(tmp_path, name):
     gen, letters, _, _, scale = TRAITS[name]
     path = write(tmp_path, name, gen())
-    shape, report = occt.read_iges_tolerant(path)
+    shape, report = iges_read.read_iges_tolerant(path)
     faces = faces_of(shape)
     iges = iges_mod.parse_iges(path)
     n128 = sum(e.entity_type == 128 for e in iges.entities)
@@ -549,9 +550,9 @@ def test_normalised_text_read_by_occt(tmp_path, name):
     assert again.issues == [] and again.cosmetic == []
     # OCCT's load check (which the CAD loader enforces) finds no fault.
     reader = IGESControl_Reader()
-    with occt._quiet():
-        assert int(reader.ReadFile(str(norm))) == 1
-    assert occt.load_fails(reader) == []
+    silence_messages()
+    assert int(reader.ReadFile(str(norm))) == 1
+    assert load_fails(reader) == []
     # Every real of a 128 now has a decimal point or an exponent.
     for s in iges_mod.bspline_surfaces(again):
         assert s["integer_reals"] == 0
@@ -567,7 +568,7 @@ def test_faces_built_directly(tmp_path, name):
     gen, letters, _, _, scale = TRAITS[name]
     iges = iges_mod.parse_iges(write(tmp_path, name, gen()))
     surfs = iges_mod.bspline_surfaces(iges)
-    faces = occt.build_occt_faces(surfs, scale=iges.unit_mm or 1.0)
+    faces = iges_read.build_occt_faces(surfs, scale=iges.unit_mm or 1.0)
     assert len(faces) == len(letters)
     for f, k in zip(faces, letters):
         assert_face_is(f, SURF[k](), scale=scale)
@@ -584,8 +585,8 @@ def test_transform_applied_like_occt(tmp_path):
     surfs = iges_mod.bspline_surfaces(iges_mod.parse_iges(path))
     assert np.array_equal(surfs[0]["transform"], m)
     assert iges_mod.expected_face_count(iges_mod.parse_iges(path)) == 2
-    for faces in (occt_faces(path), occt.build_occt_faces(surfs),
-                  faces_of(occt.read_iges_tolerant(path)[0])):
+    for faces in (occt_faces(path), iges_read.build_occt_faces(surfs),
+                  faces_of(iges_read.read_iges_tolerant(path)[0])):
         assert len(faces) == 2
         assert_face_is(faces[0], surf_a(), transform=m)
         assert_face_is(faces[1], surf_b())
@@ -615,7 +616,7 @@ def test_trimmed_surface_counts_once(tmp_path):
     path = write(tmp_path, "trim", _trimmed_file())
     iges = iges_mod.parse_iges(path)
     assert [e.entity_type for e in iges_mod.face_entities(iges)] == [144, 128]
-    shape, report = occt.read_iges_tolerant(path)
+    shape, report = iges_read.read_iges_tolerant(path)
     faces = faces_of(shape)
     assert report["route"] == "occt" and len(faces) == 2
     assert_face_is(faces[0], surf_b())
@@ -628,8 +629,8 @@ def test_entity_by_entity_route_gives_every_face(tmp_path):
     path = write(tmp_path, "ref", gen_reference())
     iges = iges_mod.parse_iges(path)
     report = {"rebuilt": []}
-    shape = occt._rebuild(iges, iges_mod.bspline_surfaces(iges), iges_mod.face_entities(iges),
-                          str(path), report)
+    shape = iges_read._rebuild(iges, iges_mod.bspline_surfaces(iges), iges_mod.face_entities(iges),
+                               str(path), report)
     faces = faces_of(shape)
     assert report["rebuilt"] == [] and len(faces) == 3
     for f, s in zip(faces, (surf_a(), surf_b(), surf_c())):
@@ -701,7 +702,7 @@ def test_malformed_128_names_entity_and_line(tmp_path, kind):
     # And the tolerant reader refuses the file rather than dropping the face
     # (OCCT alone silently gives one face of two).
     with pytest.raises(IgesEntityError):
-        occt.read_iges_tolerant(path)
+        iges_read.read_iges_tolerant(path)
     with pytest.raises(IgesEntityError):
         iges_mod.normalise_iges(path)
 
@@ -792,7 +793,7 @@ def test_no_surface_is_an_error(tmp_path):
     path = write(tmp_path, "lines", build_iges([line]))
     assert iges_mod.expected_face_count(iges_mod.parse_iges(path)) == 0
     with pytest.raises(CadReadError) as exc:
-        occt.read_iges_tolerant(path)
+        iges_read.read_iges_tolerant(path)
     assert "no surface" in str(exc.value)
 
 
@@ -810,7 +811,7 @@ def test_records_with_tabs_and_blank_lines(tmp_path):
     iges = iges_mod.parse_iges(path)
     assert len(iges_mod.bspline_surfaces(iges)) == 2
     assert any("tab" in m for m in iges.issues)
-    faces = faces_of(occt.read_iges_tolerant(path)[0])
+    faces = faces_of(iges_read.read_iges_tolerant(path)[0])
     assert len(faces) == 2
     assert_face_is(faces[0], surf_a())
 
@@ -861,7 +862,7 @@ def test_real_files(tmp_path, path):
     # tolerant reader.
     expected = iges_mod.expected_face_count(iges)
     assert len(occt_faces(path)) == expected
-    shape, report = occt.read_iges_tolerant(path)
+    shape, report = iges_read.read_iges_tolerant(path)
     assert len(faces_of(shape)) == expected and report["route"] == "occt"
     # Normalising is lossless for OCCT: same face count, same surfaces.
     norm = write(tmp_path, "norm", iges_mod.normalise_iges(iges))
@@ -890,16 +891,16 @@ def test_occt_load_check_rejects_odd_globals(tmp_path):
     the normalised text has none."""
     path = write(tmp_path, "e", gen_empty_global())
     reader = IGESControl_Reader()
-    with occt._quiet():
-        reader.ReadFile(str(path))
-    fails = occt.load_fails(reader)
+    silence_messages()
+    reader.ReadFile(str(path))
+    fails = load_fails(reader)
     assert fails and all(n == 0 for n, _ in fails)
     assert any("Global Section" in m for _, m in fails)
     # Integers in 128 real fields are no fault for OCCT.
     reader = IGESControl_Reader()
-    with occt._quiet():
-        reader.ReadFile(str(write(tmp_path, "i", gen_integers())))
-    assert occt.load_fails(reader) == []
+    silence_messages()
+    reader.ReadFile(str(write(tmp_path, "i", gen_integers())))
+    assert load_fails(reader) == []
 
 
 def test_occt_onlyvisible_drops_blanked_surfaces(tmp_path):

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from cadadapt.cad import occt as _occt
+from cadadapt.cad import kernel
 from cadadapt.grid.mesh import cad_deviation, mesh_surface
 
 from conftest import STEP_MODELS, load_cached
@@ -37,12 +37,12 @@ def test_every_vertex_lies_on_its_faces(name, n, rng):
     for faces, uvs in ((m.cad_face, m.cad_uv), (m.cad_face2, m.cad_uv2)):
         for f in np.unique(faces[faces >= 0]):
             sel = np.flatnonzero(faces == f)
-            ref = _occt.occt_evaluate(cad.faces[f]._occ_face, uvs[sel])
+            ref = kernel.occt_evaluate(cad.faces[f]._occ_face, uvs[sel])
             assert np.linalg.norm(ref - m.points[sel], axis=1).max() <= 1e-9 * cad.size
     # And OCCT's projector finds the interior vertices on their surface.
     inner = np.flatnonzero(m.cad_face2 < 0)
     for k in rng.choice(inner, 100, replace=False):
-        d, _ = _occt.occt_project(cad.faces[m.cad_face[k]]._occ_face, m.points[k:k + 1])
+        d, _ = kernel.occt_project(cad.faces[m.cad_face[k]]._occ_face, m.points[k:k + 1])
         assert d[0] <= 1e-9 * cad.size
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cadadapt.cad import occt as _occt
+from cadadapt.cad import kernel, topology
 
 from conftest import STEP_MODELS, load_cached
 
@@ -43,9 +43,9 @@ def test_components_are_named(name):
 @pytest.mark.parametrize("name", [m for m in MODELS if m.endswith(".step")])
 def test_valid_and_watertight(name):
     cad = model(name)
-    assert _occt.is_valid(cad._shape)
+    assert kernel.is_valid(cad._shape)
     # Watertight: every face shares edges, and the faces form one closed solid.
-    groups = _occt.connected_groups(cad._shape, _occt.map_faces(cad._shape))
+    groups = topology.connected_groups(cad._shape, kernel.map_faces(cad._shape))
     assert groups == [list(range(11))]
     pairs = set(cad.shared_edges)
     assert {(0, 8), (1, 8), (4, 8)} <= pairs                # wing root on the fuselage

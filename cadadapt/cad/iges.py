@@ -37,9 +37,11 @@ files (see ``tests/test_iges_tolerant.py``):
 This module therefore parses the file itself (pure Python + numpy, no OCP at
 import time), rejects malformed or truncated files with an error naming the
 entity and line, rewrites odd files into a clean form OCCT reads faithfully
-(:func:`normalise_iges`), and as a last resort builds the faces of B-spline
-surfaces directly (:func:`build_occt_faces`).  :func:`read_iges_tolerant`
-chains these steps; it is what the CAD loader should call.
+(:func:`normalise_iges`), and gives the B-spline surfaces exactly enough to
+build their faces directly as a last resort.  The OCCT side is in
+:mod:`cadadapt.cad.iges_read`: :func:`~cadadapt.cad.iges_read.read_iges_tolerant`
+chains these steps with OCCT's reader, and
+:func:`~cadadapt.cad.iges_read.build_occt_faces` builds those faces.
 
 Conventions
 -----------
@@ -1293,7 +1295,7 @@ def normalise_iges(path_or_iges) -> str:
 
 
 # --------------------------------------------------------------------------
-# Helpers of the tolerant read (pure Python; the OCCT side is in _occt)
+# Helpers of the tolerant read (pure Python; the OCCT side is in iges_read)
 # --------------------------------------------------------------------------
 
 def natural_128(iges: IgesFile, ent: IgesEntity):

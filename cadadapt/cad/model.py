@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import cKDTree
 
-from . import occt
+from . import kernel, topology
 from ..coerce import as_uv
 from ..errors import ComponentError
 from ..tolerances import DEFAULT_TOLERANCES, Tolerances
@@ -152,12 +152,12 @@ class Face:
         return new
 
     def _reversed(self) -> bool:
-        return self._occ_face is not None and self._occ_face.Orientation() == occt.TopAbs_REVERSED
+        return kernel.is_reversed(self._occ_face)
 
     # ------------------------------------------------------------ trimming
     def _trim_loops(self):
         if self._loops is None:
-            loops, sag = occt.face_loops(self._occ_face, self.tolerances.trim_samples)
+            loops, sag = kernel.face_loops(self._occ_face, self.tolerances.trim_samples)
             self._loops = (loops, sag)
         return self._loops
 
@@ -211,7 +211,7 @@ class Face:
         result[cand] = odd | (near & ~exact)
         if exact and near.any():
             idx = cand[near]
-            result[idx] = occt.classify_exact(self._occ_face, uv[idx], max(tol, 1e-12 * extent))
+            result[idx] = kernel.classify_exact(self._occ_face, uv[idx], max(tol, 1e-12 * extent))
         return result
 
 
@@ -303,7 +303,7 @@ class CadModel:
         f = self.faces[face]
         if self._edge_uv is None:
             topo_shape, topo_faces = self._topo
-            self._edge_uv = occt.shared_edge_uv(topo_shape, topo_faces)
+            self._edge_uv = topology.shared_edge_uv(topo_shape, topo_faces)
         u0, u1, v0, v1 = f.surface_bounds
         sides = set()
         for j in neighbours:
@@ -348,16 +348,17 @@ class CadModel:
         """
         from ..files import atomic_path, refuse_inputs
         from .read import STEP_SUFFIXES
+        from .step import write_step_with_surfaces
         from ..errors import GridWriteError
 
         target = Path(path)
         if target.suffix.lower() not in STEP_SUFFIXES:
             raise GridWriteError(f"{path}: the deformed CAD is written as STEP (.step or .stp)")
         refuse_inputs(target, inputs, GridWriteError)
-        surfaces = {i: occt.bspline_surface(self.faces[i]) for i in getattr(self, "deformed_faces", [])}
+        surfaces = {i: kernel.bspline_surface(self.faces[i]) for i in getattr(self, "deformed_faces", [])}
         with atomic_path(target) as tmp:
-            occt.write_step_with_surfaces(self._shape, surfaces, self.components, str(tmp),
-                                           self.tolerances.absolute("on_cad", self.size))
+            write_step_with_surfaces(self._shape, surfaces, self.components, str(tmp),
+                                     self.tolerances.absolute("on_cad", self.size))
 
     def summary(self) -> dict:
         """What ``cadadapt inspect`` reports, as JSON-ready Python values."""

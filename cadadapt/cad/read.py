@@ -7,6 +7,7 @@ form and finds the components and shared edges.
 
 from __future__ import annotations
 
+import functools
 import logging
 import re
 import time
@@ -14,7 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
-from . import occt
+from . import iges as _iges
+from . import isolate, kernel, step, topology
+from .iges_read import read_iges_tolerant
 from ..files import check_input_file
 from ..errors import CadReadError, ComponentError
 from ..tolerances import DEFAULT_TOLERANCES, Tolerances
@@ -88,32 +91,49 @@ def _looks_like_iges(text: str) -> bool:
     return bool(lines) and all(len(ln) >= 73 and ln[72].upper() in "SGDPTC" for ln in lines)
 
 
-def _read_shape(path: Path, kind: str, tolerances: Tolerances):
-    """OCCT read of the file: shape, named groups (STEP), faces."""
-    if kind == "iges":
-        from . import iges as _iges
+def _read_shape(path: Path, kind: str):
+    """OCCT read of the file, isolated in a child process.
 
+    Returns
+    -------
+    shape : TopoDS_Shape
+    groups : dict of str to list of int
+        Named face groups (STEP XCAF names; empty for IGES).
+    faces : list of TopoDS_Face
+        In the contract's numbering.
+    """
+    if kind == "iges":
         # The parser finds truncation and malformed entities (naming the
         # line) that OCCT reads past in silence; it is pure Python, so it
         # runs here, before the isolated OCCT read.
         _iges.bspline_surfaces(_iges.parse_iges(path))
+        read = functools.partial(_read_iges, str(path))
+    else:
+        read = functools.partial(step.read_step, str(path))
     try:
-        shape, groups, fails = occt.read_isolated(str(path), kind)
-        if fails:
-            raise CadReadError(path, occt.describe_fails(fails))
-    except occt.ChildInputError as err:
+        shape, groups = isolate.read_isolated(read)
+    except isolate.ChildInputError as err:
         raise CadReadError(path, str(err).removeprefix(f"{path}: ")) from None
-    except occt.OcctCrashed as err:
+    except isolate.OcctCrashed as err:
         raise CadReadError(path, f"OCCT's {kind.upper()} reader crashed on this file ({err}): it is "
                            "garbled or truncated; re-export it from the CAD system") from err
-    except occt.OcctReadFailed as err:
+    except isolate.OcctReadFailed as err:
         raise CadReadError(path, f"OCCT's {kind.upper()} reader refused it, {err}; re-export "
                            "the file from the CAD system") from err
-    faces = occt.map_faces(shape)
+    faces = kernel.map_faces(shape)
     if not faces:
         raise CadReadError(path, f"OCCT found no faces in this {kind.upper()} file (only curves or "
                            "points?); export surfaces or solids")
     return shape, groups, faces
+
+
+def _read_iges(path: str):
+    """The tolerant OCCT read of an IGES file (runs in the child)."""
+    shape, report = read_iges_tolerant(path)
+    if report["route"] != "occt":
+        log.info("%s: read through the tolerant IGES route %r (%s)", path, report["route"],
+                 "; ".join(report["issues"]) or "OCCT dropped faces")
+    return shape, {}
 
 
 def load_cad(path, components: dict | None = None, *, tolerances: Tolerances = DEFAULT_TOLERANCES) -> CadModel:
@@ -139,24 +159,24 @@ def load_cad(path, components: dict | None = None, *, tolerances: Tolerances = D
     t0 = time.perf_counter()
     path = Path(path)
     kind = _check_file(path)
-    shape, file_groups, occ_faces = _read_shape(path, kind, tolerances)
+    shape, file_groups, occ_faces = _read_shape(path, kind)
     t_read = time.perf_counter() - t0
 
-    bbox = occt.bounding_box(shape)
+    bbox = kernel.bounding_box(shape)
     size = float(np.linalg.norm(bbox[1] - bbox[0])) or 1.0
 
     # Shared edges and connectivity: unsewn files (IGES, loose STEP faces)
     # have no shared edges until sewn; sewing also gives their shells.
-    needs_sewing = kind == "iges" or not occt.connected_groups(shape, occ_faces)
+    needs_sewing = kind == "iges" or not topology.connected_groups(shape, occ_faces)
     topo_shape, topo_faces = shape, occ_faces
     if needs_sewing and len(occ_faces) > 1:
-        topo_shape, topo_faces = occt.sew(shape, occ_faces, tolerances.absolute("sewing", size))
-    shared = occt.shared_edge_pairs(topo_shape, topo_faces)
+        topo_shape, topo_faces = topology.sew(occ_faces, tolerances.absolute("sewing", size))
+    shared = topology.shared_edge_pairs(topo_shape, topo_faces)
 
     nurbs = []
     for i, occ_face in enumerate(occ_faces):
         try:
-            nurbs.append(occt.face_nurbs(occ_face))
+            nurbs.append(kernel.face_nurbs(occ_face))
         except Exception as err:
             raise CadReadError(path, f"face {i}: OCCT could not give its NURBS form ({err}); "
                                "re-export the surface as a B-spline") from err
@@ -172,7 +192,7 @@ def load_cad(path, components: dict | None = None, *, tolerances: Tolerances = D
             knots_u=nd.knots_u, mults_u=nd.mults_u, knots_v=nd.knots_v, mults_v=nd.mults_v,
             poles=nd.poles, weights=nd.weights, periodic=nd.periodic,
             surface_bounds=nd.surface_bounds, uv_bounds=nd.uv_bounds,
-            bbox=occt.bounding_box(occ_faces[i]), component=owner.get(i),
+            bbox=kernel.bounding_box(occ_faces[i]), component=owner.get(i),
             tolerances=tolerances, _occ_face=nd.face))
     model = CadModel(path=str(path), format=kind, faces=faces, components=comps,
                      component_source=source, shared_edges=shared, bbox=bbox,
@@ -191,8 +211,6 @@ def _iges_groups(path, nurbs) -> dict[str, list[int]]:
     takes the one labelled surface entity left, if exactly one is. Unless
     every face gets a label this way, the file's labels are not used.
     """
-    from . import iges as _iges
-
     try:
         iges = _iges.parse_iges(path)
         surfaces = _iges.bspline_surfaces(iges)
@@ -233,7 +251,7 @@ def _components(path, kind, file_groups, topo_shape, topo_faces, user, n_faces):
         comps = {k: list(v) for k, v in file_groups.items()}
         source.append("file")
     else:
-        groups = occt.connected_groups(topo_shape, topo_faces)
+        groups = topology.connected_groups(topo_shape, topo_faces)
         if len(groups) == 1:
             comps = {"body": groups[0]}
         else:

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..cad import occt as _occt
+from ..cad import kernel as _kernel, topology as _topology
 from ..errors import UserInputError
 from ..cad.pairs import solve_pairs
 from ..tolerances import DEFAULT_TOLERANCES, Tolerances
@@ -100,9 +100,9 @@ class _Gmsh:
 def _gmsh_shape(cad, tolerances: Tolerances):
     shape = cad._shape
     if any(f.surface_type not in ("bspline", "plane") for f in cad.faces):
-        shape = _occt.nurbs_shape(shape)
+        shape = _kernel.nurbs_shape(shape)
     if cad.format == "iges" and cad.n_faces > 1:
-        shape, _ = _occt.sew(shape, _occt.map_faces(shape), tolerances.absolute("sewing", cad.size))
+        shape, _ = _topology.sew(_kernel.map_faces(shape), tolerances.absolute("sewing", cad.size))
     return shape
 
 
@@ -369,7 +369,7 @@ def mesh_surface(cad, *, size: float | None = None, vertices: int | None = None,
     shape = _gmsh_shape(cad, tolerances)
     with tempfile.TemporaryDirectory(prefix="cadadapt-mesh-") as tmp, _Gmsh() as gmsh:
         brep = str(Path(tmp) / "model.brep")
-        _occt.write_brep(shape, brep)
+        _kernel.write_brep(shape, brep)
         gmsh.model.add("cadadapt")
         gmsh.model.occ.importShapes(brep)
         gmsh.model.occ.synchronize()

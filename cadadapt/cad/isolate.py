@@ -1,0 +1,127 @@
+"""OCCT reads in a forked child process, so that a crash is an error, not the end.
+
+OCCT's readers can crash the interpreter on files that pass their own load
+check (a truncated IGES file, some garbled STEP files): a segmentation fault
+cannot be caught in-process. :func:`read_isolated` runs a read in a forked
+child, which writes the shape in OCCT's exact binary BRep format and reports
+the names and errors through a pipe; a crash of the child becomes
+:class:`OcctCrashed`.
+
+The child is a fork, so the read it runs may close over anything the parent
+holds (the parsed IGES file, for one) without pickling it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import signal
+import tempfile
+import warnings
+from typing import Callable
+
+from OCP.BinTools import BinTools
+from OCP.TopoDS import TopoDS_Shape
+
+from ..errors import CadReadError
+from .kernel import OcctReadFailed
+
+__all__ = ["read_isolated", "OcctCrashed", "ChildInputError", "OcctReadFailed"]
+
+#: What a read returns: the shape (None when nothing was transferred) and the
+#: named face groups ({name: [face index, ...]}, JSON-able).
+Read = Callable[[], "tuple[TopoDS_Shape | None, dict[str, list[int]]]"]
+
+
+class OcctCrashed(Exception):
+    """OCCT killed the process that read the file (caught in a child)."""
+
+
+class ChildInputError(Exception):
+    """A user-input error raised in the reading child; its message is final."""
+
+
+def read_isolated(read: Read) -> tuple[TopoDS_Shape | None, dict[str, list[int]]]:
+    """Run ``read()`` in a forked child process and bring its shape back.
+
+    Where ``fork`` is unavailable (or ``CADADAPT_NO_FORK=1``) ``read`` runs
+    in-process and its exceptions propagate unchanged.
+
+    Parameters
+    ----------
+    read : callable
+        Takes no argument and returns ``(shape, groups)``: a
+        ``TopoDS_Shape`` or None, and the named face groups.
+
+    Returns
+    -------
+    shape : TopoDS_Shape or None
+    groups : dict of str to list of int
+
+    Raises
+    ------
+    OcctCrashed
+        The child died (a signal, or an exit without a report).
+    ChildInputError
+        ``read`` raised a :class:`~cadadapt.errors.CadReadError` (its message
+        names file, entity and line already).
+    OcctReadFailed
+        ``read`` raised it, or any other exception (reported as
+        ``"TypeName: message"``).
+    """
+    if not hasattr(os, "fork") or os.environ.get("CADADAPT_NO_FORK") == "1":
+        return read()
+    fd, tmp = tempfile.mkstemp(prefix="cadadapt-", suffix=".brep")
+    os.close(fd)
+    try:
+        rfd, wfd = os.pipe()
+        with warnings.catch_warnings():
+            # Python >= 3.12 warns about fork in a threaded process; the
+            # child only runs OCCT's reader and leaves through os._exit.
+            warnings.simplefilter("ignore", DeprecationWarning)
+            pid = os.fork()
+        if pid == 0:  # pragma: no cover - runs in the child
+            os.close(rfd)
+            _child(read, tmp, wfd)
+        os.close(wfd)
+        with os.fdopen(rfd, "rb") as pipe:
+            raw = pipe.read()
+        _, status = os.waitpid(pid, 0)
+        if os.WIFSIGNALED(status) or not raw:
+            sig = os.WTERMSIG(status) if os.WIFSIGNALED(status) else None
+            raise OcctCrashed(signal.Signals(sig).name if sig else f"exit status {os.WEXITSTATUS(status)}")
+        msg = json.loads(raw)
+        if msg.get("user"):
+            raise ChildInputError(msg["error"])
+        if not msg["ok"]:
+            raise OcctReadFailed(msg["error"])
+        shape = None
+        if msg["shape"]:
+            shape = TopoDS_Shape()
+            BinTools.Read_s(shape, tmp)
+        return shape, {k: list(v) for k, v in msg["groups"].items()}
+    finally:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+
+
+def _child(read: Read, tmp: str, wfd: int):  # pragma: no cover - runs in the child
+    """Run the read, write the shape to ``tmp`` and the report to ``wfd``; never return."""
+    try:
+        shape, groups = read()
+        if shape is not None:
+            BinTools.Write_s(shape, tmp)
+        msg = {"ok": True, "shape": shape is not None, "groups": groups}
+    except OcctReadFailed as err:
+        msg = {"ok": False, "error": str(err)}
+    except CadReadError as err:  # names file, entity and line already
+        msg = {"ok": False, "error": str(err), "user": True}
+    except BaseException as err:  # reported to the parent, never raised here
+        msg = {"ok": False, "error": f"{type(err).__name__}: {err}"}
+    data = json.dumps(msg).encode()
+    while data:
+        data = data[os.write(wfd, data):]
+    # Leave without running the parent's atexit handlers or flushing its
+    # buffers a second time.
+    os._exit(0)

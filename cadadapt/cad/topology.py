@@ -1,0 +1,131 @@
+"""Topology of the read shape through OCCT: sewing, shared edges, connectivity.
+
+Files that arrive unsewn (IGES, loose STEP faces) share no edges until
+sewn; :func:`sew` gives, per face as read, its face in the sewn shape, and
+the other functions take such a (shape, faces) pair, so face ``i`` of the
+lists is face ``i`` of the contract's numbering whichever shape is queried.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from OCP.BRepAdaptor import BRepAdaptor_Curve2d
+from OCP.BRepBuilderAPI import BRepBuilderAPI_Sewing
+from OCP.TopAbs import TopAbs_EDGE, TopAbs_FACE, TopAbs_SHELL, TopAbs_SOLID
+from OCP.TopExp import TopExp, TopExp_Explorer
+from OCP.TopoDS import TopoDS
+from OCP.TopTools import TopTools_IndexedDataMapOfShapeListOfShape, TopTools_IndexedMapOfShape
+
+__all__ = ["sew", "shared_edge_pairs", "shared_edge_uv", "connected_groups"]
+
+
+def sew(faces: list, tolerance: float):
+    """Sew ``faces`` into one shape.
+
+    Parameters
+    ----------
+    faces : list of TopoDS_Face
+    tolerance : float
+        Sewing tolerance (model units).
+
+    Returns
+    -------
+    sewn : TopoDS_Shape
+    mapped : list of TopoDS_Face
+        Per input face, its face in ``sewn`` (the face itself when sewing
+        left it unmodified).
+    """
+    sewing = BRepBuilderAPI_Sewing(tolerance)
+    for f in faces:
+        sewing.Add(f)
+    sewing.Perform()
+    sewn = sewing.SewedShape()
+    mapped = []
+    for f in faces:
+        if sewing.IsModified(f):
+            mapped.append(sewing.Modified(f))
+        else:
+            mapped.append(f)
+    return sewn, mapped
+
+
+def _index_map(faces: list) -> TopTools_IndexedMapOfShape:
+    # FindIndex gives 1-based positions in `faces`, 0 for a face not in it.
+    fmap = TopTools_IndexedMapOfShape()
+    for f in faces:
+        fmap.Add(f)
+    return fmap
+
+
+def _edge_owners(shape) -> TopTools_IndexedDataMapOfShapeListOfShape:
+    anc = TopTools_IndexedDataMapOfShapeListOfShape()
+    TopExp.MapShapesAndAncestors_s(shape, TopAbs_EDGE, TopAbs_FACE, anc)
+    return anc
+
+
+def shared_edge_pairs(shape, faces: list) -> list[tuple[int, int]]:
+    """Pairs (i, j), i < j, of faces (by index in ``faces``) sharing an edge of
+    ``shape``; an edge shared by a face with itself (a seam) is left out."""
+    fmap = _index_map(faces)
+    anc = _edge_owners(shape)
+    pairs = set()
+    for e in range(1, anc.Extent() + 1):
+        idx = sorted({fmap.FindIndex(f) - 1 for f in anc.FindFromIndex(e)} - {-1})
+        for a in range(len(idx)):
+            for b in range(a + 1, len(idx)):
+                pairs.add((idx[a], idx[b]))
+    return sorted(pairs)
+
+
+def shared_edge_uv(shape, faces: list, samples: int = 9) -> dict:
+    """For each ordered pair (i, j) of faces sharing edges, the (u, v) on
+    face i of points along those edges: {(i, j): (k, 2) array}.
+
+    ``samples`` points per edge, evenly spaced in the pcurve's parameter;
+    an edge without a pcurve on face i is skipped.
+    """
+    fmap = _index_map(faces)
+    anc = _edge_owners(shape)
+    out: dict = {}
+    for e in range(1, anc.Extent() + 1):
+        edge = TopoDS.Edge_s(anc.FindKey(e))
+        owners = [(fmap.FindIndex(f) - 1, f) for f in anc.FindFromIndex(e)]
+        owners = [(i, f) for i, f in owners if i >= 0]
+        for i, fi in owners:
+            for j, _ in owners:
+                if i == j:
+                    continue
+                try:
+                    c2d = BRepAdaptor_Curve2d(edge, TopoDS.Face_s(fi))
+                except Exception:  # no pcurve on that face
+                    continue
+                t = np.linspace(c2d.FirstParameter(), c2d.LastParameter(), samples)
+                uv = np.array([[c2d.Value(x).X(), c2d.Value(x).Y()] for x in t])
+                out[(i, j)] = np.vstack([out[(i, j)], uv]) if (i, j) in out else uv
+    return out
+
+
+def connected_groups(shape, faces: list) -> list[list[int]]:
+    """Faces grouped by the solids (else shells) of ``shape`` they belong to.
+
+    Returns
+    -------
+    list of list of int
+        Indices into ``faces``; ``[]`` when ``shape`` has neither solids
+        nor shells (loose faces).
+    """
+    fmap = _index_map(faces)
+    for kind in (TopAbs_SOLID, TopAbs_SHELL):
+        groups = []
+        exp = TopExp_Explorer(shape, kind)
+        while exp.More():
+            sub = TopTools_IndexedMapOfShape()
+            TopExp.MapShapes_s(exp.Current(), TopAbs_FACE, sub)
+            idx = sorted({fmap.FindIndex(sub.FindKey(i)) - 1 for i in range(1, sub.Extent() + 1)} - {-1})
+            if idx:
+                groups.append(idx)
+            exp.Next()
+        if groups:
+            return groups
+    return []
