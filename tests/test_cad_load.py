@@ -4,6 +4,7 @@ shared edges, trimming, exact conversion of analytic faces."""
 from __future__ import annotations
 
 import json
+import os
 import shutil
 
 import numpy as np
@@ -12,7 +13,7 @@ import pytest
 import cadadapt as ca
 from cadadapt.cad import kernel
 
-from conftest import SHARED_FACE_COUNTS, all_cad_files, load_cached, shared_file
+from conftest import SHARED_FACE_COUNTS, STEP_MODELS, all_cad_files, load_cached, shared_file
 
 
 @pytest.mark.parametrize("name,count", SHARED_FACE_COUNTS.items(), ids=list(SHARED_FACE_COUNTS))
@@ -89,6 +90,30 @@ def test_shared_edges_of_a_solid():
     # Every face of a closed solid shares an edge with at least two others.
     for i in range(cad.n_faces):
         assert sum(i in p for p in pairs) >= 2
+
+
+@pytest.mark.parametrize("fork", [False, True], ids=["in-process", "forked"])
+def test_iges_file_is_parsed_once_per_load(tmp_path, monkeypatch, fork):
+    """One pure-Python parse per IGES load, in the parent: it checks the file,
+    the OCCT read (in the forked child) reads with it, the labels come from it."""
+    from cadadapt.cad import iges
+
+    log = tmp_path / "parses"
+    real = iges.parse_iges
+
+    def counting(path):
+        with open(log, "a") as fh:  # a file, so that a parse in the child counts too
+            fh.write(f"{os.getpid()}\n")
+        return real(path)
+
+    monkeypatch.setattr(iges, "parse_iges", counting)
+    if fork:
+        monkeypatch.delenv("CADADAPT_NO_FORK", raising=False)
+    else:
+        monkeypatch.setenv("CADADAPT_NO_FORK", "1")
+    cad = ca.load_cad(STEP_MODELS / "f6_wingbody_coarse.igs")
+    assert cad.component_source == "file"          # the labels were read
+    assert log.read_text().split() == [str(os.getpid())]
 
 
 @pytest.mark.parametrize("suffix", [".STP", ".Step", ".IGS", ".IGES"])

@@ -41,7 +41,8 @@ entity and line, rewrites odd files into a clean form OCCT reads faithfully
 build their faces directly as a last resort.  The OCCT side is in
 :mod:`cadadapt.cad.iges_read`: :func:`~cadadapt.cad.iges_read.read_iges_tolerant`
 chains these steps with OCCT's reader, and
-:func:`~cadadapt.cad.iges_read.build_occt_faces` builds those faces.
+:func:`~cadadapt.cad.iges_read.build_occt_faces` builds those faces.  The CAD
+loader parses a file here once and hands the parse to it.
 
 Conventions
 -----------

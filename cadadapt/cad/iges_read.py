@@ -4,7 +4,7 @@
 Python; this module puts OCCT's ``IGESControl_Reader`` to work on the file
 (or on its normalised text), and builds the faces of untrimmed B-spline
 surfaces directly where OCCT translates none. :func:`read_iges_tolerant`
-chains the steps; it is what the CAD loader calls.
+chains the steps; the CAD loader calls it with the parse it has already made.
 """
 
 from __future__ import annotations
@@ -159,7 +159,7 @@ def _compound(faces):
     return comp
 
 
-def read_iges_tolerant(path):
+def read_iges_tolerant(path, iges=None, surfaces=None):
     """Read an IGES file into an OCCT shape with every surface, or fail.
 
     The recipe (the functions named without a module are those of
@@ -167,7 +167,8 @@ def read_iges_tolerant(path):
 
     1. :func:`parse_iges` and :func:`bspline_surfaces` -- a malformed or
        truncated file raises here (naming the entity and line), even where
-       OCCT would silently drop the entity;
+       OCCT would silently drop the entity; skipped when the caller gives
+       the parse it has made;
     2. OCCT reads the file itself, or the :func:`normalise_iges` text when
        :attr:`IgesFile.issues` lists a deviation (an odd global section
        makes OCCT scale by 25.4 or give no face at all); nothing is
@@ -186,6 +187,10 @@ def read_iges_tolerant(path):
     Parameters
     ----------
     path : str or os.PathLike
+    iges : IgesFile, optional
+        ``parse_iges(path)``, when the caller has it already.
+    surfaces : list of dict, optional
+        ``bspline_surfaces(iges)``, likewise (only with ``iges``).
 
     Returns
     -------
@@ -202,8 +207,9 @@ def read_iges_tolerant(path):
         The file cannot be read with all its surfaces.
     """
     path = os.fspath(path)
-    iges = _iges.parse_iges(path)
-    surfs = _iges.bspline_surfaces(iges)
+    if iges is None:
+        iges = _iges.parse_iges(path)
+    surfs = _iges.bspline_surfaces(iges) if surfaces is None else surfaces
     wanted = _iges.face_entities(iges)
     expected = len(wanted)
     report = {"route": "occt", "expected_faces": expected,

@@ -101,13 +101,20 @@ def _read_shape(path: Path, kind: str):
         Named face groups (STEP XCAF names; empty for IGES).
     faces : list of TopoDS_Face
         In the contract's numbering.
+    parsed : (IgesFile, list of dict) or None
+        The IGES parse and its B-spline surfaces, for the labels; None for
+        STEP.
     """
+    parsed = None
     if kind == "iges":
         # The parser finds truncation and malformed entities (naming the
         # line) that OCCT reads past in silence; it is pure Python, so it
-        # runs here, before the isolated OCCT read.
-        _iges.bspline_surfaces(_iges.parse_iges(path))
-        read = functools.partial(_read_iges, str(path))
+        # runs here, before the isolated OCCT read, and only here: the
+        # child is a fork and reads with this very parse, and the labels
+        # come from it too.
+        iges = _iges.parse_iges(path)
+        parsed = (iges, _iges.bspline_surfaces(iges))
+        read = functools.partial(_read_iges, str(path), *parsed)
     else:
         read = functools.partial(step.read_step, str(path))
     try:
@@ -124,12 +131,12 @@ def _read_shape(path: Path, kind: str):
     if not faces:
         raise CadReadError(path, f"OCCT found no faces in this {kind.upper()} file (only curves or "
                            "points?); export surfaces or solids")
-    return shape, groups, faces
+    return shape, groups, faces, parsed
 
 
-def _read_iges(path: str):
-    """The tolerant OCCT read of an IGES file (runs in the child)."""
-    shape, report = read_iges_tolerant(path)
+def _read_iges(path: str, iges, surfaces):
+    """The tolerant OCCT read of a parsed IGES file (runs in the child)."""
+    shape, report = read_iges_tolerant(path, iges, surfaces)
     if report["route"] != "occt":
         log.info("%s: read through the tolerant IGES route %r (%s)", path, report["route"],
                  "; ".join(report["issues"]) or "OCCT dropped faces")
@@ -159,7 +166,7 @@ def load_cad(path, components: dict | None = None, *, tolerances: Tolerances = D
     t0 = time.perf_counter()
     path = Path(path)
     kind = _check_file(path)
-    shape, file_groups, occ_faces = _read_shape(path, kind)
+    shape, file_groups, occ_faces, parsed = _read_shape(path, kind)
     t_read = time.perf_counter() - t0
 
     bbox = kernel.bounding_box(shape)
@@ -180,8 +187,8 @@ def load_cad(path, components: dict | None = None, *, tolerances: Tolerances = D
         except Exception as err:
             raise CadReadError(path, f"face {i}: OCCT could not give its NURBS form ({err}); "
                                "re-export the surface as a B-spline") from err
-    if kind == "iges":
-        file_groups = _iges_groups(path, nurbs)
+    if parsed is not None:
+        file_groups = _iges_groups(*parsed, nurbs)
     comps, source = _components(path, kind, file_groups, topo_shape, topo_faces, components, len(occ_faces))
     owner = {f: name for name, ids in comps.items() for f in ids}
 
@@ -202,7 +209,7 @@ def load_cad(path, components: dict | None = None, *, tolerances: Tolerances = D
     return model
 
 
-def _iges_groups(path, nurbs) -> dict[str, list[int]]:
+def _iges_groups(iges, surfaces, nurbs) -> dict[str, list[int]]:
     """Components from the entity labels of an IGES file's trimmed surfaces.
 
     Each face is matched to the 128 surface it was made from by its poles
@@ -210,12 +217,16 @@ def _iges_groups(path, nurbs) -> dict[str, list[int]]:
     entity that uses it; a face no 128 explains (a plane written as 108)
     takes the one labelled surface entity left, if exactly one is. Unless
     every face gets a label this way, the file's labels are not used.
+
+    Parameters
+    ----------
+    iges : IgesFile
+        The parse the file was read with.
+    surfaces : list of dict
+        ``bspline_surfaces(iges)``.
+    nurbs : list of NurbsData
+        The faces as read, in the contract's numbering.
     """
-    try:
-        iges = _iges.parse_iges(path)
-        surfaces = _iges.bspline_surfaces(iges)
-    except Exception:  # the labels are a convenience; the read itself succeeded
-        return {}
     label_of = {e.de: e.label for e in iges.entities if e.entity_type in (143, 144) and e.label}
     if not label_of:
         return {}
