@@ -20,7 +20,6 @@ from pathlib import Path
 import numpy as np
 
 import cadadapt as ca
-from cadadapt.cad import kernel
 from cadadapt.adaptation.associate import invert_points
 from cadadapt.grid.mesh import mesh_surface
 
@@ -57,7 +56,7 @@ def main(argv=None):
     t0 = time.perf_counter()
     for f in np.unique(truth[idx]):
         sel = idx[truth[idx] == f]
-        kernel.occt_project(cad.faces[f]._occ_face, pts[sel])
+        cad.faces[f].project_occt(pts[sel])
     t_occt = (time.perf_counter() - t0) * n / len(idx)
 
     right = (inv.cad_face == mesh.cad_face) | (inv.cad_face == mesh.cad_face2) | (

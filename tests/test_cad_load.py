@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import cadadapt as ca
-from cadadapt.cad import kernel
+from cadadapt.cad import kernel, topology
 
 from conftest import SHARED_FACE_COUNTS, STEP_MODELS, all_cad_files, load_cached, shared_file
 
@@ -198,3 +198,62 @@ def test_summary_is_json_ready():
     for key in ("index", "surface_type", "degree", "n_poles", "rational", "periodic",
                 "uv_bounds", "bbox", "component"):
         assert key in f0
+
+
+# --------------------------------------------------------------------------
+# What the other stages ask of OCCT, through cadadapt.cad's public names
+# --------------------------------------------------------------------------
+
+def test_project_occt_projects_onto_the_current_surface(rng):
+    cad = load_cached("hemisph-cyl.stp")
+    for f in cad.faces:
+        u0, u1, v0, v1 = f.uv_bounds
+        uv = np.c_[rng.uniform(u0, u1, 20), rng.uniform(v0, v1, 20)]
+        pts = f.evaluate(uv) + 1e-3 * cad.size * f.normal(uv)
+        dist, got = f.project_occt(pts)
+        ref_dist, ref_uv = kernel.occt_project(f._occ_face, pts)
+        np.testing.assert_array_equal(dist, ref_dist)
+        np.testing.assert_array_equal(got, ref_uv)
+        # A moved face is projected onto its moved surface, not the one read.
+        shift = np.array([0.1, -0.2, 0.3]) * cad.size
+        moved = f.with_poles(f.poles + shift)
+        dist, got = moved.project_occt(f.evaluate(uv) + shift)
+        assert dist.max() <= 1e-9 * cad.size, f"face {f.index}"
+        np.testing.assert_allclose(moved.evaluate(got), f.evaluate(uv) + shift, atol=1e-9 * cad.size)
+
+
+def test_surface_intersection_lies_on_both_faces():
+    cad = load_cached(str(STEP_MODELS / "f6_wingbody_coarse.step"))
+    wing, body = set(cad.components["wing"]), set(cad.components["fuselage"])
+    pairs = [(a, b) for a, b in cad.shared_edges if {a, b} & wing and {a, b} & body]
+    assert pairs
+    for a, b in pairs:
+        lines = ca.cad.surface_intersection(cad.faces[a], cad.faces[b], 1e-7 * cad.size)
+        assert lines and all(line.ndim == 2 and line.shape[1] == 3 for line in lines)
+        for line in lines:
+            # Orthogonal projection can miss at the surfaces' borders, where
+            # the curves end: the points inside are checked.
+            for f in (a, b):
+                dist, _ = cad.faces[f].project_occt(line[5:-5])
+                assert dist.max() <= 1e-9 * cad.size, f"faces {a}, {b}: {dist.max() / cad.size:.1e} L"
+
+
+@pytest.mark.parametrize("name", ["hemisph-cyl.stp", str(STEP_MODELS / "f6_wingbody_coarse.igs")],
+                         ids=["hemisph-cyl.stp", "f6_wingbody_coarse.igs"])
+def test_write_brep_gives_the_faces_gmsh_meshes(tmp_path, name):
+    from OCP.BRep import BRep_Builder
+    from OCP.BRepTools import BRepTools
+    from OCP.TopoDS import TopoDS_Shape
+
+    cad = load_cached(name)
+    path = tmp_path / "model.brep"
+    cad.write_brep(path)
+    shape = TopoDS_Shape()
+    assert BRepTools.Read_s(shape, str(path), BRep_Builder())
+    faces = kernel.map_faces(shape)
+    assert len(faces) == cad.n_faces
+    # NURBS faces only (what cadadapt evaluates), sewn: IGES arrives unsewn.
+    # (Sewing renumbers the faces, which gmsh's surfaces are matched to by
+    # geometry: the pairs are compared by number.)
+    assert {kernel.face_nurbs(f).surface_type for f in faces} <= {"bspline", "plane"}
+    assert len(topology.shared_edge_pairs(shape, faces)) == len(cad.shared_edges)

@@ -42,7 +42,7 @@ def test_every_vertex_lies_on_its_faces(name, n, rng):
     # And OCCT's projector finds the interior vertices on their surface.
     inner = np.flatnonzero(m.cad_face2 < 0)
     for k in rng.choice(inner, 100, replace=False):
-        d, _ = kernel.occt_project(cad.faces[m.cad_face[k]]._occ_face, m.points[k:k + 1])
+        d, _ = cad.faces[m.cad_face[k]].project_occt(m.points[k:k + 1])
         assert d[0] <= 1e-9 * cad.size
 
 

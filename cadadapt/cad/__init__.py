@@ -13,8 +13,9 @@ Python IGES parser); the OCCT side: :mod:`.kernel` (geometry),
 :mod:`.iges_read` (the translators), :mod:`.isolate` (the forked read).
 """
 
+from .kernel import surface_intersection
 from .model import CadModel, Face
 from .read import CAD_SUFFIXES, IGES_SUFFIXES, STEP_SUFFIXES, load_cad, parse_component_spec
 
-__all__ = ["CadModel", "Face", "load_cad", "parse_component_spec", "CAD_SUFFIXES", "STEP_SUFFIXES",
-           "IGES_SUFFIXES"]
+__all__ = ["CadModel", "Face", "load_cad", "parse_component_spec", "surface_intersection", "CAD_SUFFIXES",
+           "STEP_SUFFIXES", "IGES_SUFFIXES"]

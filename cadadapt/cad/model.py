@@ -5,7 +5,9 @@ of the contract's numbering (``TopExp.MapShapes_s`` order over the shape as
 read). Each :class:`Face` holds its exact NURBS definition as numpy arrays,
 the trimmed face's (u, v) bounds, a vectorised point-in-face test in (u, v)
 and :meth:`Face.evaluate`. OCCT handles stay private (``_occ_face``,
-``_shape``) and never cross the public API.
+``_shape``) and never cross the public API; what needs them is done here,
+through :mod:`~cadadapt.cad.kernel` (:meth:`Face.project_occt`,
+:meth:`CadModel.write_brep`, :meth:`CadModel.save_step`).
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from . import kernel, topology
-from ..coerce import as_uv
+from ..coerce import as_points, as_uv
 from ..errors import ComponentError
 from ..tolerances import DEFAULT_TOLERANCES, Tolerances
 from .evaluate import SplineSurface, full_knots, wrap_periodic
@@ -83,6 +85,9 @@ class Face:
     _occ_face: object = field(default=None, repr=False)
     _spline: SplineSurface | None = field(default=None, repr=False)
     _loops: tuple | None = field(default=None, repr=False)
+    # True once with_poles has moved the poles: _occ_face still carries the
+    # surface as read (its trimming and orientation stand, its geometry not).
+    _moved: bool = field(default=False, repr=False)
 
     # ------------------------------------------------------------ geometry
     @property
@@ -148,8 +153,32 @@ class Face:
             raise ValueError(f"face {self.index}: poles must have shape {self.poles.shape}, got {poles.shape}")
         move = float(np.linalg.norm(poles - self.poles, axis=-1).max(initial=0.0))
         new = replace(self, poles=poles, bbox=self.bbox + np.array([[-move], [move]]),
-                      _spline=self.spline.with_poles(poles))
+                      _spline=self.spline.with_poles(poles), _moved=True)
         return new
+
+    def project_occt(self, points) -> tuple[np.ndarray, np.ndarray]:
+        """OCCT's projection of points onto this face's untrimmed surface.
+
+        ``GeomAPI_ProjectPointOnSurf``, one call per point: the slow
+        reference for :func:`cadadapt.cad.project.project_to_face`, and its
+        fallback where Newton's method gives up. A face moved by
+        :meth:`with_poles` is projected onto its current surface.
+
+        Parameters
+        ----------
+        points : (N, 3) float
+
+        Returns
+        -------
+        distance : (N,) float
+            Distance to the nearest projection; ``inf`` where OCCT finds none.
+        uv : (N, 2) float
+            Its (u, v); NaN where OCCT finds none.
+        """
+        points = as_points(points)
+        if self._moved or self._occ_face is None:
+            return kernel.project_on_surface(kernel.bspline_surface(self), points)
+        return kernel.occt_project(self._occ_face, points)
 
     def _reversed(self) -> bool:
         return kernel.is_reversed(self._occ_face)
@@ -359,6 +388,37 @@ class CadModel:
         with atomic_path(target) as tmp:
             write_step_with_surfaces(self._shape, surfaces, self.components, str(tmp),
                                      self.tolerances.absolute("on_cad", self.size))
+
+    def write_brep(self, path, *, tolerances: Tolerances | None = None) -> None:
+        """Write the model as read, in the form gmsh should mesh, as OCCT BRep.
+
+        The shape is the NURBS form cadadapt evaluates: when any face is not
+        a B-spline or a plane, the whole shape is converted at once (so
+        edges stay shared and each face gets the surface of its
+        :class:`Face`); an IGES model of several faces, which arrives
+        unsewn, is sewn. gmsh's parametric coordinates on the written faces
+        are then cadadapt's (u, v). Deformed poles are not written (see
+        :meth:`save_step`).
+
+        Parameters
+        ----------
+        path : str or os.PathLike
+            The ``.brep`` file to write.
+        tolerances : Tolerances, optional
+            For the sewing tolerance; the model's own by default.
+
+        Raises
+        ------
+        OSError
+            OCCT could not write the file.
+        """
+        tolerances = self.tolerances if tolerances is None else tolerances
+        shape = self._shape
+        if any(f.surface_type not in ("bspline", "plane") for f in self.faces):
+            shape = kernel.nurbs_shape(shape)
+        if self.format == "iges" and self.n_faces > 1:
+            shape, _ = topology.sew(kernel.map_faces(shape), tolerances.absolute("sewing", self.size))
+        kernel.write_brep(shape, str(path))
 
     def summary(self) -> dict:
         """What ``cadadapt inspect`` reports, as JSON-ready Python values."""

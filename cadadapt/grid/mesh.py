@@ -24,7 +24,6 @@ from pathlib import Path
 
 import numpy as np
 
-from ..cad import kernel as _kernel, topology as _topology
 from ..errors import UserInputError
 from ..cad.pairs import solve_pairs
 from ..tolerances import DEFAULT_TOLERANCES, Tolerances
@@ -95,15 +94,6 @@ class _Gmsh:
     def __exit__(self, *exc):
         self.gmsh.finalize()
         return False
-
-
-def _gmsh_shape(cad, tolerances: Tolerances):
-    shape = cad._shape
-    if any(f.surface_type not in ("bspline", "plane") for f in cad.faces):
-        shape = _kernel.nurbs_shape(shape)
-    if cad.format == "iges" and cad.n_faces > 1:
-        shape, _ = _topology.sew(_kernel.map_faces(shape), tolerances.absolute("sewing", cad.size))
-    return shape
 
 
 def _match_surfaces(gmsh, cad, tol: float) -> dict[int, int]:
@@ -366,10 +356,10 @@ def mesh_surface(cad, *, size: float | None = None, vertices: int | None = None,
     if vertices is not None and not (int(vertices) >= 20):
         raise UserInputError(f"--vertices must be at least 20, got {vertices}")
     t0 = time.perf_counter()
-    shape = _gmsh_shape(cad, tolerances)
     with tempfile.TemporaryDirectory(prefix="cadadapt-mesh-") as tmp, _Gmsh() as gmsh:
         brep = str(Path(tmp) / "model.brep")
-        _kernel.write_brep(shape, brep)
+        # The NURBS form cadadapt evaluates, sewn where the file is not.
+        cad.write_brep(brep, tolerances=tolerances)
         gmsh.model.add("cadadapt")
         gmsh.model.occ.importShapes(brep)
         gmsh.model.occ.synchronize()
