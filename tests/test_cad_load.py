@@ -4,15 +4,16 @@ shared edges, trimming, exact conversion of analytic faces."""
 from __future__ import annotations
 
 import json
+import os
 import shutil
 
 import numpy as np
 import pytest
 
 import cadadapt as ca
-from cadadapt.cad import occt as _occt
+from cadadapt.cad import kernel, topology
 
-from conftest import SHARED_FACE_COUNTS, all_cad_files, load_cached, shared_file
+from conftest import SHARED_FACE_COUNTS, STEP_MODELS, all_cad_files, load_cached, shared_file
 
 
 @pytest.mark.parametrize("name,count", SHARED_FACE_COUNTS.items(), ids=list(SHARED_FACE_COUNTS))
@@ -21,7 +22,7 @@ def test_shared_files_load_with_their_face_count(name, count):
     assert cad.n_faces == count
     # The contract's numbering: the i-th entry of TopExp.MapShapes_s over the shape as read.
     assert [f.index for f in cad.faces] == list(range(count))
-    assert len(_occt.map_faces(cad._shape)) == count
+    assert len(kernel.map_faces(cad._shape)) == count
     assert cad.size > 0
 
 
@@ -52,19 +53,19 @@ def test_nurbs_data_is_consistent(cad_file):
 @pytest.mark.parametrize("cad_file", all_cad_files())
 def test_analytic_faces_convert_without_changing_geometry(cad_file, rng):
     cad = load_cached(cad_file)
-    originals = _occt.map_faces(cad._shape)
+    originals = kernel.map_faces(cad._shape)
     converted = [f for f in cad.faces if f.surface_type != "bspline"]
     for f in converted:
         u0, u1, v0, v1 = f.uv_bounds
         uv = np.c_[rng.uniform(u0, u1, 60), rng.uniform(v0, v1, 60)]
         pts = f.evaluate(uv)
-        dist, _ = _occt.occt_project(originals[f.index], pts)
+        dist, _ = kernel.occt_project(originals[f.index], pts)
         assert dist.max() <= 1e-10 * cad.size, f"face {f.index} ({f.surface_type}): {dist.max():.2e}"
         if f.surface_type == "plane":
             # A plane keeps its parameterisation; curved analytic surfaces do
             # not (an angle becomes a rational parameter): cadadapt's (u, v)
             # are always those of the NURBS form.
-            ref = _occt.occt_evaluate(originals[f.index], uv)
+            ref = kernel.occt_evaluate(originals[f.index], uv)
             assert np.abs(pts - ref).max() <= 1e-10 * cad.size
 
 
@@ -89,6 +90,30 @@ def test_shared_edges_of_a_solid():
     # Every face of a closed solid shares an edge with at least two others.
     for i in range(cad.n_faces):
         assert sum(i in p for p in pairs) >= 2
+
+
+@pytest.mark.parametrize("fork", [False, True], ids=["in-process", "forked"])
+def test_iges_file_is_parsed_once_per_load(tmp_path, monkeypatch, fork):
+    """One pure-Python parse per IGES load, in the parent: it checks the file,
+    the OCCT read (in the forked child) reads with it, the labels come from it."""
+    from cadadapt.cad import iges
+
+    log = tmp_path / "parses"
+    real = iges.parse_iges
+
+    def counting(path):
+        with open(log, "a") as fh:  # a file, so that a parse in the child counts too
+            fh.write(f"{os.getpid()}\n")
+        return real(path)
+
+    monkeypatch.setattr(iges, "parse_iges", counting)
+    if fork:
+        monkeypatch.delenv("CADADAPT_NO_FORK", raising=False)
+    else:
+        monkeypatch.setenv("CADADAPT_NO_FORK", "1")
+    cad = ca.load_cad(STEP_MODELS / "f6_wingbody_coarse.igs")
+    assert cad.component_source == "file"          # the labels were read
+    assert log.read_text().split() == [str(os.getpid())]
 
 
 @pytest.mark.parametrize("suffix", [".STP", ".Step", ".IGS", ".IGES"])
@@ -143,7 +168,7 @@ def test_point_in_face_respects_trimming(rng):
         u0, u1, v0, v1 = f.surface_bounds if not any(f.periodic) else f.uv_bounds
         uv = np.c_[rng.uniform(u0, u1, 400), rng.uniform(v0, v1, 400)]
         ours = f.contains(uv)
-        exact = _occt.classify_exact(f._occ_face, uv, 1e-12)
+        exact = kernel.classify_exact(f._occ_face, uv, 1e-12)
         assert np.mean(ours == exact) == 1.0, f"face {f.index}"
 
 
@@ -173,3 +198,62 @@ def test_summary_is_json_ready():
     for key in ("index", "surface_type", "degree", "n_poles", "rational", "periodic",
                 "uv_bounds", "bbox", "component"):
         assert key in f0
+
+
+# --------------------------------------------------------------------------
+# What the other stages ask of OCCT, through cadadapt.cad's public names
+# --------------------------------------------------------------------------
+
+def test_project_occt_projects_onto_the_current_surface(rng):
+    cad = load_cached("hemisph-cyl.stp")
+    for f in cad.faces:
+        u0, u1, v0, v1 = f.uv_bounds
+        uv = np.c_[rng.uniform(u0, u1, 20), rng.uniform(v0, v1, 20)]
+        pts = f.evaluate(uv) + 1e-3 * cad.size * f.normal(uv)
+        dist, got = f.project_occt(pts)
+        ref_dist, ref_uv = kernel.occt_project(f._occ_face, pts)
+        np.testing.assert_array_equal(dist, ref_dist)
+        np.testing.assert_array_equal(got, ref_uv)
+        # A moved face is projected onto its moved surface, not the one read.
+        shift = np.array([0.1, -0.2, 0.3]) * cad.size
+        moved = f.with_poles(f.poles + shift)
+        dist, got = moved.project_occt(f.evaluate(uv) + shift)
+        assert dist.max() <= 1e-9 * cad.size, f"face {f.index}"
+        np.testing.assert_allclose(moved.evaluate(got), f.evaluate(uv) + shift, atol=1e-9 * cad.size)
+
+
+def test_surface_intersection_lies_on_both_faces():
+    cad = load_cached(str(STEP_MODELS / "f6_wingbody_coarse.step"))
+    wing, body = set(cad.components["wing"]), set(cad.components["fuselage"])
+    pairs = [(a, b) for a, b in cad.shared_edges if {a, b} & wing and {a, b} & body]
+    assert pairs
+    for a, b in pairs:
+        lines = ca.cad.surface_intersection(cad.faces[a], cad.faces[b], 1e-7 * cad.size)
+        assert lines and all(line.ndim == 2 and line.shape[1] == 3 for line in lines)
+        for line in lines:
+            # Orthogonal projection can miss at the surfaces' borders, where
+            # the curves end: the points inside are checked.
+            for f in (a, b):
+                dist, _ = cad.faces[f].project_occt(line[5:-5])
+                assert dist.max() <= 1e-9 * cad.size, f"faces {a}, {b}: {dist.max() / cad.size:.1e} L"
+
+
+@pytest.mark.parametrize("name", ["hemisph-cyl.stp", str(STEP_MODELS / "f6_wingbody_coarse.igs")],
+                         ids=["hemisph-cyl.stp", "f6_wingbody_coarse.igs"])
+def test_write_brep_gives_the_faces_gmsh_meshes(tmp_path, name):
+    from OCP.BRep import BRep_Builder
+    from OCP.BRepTools import BRepTools
+    from OCP.TopoDS import TopoDS_Shape
+
+    cad = load_cached(name)
+    path = tmp_path / "model.brep"
+    cad.write_brep(path)
+    shape = TopoDS_Shape()
+    assert BRepTools.Read_s(shape, str(path), BRep_Builder())
+    faces = kernel.map_faces(shape)
+    assert len(faces) == cad.n_faces
+    # NURBS faces only (what cadadapt evaluates), sewn: IGES arrives unsewn.
+    # (Sewing renumbers the faces, which gmsh's surfaces are matched to by
+    # geometry: the pairs are compared by number.)
+    assert {kernel.face_nurbs(f).surface_type for f in faces} <= {"bspline", "plane"}
+    assert len(topology.shared_edge_pairs(shape, faces)) == len(cad.shared_edges)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from cadadapt.cad import occt as _occt
+from cadadapt.cad import kernel
 from cadadapt.grid.mesh import cad_deviation, mesh_surface
 
 from conftest import STEP_MODELS, load_cached
@@ -37,12 +37,12 @@ def test_every_vertex_lies_on_its_faces(name, n, rng):
     for faces, uvs in ((m.grid.association.cad_face, m.grid.association.cad_uv), (m.grid.association.cad_face2, m.grid.association.cad_uv2)):
         for f in np.unique(faces[faces >= 0]):
             sel = np.flatnonzero(faces == f)
-            ref = _occt.occt_evaluate(cad.faces[f]._occ_face, uvs[sel])
+            ref = kernel.occt_evaluate(cad.faces[f]._occ_face, uvs[sel])
             assert np.linalg.norm(ref - m.grid.points[sel], axis=1).max() <= 1e-9 * cad.size
     # And OCCT's projector finds the interior vertices on their surface.
     inner = np.flatnonzero(m.grid.association.cad_face2 < 0)
     for k in rng.choice(inner, 100, replace=False):
-        d, _ = _occt.occt_project(cad.faces[m.grid.association.cad_face[k]]._occ_face, m.grid.points[k:k + 1])
+        d, _ = cad.faces[m.grid.association.cad_face[k]].project_occt(m.grid.points[k:k + 1])
         assert d[0] <= 1e-9 * cad.size
 
 

@@ -306,8 +306,6 @@ def _pick_two(n, pid, face, uv, dist) -> Inversion:
 
 
 def _occt_fallback(cad, points, missing, pid, cf, tol, result) -> int:
-    from ..cad import occt as _occt
-
     found = 0
     cand = {}
     for p, f in zip(pid.tolist(), cf.tolist()):
@@ -315,7 +313,7 @@ def _occt_fallback(cad, points, missing, pid, cf, tol, result) -> int:
     for p in missing.tolist():
         best = []
         for f in cand.get(p, []):
-            d, uv = _occt.occt_project(cad.faces[f]._occ_face, points[p:p + 1])
+            d, uv = cad.faces[f].project_occt(points[p:p + 1])
             if d[0] <= tol and cad.faces[f].contains(uv)[0]:
                 best.append((d[0], f, uv[0]))
         best.sort(key=lambda t: t[0])

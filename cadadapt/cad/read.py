@@ -7,6 +7,7 @@ form and finds the components and shared edges.
 
 from __future__ import annotations
 
+import functools
 import logging
 import re
 import time
@@ -14,7 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
-from . import occt
+from . import iges as _iges
+from . import isolate, kernel, step, topology
+from .iges_read import read_iges_tolerant
 from ..files import check_input_file
 from ..errors import CadReadError, ComponentError
 from ..tolerances import DEFAULT_TOLERANCES, Tolerances
@@ -88,32 +91,56 @@ def _looks_like_iges(text: str) -> bool:
     return bool(lines) and all(len(ln) >= 73 and ln[72].upper() in "SGDPTC" for ln in lines)
 
 
-def _read_shape(path: Path, kind: str, tolerances: Tolerances):
-    """OCCT read of the file: shape, named groups (STEP), faces."""
-    if kind == "iges":
-        from . import iges as _iges
+def _read_shape(path: Path, kind: str):
+    """OCCT read of the file, isolated in a child process.
 
+    Returns
+    -------
+    shape : TopoDS_Shape
+    groups : dict of str to list of int
+        Named face groups (STEP XCAF names; empty for IGES).
+    faces : list of TopoDS_Face
+        In the contract's numbering.
+    parsed : (IgesFile, list of dict) or None
+        The IGES parse and its B-spline surfaces, for the labels; None for
+        STEP.
+    """
+    parsed = None
+    if kind == "iges":
         # The parser finds truncation and malformed entities (naming the
         # line) that OCCT reads past in silence; it is pure Python, so it
-        # runs here, before the isolated OCCT read.
-        _iges.bspline_surfaces(_iges.parse_iges(path))
+        # runs here, before the isolated OCCT read, and only here: the
+        # child is a fork and reads with this very parse, and the labels
+        # come from it too.
+        iges = _iges.parse_iges(path)
+        parsed = (iges, _iges.bspline_surfaces(iges))
+        read = functools.partial(_read_iges, str(path), *parsed)
+    else:
+        read = functools.partial(step.read_step, str(path))
     try:
-        shape, groups, fails = occt.read_isolated(str(path), kind)
-        if fails:
-            raise CadReadError(path, occt.describe_fails(fails))
-    except occt.ChildInputError as err:
+        shape, groups = isolate.read_isolated(read)
+    except isolate.ChildInputError as err:
         raise CadReadError(path, str(err).removeprefix(f"{path}: ")) from None
-    except occt.OcctCrashed as err:
+    except isolate.OcctCrashed as err:
         raise CadReadError(path, f"OCCT's {kind.upper()} reader crashed on this file ({err}): it is "
                            "garbled or truncated; re-export it from the CAD system") from err
-    except occt.OcctReadFailed as err:
+    except isolate.OcctReadFailed as err:
         raise CadReadError(path, f"OCCT's {kind.upper()} reader refused it, {err}; re-export "
                            "the file from the CAD system") from err
-    faces = occt.map_faces(shape)
+    faces = kernel.map_faces(shape)
     if not faces:
         raise CadReadError(path, f"OCCT found no faces in this {kind.upper()} file (only curves or "
                            "points?); export surfaces or solids")
-    return shape, groups, faces
+    return shape, groups, faces, parsed
+
+
+def _read_iges(path: str, iges, surfaces):
+    """The tolerant OCCT read of a parsed IGES file (runs in the child)."""
+    shape, report = read_iges_tolerant(path, iges, surfaces)
+    if report["route"] != "occt":
+        log.info("%s: read through the tolerant IGES route %r (%s)", path, report["route"],
+                 "; ".join(report["issues"]) or "OCCT dropped faces")
+    return shape, {}
 
 
 def load_cad(path, components: dict | None = None, *, tolerances: Tolerances = DEFAULT_TOLERANCES) -> CadModel:
@@ -139,29 +166,29 @@ def load_cad(path, components: dict | None = None, *, tolerances: Tolerances = D
     t0 = time.perf_counter()
     path = Path(path)
     kind = _check_file(path)
-    shape, file_groups, occ_faces = _read_shape(path, kind, tolerances)
+    shape, file_groups, occ_faces, parsed = _read_shape(path, kind)
     t_read = time.perf_counter() - t0
 
-    bbox = occt.bounding_box(shape)
+    bbox = kernel.bounding_box(shape)
     size = float(np.linalg.norm(bbox[1] - bbox[0])) or 1.0
 
     # Shared edges and connectivity: unsewn files (IGES, loose STEP faces)
     # have no shared edges until sewn; sewing also gives their shells.
-    needs_sewing = kind == "iges" or not occt.connected_groups(shape, occ_faces)
+    needs_sewing = kind == "iges" or not topology.connected_groups(shape, occ_faces)
     topo_shape, topo_faces = shape, occ_faces
     if needs_sewing and len(occ_faces) > 1:
-        topo_shape, topo_faces = occt.sew(shape, occ_faces, tolerances.absolute("sewing", size))
-    shared = occt.shared_edge_pairs(topo_shape, topo_faces)
+        topo_shape, topo_faces = topology.sew(occ_faces, tolerances.absolute("sewing", size))
+    shared = topology.shared_edge_pairs(topo_shape, topo_faces)
 
     nurbs = []
     for i, occ_face in enumerate(occ_faces):
         try:
-            nurbs.append(occt.face_nurbs(occ_face))
+            nurbs.append(kernel.face_nurbs(occ_face))
         except Exception as err:
             raise CadReadError(path, f"face {i}: OCCT could not give its NURBS form ({err}); "
                                "re-export the surface as a B-spline") from err
-    if kind == "iges":
-        file_groups = _iges_groups(path, nurbs)
+    if parsed is not None:
+        file_groups = _iges_groups(*parsed, nurbs)
     comps, source = _components(path, kind, file_groups, topo_shape, topo_faces, components, len(occ_faces))
     owner = {f: name for name, ids in comps.items() for f in ids}
 
@@ -172,7 +199,7 @@ def load_cad(path, components: dict | None = None, *, tolerances: Tolerances = D
             knots_u=nd.knots_u, mults_u=nd.mults_u, knots_v=nd.knots_v, mults_v=nd.mults_v,
             poles=nd.poles, weights=nd.weights, periodic=nd.periodic,
             surface_bounds=nd.surface_bounds, uv_bounds=nd.uv_bounds,
-            bbox=occt.bounding_box(occ_faces[i]), component=owner.get(i),
+            bbox=kernel.bounding_box(occ_faces[i]), component=owner.get(i),
             tolerances=tolerances, _occ_face=nd.face))
     model = CadModel(path=str(path), format=kind, faces=faces, components=comps,
                      component_source=source, shared_edges=shared, bbox=bbox,
@@ -182,7 +209,7 @@ def load_cad(path, components: dict | None = None, *, tolerances: Tolerances = D
     return model
 
 
-def _iges_groups(path, nurbs) -> dict[str, list[int]]:
+def _iges_groups(iges, surfaces, nurbs) -> dict[str, list[int]]:
     """Components from the entity labels of an IGES file's trimmed surfaces.
 
     Each face is matched to the 128 surface it was made from by its poles
@@ -190,14 +217,16 @@ def _iges_groups(path, nurbs) -> dict[str, list[int]]:
     entity that uses it; a face no 128 explains (a plane written as 108)
     takes the one labelled surface entity left, if exactly one is. Unless
     every face gets a label this way, the file's labels are not used.
-    """
-    from . import iges as _iges
 
-    try:
-        iges = _iges.parse_iges(path)
-        surfaces = _iges.bspline_surfaces(iges)
-    except Exception:  # the labels are a convenience; the read itself succeeded
-        return {}
+    Parameters
+    ----------
+    iges : IgesFile
+        The parse the file was read with.
+    surfaces : list of dict
+        ``bspline_surfaces(iges)``.
+    nurbs : list of NurbsData
+        The faces as read, in the contract's numbering.
+    """
     label_of = {e.de: e.label for e in iges.entities if e.entity_type in (143, 144) and e.label}
     if not label_of:
         return {}
@@ -233,7 +262,7 @@ def _components(path, kind, file_groups, topo_shape, topo_faces, user, n_faces):
         comps = {k: list(v) for k, v in file_groups.items()}
         source.append("file")
     else:
-        groups = occt.connected_groups(topo_shape, topo_faces)
+        groups = topology.connected_groups(topo_shape, topo_faces)
         if len(groups) == 1:
             comps = {"body": groups[0]}
         else:
