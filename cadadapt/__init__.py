@@ -18,7 +18,7 @@ for pictures.
 from __future__ import annotations
 
 from .errors import (AdaptationInvalid, CadadaptError, CadReadError, ComponentError, FieldNotFound,
-                     GridReadError, InputFileNotFound, NewtonDidNotConverge, UserInputError)
+                     GridReadError, InputFileNotFound, UserInputError)
 from .tolerances import DEFAULT_TOLERANCES, Tolerances
 
 __version__ = "0.1.0"
@@ -28,7 +28,7 @@ __all__ = [
     "load_grid", "save_grid", "mesh", "associate", "adapt", "Result", "read_deformations", "Adapter",
     "RBFAdapter", "RBFOptions", "compare_methods", "comparison_table",
     "CadadaptError", "UserInputError", "InputFileNotFound", "CadReadError", "FieldNotFound",
-    "ComponentError", "GridReadError", "NewtonDidNotConverge", "AdaptationInvalid",
+    "ComponentError", "GridReadError", "AdaptationInvalid",
 ]
 
 _LAZY = {"load_cad": "cad", "CadModel": "cad", "Face": "cad",

@@ -65,7 +65,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_component_option(p)
     p.set_defaults(run=_cmd_mesh)
 
-    p = sub.add_parser("associate", help="point inversion: writes the four association arrays")
+    p = sub.add_parser("associate", help="point inversion: writes the association arrays")
     p.add_argument("cad", metavar="CAD", help="IGES or STEP file")
     p.add_argument("grid", metavar="GRID", help="surface grid file")
     p.add_argument("-o", "--output", required=True, metavar="GRID_OUT", help="grid file to write")

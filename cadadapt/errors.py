@@ -22,7 +22,6 @@ __all__ = [
     "ComponentError",
     "DeformationSpecError",
     "NotOnCadError",
-    "NewtonDidNotConverge",
     "AdaptationInvalid",
 ]
 
@@ -99,24 +98,6 @@ class FieldNotFound(UserInputError, ValueError, KeyError):
 
     def __str__(self):              # not KeyError's quoted repr
         return str(self.args[0])
-
-
-class NewtonDidNotConverge(CadadaptError, RuntimeError):
-    """A Newton iteration stopped before reaching its tolerance.
-
-    Attributes
-    ----------
-    iterations : int
-        Iterations performed.
-    residual : float
-        Worst residual reached (model units).
-    """
-
-    def __init__(self, message: str, *, iterations: int, residual: float):
-        self.iterations = int(iterations)
-        self.residual = float(residual)
-        super().__init__(f"{message} (after {self.iterations} iterations, "
-                         f"residual {self.residual:.3e})")
 
 
 class AdaptationInvalid(CadadaptError, RuntimeError):

@@ -2,13 +2,17 @@
 :func:`save_grid`.
 
 A grid is a :class:`pyvista.UnstructuredGrid` (surface or volume). The
-association of its vertices to the CAD travels as four point-data arrays
+association of its vertices to the CAD travels as six point-data arrays
 (``CONTRACT.md``, "Grid files")::
 
     cad_face   int32   (N,)    face index of the vertex, -1 if not on the CAD
     cad_uv     float64 (N, 2)  (u, v) on cad_face (NaN allowed where cad_face = -1)
     cad_face2  int32   (N,)    second face on an edge shared by two faces, else -1
     cad_uv2    float64 (N, 2)  (u, v) on cad_face2
+    cad_face3  int32   (N,)    third face where three faces meet, else -1
+    cad_uv3    float64 (N, 2)  (u, v) on cad_face3
+
+(:mod:`cadadapt.grid.carrier` holds them as the pipeline's ``Association``.)
 
 Every file is read keeping its topology: the vertices and cells of the
 grid are those of the file, in the file's order, and a grid written and read
@@ -54,7 +58,7 @@ def load_grid(path):
     -------
     pyvista.UnstructuredGrid
         N vertices (float64 points) and the file's cells, both in file order.
-        When the file carries the association, the four arrays are point data
+        When the file carries the association, its arrays are point data
         coerced to int32 (N,) / float64 (N, 2); otherwise they are absent.
 
     Raises

@@ -1,6 +1,6 @@
 """The grid file formats: one module per format, behind one registry.
 
-Formats (suffix, case-insensitive; "assoc." = the four association arrays
+Formats (suffix, case-insensitive; "assoc." = the association arrays
 survive a round trip, bit for bit):
 
 =============  ==============  ========  ======  =====================================
