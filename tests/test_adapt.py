@@ -157,7 +157,7 @@ def test_occt_intersection_fallback_recovers_lost_vertices():
     cad, m, ad = f6()
     dcad = deform_cad(cad, bump(cad))
     from cadadapt.adaptation.intersection import occt_fallback
-    from cadadapt.adaptation.setup import evaluate_slot
+    from cadadapt.adaptation.slots import evaluate_slot
 
     faces = m.grid.association.faces
     j = ad.setup.junction.vertices

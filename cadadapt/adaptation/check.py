@@ -14,10 +14,9 @@ from dataclasses import dataclass, field, fields
 
 import numpy as np
 
-from ..cad.project import project_to_face
 from ..grid.carrier import uv_on_face
 from ..grid.cells import normal_signs
-from .setup import evaluate_slot
+from .slots import distances, face_spread
 
 __all__ = ["Report", "SurfaceCheck", "check_surface", "build_report"]
 
@@ -127,35 +126,17 @@ class SurfaceCheck:
     notes: list
 
 
-def _distances(dcad, faces, uv, points):
-    """(N,) distance of each vertex to its farthest face, and {face: max}."""
-    L = dcad.size
-    dist = np.zeros(len(points))
-    per_face = {}
-    for slot in range(faces.shape[1]):
-        col = faces[:, slot]
-        for f in np.unique(col[col >= 0]):
-            sel = np.flatnonzero(col == f)
-            # Independently of the (u, v) that placed the vertex: its
-            # distance to the deformed surface, by projection.
-            _, d = project_to_face(dcad.faces[f], points[sel], uv[sel, slot], tol_dist=1e-15 * L)
-            per_face[int(f)] = max(per_face.get(int(f), 0.0), float(d.max()))
-            dist[sel] = np.maximum(dist[sel], d)
-    return dist, per_face
-
-
 def _gap(setup, dcad, uv, moving) -> float:
-    """Widest opening the deformation added along a seam: vertices on two
-    faces (not the moving junction) whose two points no longer meet, e.g. a
+    """Widest opening the deformation added along a seam: vertices on two or
+    three faces (not the moving junction) whose points no longer meet, e.g. a
     deformed patch beside an undeformed one (the CAD's own gap discounted)."""
     faces, uv0 = setup.grid.association.faces, setup.grid.association.uv
     seam = np.flatnonzero(faces[:, 1] >= 0)
     seam = seam[~np.isin(seam, moving)]
     if not len(seam):
         return 0.0
-    after = np.linalg.norm(evaluate_slot(dcad, faces, uv, 0, seam) - evaluate_slot(dcad, faces, uv, 1, seam), axis=1)
-    before = np.linalg.norm(evaluate_slot(setup.cad, faces, uv0, 0, seam)
-                            - evaluate_slot(setup.cad, faces, uv0, 1, seam), axis=1)
+    after = face_spread(dcad, faces, uv, seam)
+    before = face_spread(setup.cad, faces, uv0, seam)
     return float(np.maximum(after - before, 0.0).max())
 
 
@@ -210,19 +191,28 @@ def check_surface(setup, dcad, points, uv, inter_info: dict, outside, moving, *,
     """
     L = dcad.size
     faces = setup.grid.association.faces
-    dist, per_face = _distances(dcad, faces, uv, points)
+    by_slot = distances(dcad, faces, uv, points)
+    dist = np.nanmax(np.where(faces >= 0, by_slot, -np.inf), axis=1).clip(0.0)
     comp_of = setup.face_component
+    slot_comp = np.where(faces >= 0, comp_of[np.maximum(faces, 0)], None)
     moved_comps = {comp_of[int(f)] for f in dcad.deformed_faces}
-    per_component = {}
-    for f, d in per_face.items():
-        per_component[comp_of[f]] = max(per_component.get(comp_of[f], 0.0), d)
-    worst = max((d for c, d in per_component.items() if c not in exempt), default=0.0)
+    per_face, per_component = {}, {}
+    for f in np.unique(faces[faces >= 0]):
+        per_face[int(f)] = float(by_slot[faces == f].max())
+        c = comp_of[int(f)]
+        per_component[c] = max(per_component.get(c, 0.0), per_face[int(f)])
+    # Off is what the adaptation added to the input's own distance from its
+    # CAD (a file's gaps at seams, a mesher's edge tolerance, float32 grids),
+    # face by face; faces of exempt components are reported, not counted.
+    excess = np.where((faces >= 0) & ~np.isin(slot_comp, list(exempt)), by_slot - setup.input_distance, -np.inf)
+    worst_i, worst_k = np.unravel_index(int(np.argmax(excess)), excess.shape) if excess.size else (0, 0)
+    worst = float(max(excess[worst_i, worst_k], 0.0)) if excess.size else 0.0
     gap = _gap(setup, dcad, uv, moving)
     orient = normal_signs(dcad, points, setup.grid.triangles, faces, uv)
     n_inverted = int(np.sum(orient * setup.orientation < 0))
     n_covered = _covered(setup, dcad, uv)
     q_after = setup.grid.quality(points)
-    tol_cad = setup.tolerances.on_cad * 10 * L            # 1e-9 L
+    tol_cad = setup.tolerances.absolute("on_cad", L)
     tol_int = setup.tolerances.absolute("intersection", L)
     reasons, notes = [], []
     for c in exempt:
@@ -230,7 +220,9 @@ def check_surface(setup, dcad, points, uv, inter_info: dict, outside, moving, *,
             notes.append(f"component {c} is {per_component[c] / L:.1e} L off its CAD "
                          "(not re-projected, as asked)")
     if worst > tol_cad:
-        reasons.append(f"a vertex is {worst / L:.1e} L off its deformed face (limit {tol_cad / L:.0e} L)")
+        reasons.append(f"vertex {worst_i} is {by_slot[worst_i, worst_k] / L:.1e} L off its deformed face "
+                       f"{faces[worst_i, worst_k]}, {worst / L:.1e} L farther than the input was (limit "
+                       f"{tol_cad / L:.0e} L)")
     if inter_info.get("exempt"):
         notes.append(f"intersection vertices {inter_info['max_residual'] / L:.1e} L off the fixed "
                      "component (not re-solved, as asked)")
@@ -249,6 +241,7 @@ def check_surface(setup, dcad, points, uv, inter_info: dict, outside, moving, *,
     if gap > tol_cad:
         reasons.append(f"an edge between two faces of one component opened by {gap / L:.1e} L")
     deviation = {"max": max(per_face.values(), default=0.0),
+                 "limit": tol_cad, "input_max": float(np.nanmax(setup.input_distance, initial=0.0)),
                  "max_over_L": max(per_face.values(), default=0.0) / L,
                  "per_face": per_face, "per_component": per_component,
                  # The fixed components' own line (the paper's RBF moves them off).

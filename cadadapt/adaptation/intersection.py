@@ -27,12 +27,14 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ..cad.pairs import alternating_newton, beyond, parameter_bounds, solve_pairs
+from ..cad.pairs import alternating_newton, beyond, parameter_bounds, solve_pairs, solve_points
 from ..cad.project import project_to_face
+from ..grid.carrier import set_uv_on_face, uv_on_face
+from .slots import face_spread
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Junction", "solve"]
+__all__ = ["Junction", "solve", "close_seams"]
 
 
 def _chains(idx, edges):
@@ -121,28 +123,42 @@ def _reached_bound(cad, faces, uv_old, uv_new) -> np.ndarray:
     return out
 
 
-def _pair_points(cad, faces, uv, idx, slot):
-    from .setup import evaluate_slot
-
-    return evaluate_slot(cad, faces, uv, slot, idx)
+def _components_of(face_component, faces):
+    """(N, K) object: the component of each slot's face (None where empty)."""
+    out = np.full(faces.shape, None, dtype=object)
+    on = faces >= 0
+    out[on] = face_component[faces[on]]
+    return out
 
 
 @dataclass(frozen=True, eq=False)
 class Junction:
     """The junction vertices of a grid and their chains (fixed by the grid).
 
+    A junction vertex lies on faces of two or more components: on two faces
+    along an intersection, on three at a corner (where a wing's leading- or
+    trailing-edge seam meets the fuselage). Each pair of faces of different
+    components that vertices share gives chains of vertices along grid
+    edges; a corner ends the chains of each of its pairs.
+
     Attributes
     ----------
     vertices : (n,) int
-        Vertices on two faces of different components.
+        The junction vertices.
+    corners : (m,) int
+        Those on three faces.
     chains : list of (k,) int arrays
-        The vertices of each face pair ordered along grid edges.
+        Vertices of one face pair, ordered along grid edges.
+    pairs : list of (int, int)
+        The two faces of each chain.
     fractions : list of (k,) float arrays
         Each chain's undeformed arc-length fractions.
     """
 
     vertices: np.ndarray
+    corners: np.ndarray
     chains: list
+    pairs: list
     fractions: list
 
     @classmethod
@@ -150,21 +166,34 @@ class Junction:
         """The junction of ``grid`` (SurfaceGrid) for the components
         ``face_component`` ((F,) object: the component of each face)."""
         faces = grid.association.faces
-        c1 = face_component[faces[:, 0]]
-        two = faces[:, 1] >= 0
-        c2 = np.full(len(faces), None, dtype=object)
-        c2[two] = face_component[faces[two, 1]]
-        idx = np.flatnonzero(two & (c1 != c2))
-        # Chains per face pair: the (u, v) of one chain live on the same two faces.
-        pair = np.sort(faces[idx][:, :2], axis=1)
-        chains = []
-        for key in np.unique(pair, axis=0):
-            chains += _chains(idx[np.all(pair == key, axis=1)], grid.edges)
-        return cls(idx, chains, [_fractions(grid.points, ch) for ch in chains])
+        comp = _components_of(face_component, faces)
+        k = faces.shape[1]
+        pair_keys = set()
+        mixed = np.zeros(len(faces), dtype=bool)
+        for i in range(k):
+            for j in range(i + 1, k):
+                sel = (faces[:, j] >= 0) & (comp[:, i] != comp[:, j])
+                mixed |= sel
+                pair_keys |= {tuple(sorted(p)) for p in set(zip(faces[sel, i].tolist(), faces[sel, j].tolist()))}
+        idx = np.flatnonzero(mixed)
+        corners = idx[(faces[idx] >= 0).sum(axis=1) == 3]
+        chains, pairs = [], []
+        for fa, fb in sorted(pair_keys):
+            on_both = idx[np.any(faces[idx] == fa, axis=1) & np.any(faces[idx] == fb, axis=1)]
+            for ch in _chains(on_both, grid.edges):
+                chains.append(ch)
+                pairs.append((fa, fb))
+        return cls(idx, corners, chains, pairs, [_fractions(grid.points, ch) for ch in chains])
 
 
 def solve(setup, dcad, uv: np.ndarray, moving: np.ndarray) -> dict:
     """Re-solve the moving junction vertices on the deformed CAD, in place.
+
+    Vertices on two faces are re-solved as the module docstring says;
+    corners (three faces) by the Newton of
+    :func:`cadadapt.cad.pairs.solve_points` on all three surfaces (six
+    unknowns, six equations) from their old parameters; the chains between
+    them are then re-spaced.
 
     Parameters
     ----------
@@ -172,23 +201,87 @@ def solve(setup, dcad, uv: np.ndarray, moving: np.ndarray) -> dict:
     dcad : CadModel
         The deformed CAD.
     uv : (N, 3, 2) float
-        Working (u, v) slots; the moving vertices' first two slots are
-        rewritten.
+        Working (u, v) slots; the moving vertices' slots are rewritten.
     moving : (n,) int
         Junction vertices with a deformed face on one side.
 
     Returns
     -------
     dict
-        ``n_vertices, max_residual, max_iterations, converged,
+        ``n_vertices, n_corners, max_residual, max_iterations, converged,
         alternating_iterations, n_occt_fallback`` (model units).
     """
-    idx = moving
-    info = {"n_vertices": int(len(idx)), "max_residual": 0.0, "max_iterations": 0, "converged": True}
-    if not len(idx):
-        return info
     faces = setup.grid.association.faces
+    corner = (faces[moving] >= 0).sum(axis=1) == 3
+    corners, two = moving[corner], moving[~corner]
+    info = {"n_vertices": int(len(moving)), "n_corners": int(len(corners)), "max_residual": 0.0,
+            "max_iterations": 0, "converged": True}
+    if not len(moving):
+        return info
     tol = setup.tolerances.absolute("intersection", dcad.size)
+    solved = np.zeros((len(faces), 3))
+    iters = it_alt = 0
+    if len(corners):
+        sol3 = solve_points(dcad, faces[corners], uv[corners], tol=1e-2 * tol,
+                            max_iter=setup.tolerances.newton_max_iter)
+        uv[corners] = sol3.uv
+        solved[corners] = sol3.points
+        iters = int(sol3.iterations.max(initial=0))
+    if len(two):
+        solved[two], it_alt, it_two = _solve_two(setup, dcad, uv, two, tol)
+        iters = max(iters, it_two)
+    iters = max(iters, _respace(setup, dcad, uv, moving, solved, tol))
+    r = face_spread(dcad, faces, uv, moving)
+    n_fallback = 0
+    lost = (r > tol) & ~corner
+    if lost.any():
+        n_fallback = occt_fallback(setup, dcad, moving[lost], uv, tol)
+        r = face_spread(dcad, faces, uv, moving)
+    info["n_occt_fallback"] = n_fallback
+    info.update(max_residual=float(r.max()), max_iterations=int(it_alt + iters),
+                converged=bool(r.max() <= tol), alternating_iterations=int(it_alt))
+    return info
+
+
+def close_seams(setup, dcad, uv: np.ndarray) -> dict:
+    """Re-solve the vertices on two or three faces of one component (seams,
+    and corners where a seam meets another face) that touch a deformed face,
+    from their old parameters, in place.
+
+    A seam held by pole rows stays closed and costs no iteration; where the
+    deformed face no longer passes through the old point exactly (a corner
+    where it touches another face at a vertex only, a seam the holding does
+    not cover exactly), the vertex goes to the nearest point common to its
+    faces. Where they no longer meet at all, the opening is left and the
+    checks report it (``max_gap``).
+
+    Returns
+    -------
+    dict
+        ``n_vertices`` re-solved, ``max_residual`` after (model units).
+    """
+    faces = setup.grid.association.faces
+    n_faces = (faces >= 0).sum(axis=1)
+    touched = np.isin(faces, np.asarray(dcad.deformed_faces, dtype=int)).any(axis=1)
+    seam = np.flatnonzero((n_faces >= 2) & touched & ~np.isin(np.arange(len(faces)), setup.junction.vertices))
+    info = {"n_vertices": int(len(seam)), "max_residual": 0.0}
+    tol = setup.tolerances.absolute("intersection", dcad.size)
+    for k in (2, 3):
+        sel = seam[n_faces[seam] == k]
+        if len(sel):
+            sol = solve_points(dcad, faces[sel, :k], uv[sel, :k], tol=1e-2 * tol,
+                               max_iter=setup.tolerances.newton_max_iter)
+            uv[sel, :k] = sol.uv
+            info["max_residual"] = max(info["max_residual"], float(sol.residual.max()))
+    return info
+
+
+def _solve_two(setup, dcad, uv, idx, tol):
+    """Junction vertices on two faces (in place): the alternating scheme
+    with the deformed face held first, the quadratic finish, and the direct
+    Newton where the former slid a vertex along the curve. Returns the
+    solved points and the iterations (alternating, Newton)."""
+    faces = setup.grid.association.faces
     max_iter = setup.tolerances.newton_max_iter
     fa, fb = faces[idx, 0], faces[idx, 1]
     ua0, ub0 = uv[idx, 0].copy(), uv[idx, 1].copy()
@@ -231,62 +324,53 @@ def solve(setup, dcad, uv: np.ndarray, moving: np.ndarray) -> dict:
         getattr(sol, name)[take] = getattr(direct, name)[take]
     sol.residual[take], sol.iterations[take] = direct.residual[take], direct.iterations[take]
     uv[idx, 0], uv[idx, 1] = sol.uv_a, sol.uv_b
-    iters = int(sol.iterations.max(initial=0))
-    iters = max(iters, _respace(setup, dcad, uv, idx, sol.points, tol))
-    r = _residual(dcad, faces, uv, idx)
-    n_fallback = 0
-    if np.any(r > tol):
-        n_fallback = occt_fallback(setup, dcad, idx[r > tol], uv, tol)
-        r = _residual(dcad, faces, uv, idx)
-    info["n_occt_fallback"] = n_fallback
-    info.update(max_residual=float(r.max()), max_iterations=int(it_alt + iters),
-                converged=bool(r.max() <= tol), alternating_iterations=int(it_alt))
-    return info
+    return sol.points, it_alt, int(sol.iterations.max(initial=0))
 
 
-def _residual(dcad, faces, uv, idx) -> np.ndarray:
-    """|P - Q| of vertices ``idx`` between their first two slots."""
-    return np.linalg.norm(_pair_points(dcad, faces, uv, idx, 0) - _pair_points(dcad, faces, uv, idx, 1), axis=1)
-
-
-def _respace(setup, dcad, uv, idx, solved_points, tol) -> int:
+def _respace(setup, dcad, uv, moving, solved, tol) -> int:
     """Keep the vertices spread along the new curve as along the old one
-    (in place); returns the Newton iterations it took."""
+    (in place); returns the Newton iterations it took.
+
+    Each chain between two solved ends is re-drawn through its solved
+    vertices, and its inner vertices are put at their old arc-length
+    fractions along it (their (u, v) on the chain's two faces interpolated,
+    then solved on both)."""
     faces = setup.grid.association.faces
     points0 = setup.grid.points
     junction = setup.junction
-    pos = np.zeros((len(points0), 3))
-    pos[idx] = solved_points
-    seeds_a, seeds_b, targets = [], [], []
-    for chain, s0 in zip(junction.chains, junction.fractions):
-        if len(chain) < 3 or not np.isin(chain[0], idx):
+    seeds_a, seeds_b, targets, fa_all, fb_all = [], [], [], [], []
+    for chain, (fa, fb), s0 in zip(junction.chains, junction.pairs, junction.fractions):
+        # Only a chain that moved: one of its two faces deformed (a corner
+        # ending it may move with another chain).
+        if len(chain) < 3 or not np.isin(chain, moving).all():
             continue
         # The new curve as the solved vertices draw it, without those the
         # Newton sent back along the chain (out of order: a polyline
         # through them doubles back, and its fractions would fold cells).
-        sub = chain[_in_order(pos[chain], points0[chain])]
-        s = _fractions(pos, sub)
+        sub = chain[_in_order(solved[chain], points0[chain])]
+        s = _fractions(solved, sub)
         k = np.searchsorted(s, s0[1:-1], side="right").clip(1, len(sub) - 1)
         w = ((s0[1:-1] - s[k - 1]) / np.maximum(s[k] - s[k - 1], 1e-300))[:, None]
         inner = chain[1:-1]
-        # Interpolate (u, v) on the same face: a grid from another tool
-        # may list a vertex's two faces in either order along one chain.
-        first = faces[chain[0], 0]
-        flip_sub = (faces[sub, 0] != first)[:, None]
-        ua = np.where(flip_sub, uv[sub, 1], uv[sub, 0])
-        ub = np.where(flip_sub, uv[sub, 0], uv[sub, 1])
-        sa = (1 - w) * ua[k - 1] + w * ua[k]
-        sb = (1 - w) * ub[k - 1] + w * ub[k]
-        flip = (faces[inner, 0] != first)[:, None]
-        seeds_a.append(np.where(flip, sb, sa))
-        seeds_b.append(np.where(flip, sa, sb))
-        targets.append(inner)
-    if not targets:
+        two = (faces[inner] >= 0).sum(axis=1) == 2
+        # (u, v) on the chain's own two faces, in whatever slots a vertex
+        # holds them (grids from other tools list them in either order).
+        ua, ub = uv_on_face(faces, uv, fa, sub), uv_on_face(faces, uv, fb, sub)
+        seeds_a.append(((1 - w) * ua[k - 1] + w * ua[k])[two])
+        seeds_b.append(((1 - w) * ub[k - 1] + w * ub[k])[two])
+        targets.append(inner[two])
+        fa_all.append(np.full(int(two.sum()), fa))
+        fb_all.append(np.full(int(two.sum()), fb))
+    if not targets or not sum(len(t) for t in targets):
         return 0
     tgt = np.concatenate(targets)
-    sol = solve_pairs(dcad, faces[tgt, 0], np.vstack(seeds_a), faces[tgt, 1], np.vstack(seeds_b),
-                      tol=1e-2 * tol, max_iter=setup.tolerances.newton_max_iter)
-    uv[tgt, 0], uv[tgt, 1] = sol.uv_a, sol.uv_b
+    fa, fb = np.concatenate(fa_all), np.concatenate(fb_all)
+    sol = solve_pairs(dcad, fa, np.vstack(seeds_a), fb, np.vstack(seeds_b), tol=1e-2 * tol,
+                      max_iter=setup.tolerances.newton_max_iter)
+    for f, new in ((fa, sol.uv_a), (fb, sol.uv_b)):
+        for face in np.unique(f):
+            sel = f == face
+            set_uv_on_face(faces, uv, int(face), tgt[sel], new[sel])
     return int(sol.iterations.max(initial=0))
 
 

@@ -32,7 +32,8 @@ from ..tolerances import DEFAULT_TOLERANCES, Tolerances
 from . import intersection
 from .deform import deform_cad
 from .result import Result, finish
-from .setup import Setup, positions
+from .setup import Setup
+from .slots import positions
 from .smooth import Smoothing
 
 log = logging.getLogger(__name__)
@@ -119,7 +120,9 @@ class Adapter:
         moving = s.moving(dcad.deformed_faces)
 
         t1 = time.perf_counter()
+        seams = intersection.close_seams(s, dcad, uv)
         inter_info = intersection.solve(s, dcad, uv, moving)
+        inter_info["seams"] = seams
         t["intersection"] = time.perf_counter() - t1
 
         t2 = time.perf_counter()

@@ -42,7 +42,8 @@ from . import intersection
 from .deform import deform_cad
 from .rbf import LinearPlan, RBFOptions, reduce
 from .result import Result, finish
-from .setup import Setup, evaluate_slot, positions
+from .setup import Setup
+from .slots import evaluate_slot, positions
 
 log = logging.getLogger(__name__)
 
@@ -215,6 +216,7 @@ class RBFAdapter:
         plain RBF) where the moved face's (u, v) put them."""
         s = self.setup
         faces = s.grid.association.faces
+        seams = intersection.close_seams(s, dcad, uv)
         exact = positions(dcad, faces, uv)
         deformed = np.asarray(dcad.deformed_faces, dtype=int)
         if reproject:
@@ -228,6 +230,7 @@ class RBFAdapter:
             target = np.where(first_moves[:, None], evaluate_slot(dcad, faces, uv, 0, moving),
                               evaluate_slot(dcad, faces, uv, 1, moving))
             inter_info["exempt"] = True
+        inter_info["seams"] = seams
         return exact, inter_info, target
 
     def _problem(self, dcad, exact, moving, target_I, reproject) -> RBFProblem:

@@ -6,8 +6,6 @@ the cells' orientation against the CAD normals and the undeformed quality.
 The NURBS and RBF methods each hold one (composition); an optimisation loop
 that adapts the same grid many times pays for it once.
 
-The plain functions below evaluate slot arrays on a (possibly deformed) CAD;
-every stage calls them instead of looping over faces itself.
 """
 
 from __future__ import annotations
@@ -18,56 +16,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..grid.carrier import SurfaceGrid
+from ..grid.carrier import Association, SurfaceGrid
 from ..grid.cells import normal_signs
 from ..tolerances import DEFAULT_TOLERANCES, Tolerances
 from .intersection import Junction
+from .slots import distances
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Setup", "as_surface_grid", "evaluate_slot", "positions"]
-
-
-def evaluate_slot(cad, faces: np.ndarray, uv: np.ndarray, slot: int, idx: np.ndarray) -> np.ndarray:
-    """S(u, v) of vertices ``idx`` on the face in their slot ``slot``.
-
-    Parameters
-    ----------
-    cad : CadModel
-    faces : (N, K) int
-    uv : (N, K, 2) float
-    slot : int
-    idx : (n,) int
-        Vertices that all have a face in that slot.
-
-    Returns
-    -------
-    (n, 3) float
-    """
-    out = np.empty((len(idx), 3))
-    f = faces[idx, slot]
-    for face in np.unique(f):
-        sel = f == face
-        out[sel] = cad.faces[int(face)].evaluate(uv[idx[sel], slot])
-    return out
-
-
-def positions(cad, faces: np.ndarray, uv: np.ndarray) -> np.ndarray:
-    """Vertex positions from their (u, v): S on their face, the mean of
-    S over their faces where they carry several (the parameter pairs of an
-    edge or corner agree to the intersection tolerance).
-
-    Returns
-    -------
-    (N, 3) float
-    """
-    n_faces = (faces >= 0).sum(axis=1)
-    total = np.zeros((len(faces), 3))
-    for slot in range(faces.shape[1]):
-        idx = np.flatnonzero(faces[:, slot] >= 0)
-        if len(idx):
-            total[idx] += evaluate_slot(cad, faces, uv, slot, idx)
-    return total / np.maximum(n_faces, 1)[:, None]
+__all__ = ["Setup", "as_surface_grid"]
 
 
 def as_surface_grid(grid, cad, tolerances: Tolerances = DEFAULT_TOLERANCES) -> tuple[SurfaceGrid, float]:
@@ -98,6 +55,66 @@ def as_surface_grid(grid, cad, tolerances: Tolerances = DEFAULT_TOLERANCES) -> t
     return carrier.with_points(carrier.points, inv.association), time.perf_counter() - t0
 
 
+def complete_corners(cad, grid: SurfaceGrid, tolerances: Tolerances = DEFAULT_TOLERANCES) -> tuple[SurfaceGrid, int]:
+    """Give the grid's vertices at the model's corners all the faces that
+    meet there (up to three).
+
+    A grid whose association has two faces per vertex (another tool's, an
+    older cadadapt's) leaves a corner where a wing's leading- or trailing-edge
+    seam meets the fuselage on two wing faces: it would then move with the
+    wing, off the fuselage. The CAD's own vertices where three faces meet
+    (``cad.corner_points``) are matched to the nearest grid vertex within the
+    association tolerance (or the file's edge tolerance, if larger); the
+    missing faces are added, with (u, v) by OCCT's projection, and the
+    vertex is solved on all of its faces. Faces of other components than the
+    vertex's first come first: the corner belongs to the junction.
+
+    Returns
+    -------
+    SurfaceGrid, int
+        The grid (itself when nothing was missing) and how many vertices got
+        a face.
+    """
+    from scipy.spatial import cKDTree
+
+    from ..cad.pairs import solve_points
+
+    assoc = grid.association
+    if not len(cad.corner_points) or not grid.n_vertices:
+        return grid, 0
+    radius = max(tolerances.absolute("association", cad.size), 2.0 * cad.edge_tolerance)
+    d, near = cKDTree(grid.points).query(cad.corner_points, distance_upper_bound=radius)
+    faces, uv = np.array(assoc.faces), np.array(assoc.uv)
+    done = []
+    for k in np.flatnonzero(np.isfinite(d)):
+        v = int(near[k])
+        have = [f for f in faces[v] if f >= 0]
+        if len(have) >= faces.shape[1] or not set(have) <= set(cad.corner_faces[k]):
+            continue
+        first = cad.faces[have[0]].component if have else None
+        missing = sorted(set(cad.corner_faces[k]) - set(have), key=lambda f: cad.faces[f].component == first)
+        for f in missing[:faces.shape[1] - len(have)]:
+            dist, fuv = cad.faces[f].project_occt(grid.points[v:v + 1])
+            if not np.isfinite(dist[0]) or dist[0] > radius:
+                continue
+            slot = int((faces[v] >= 0).sum())
+            faces[v, slot], uv[v, slot] = f, fuv[0]
+        if (faces[v] >= 0).sum() > len(have):
+            done.append(v)
+    if not done:
+        return grid, 0
+    done = np.asarray(done)
+    points = np.array(grid.points)
+    for n in (2, 3):
+        sel = done[(faces[done] >= 0).sum(axis=1) == n]
+        if len(sel):
+            sol = solve_points(cad, faces[sel, :n], uv[sel, :n], tol=1e-4 * tolerances.absolute("intersection", cad.size),
+                               max_iter=tolerances.newton_max_iter)
+            uv[sel, :n], points[sel] = sol.uv, sol.points
+    log.info("%d grid vertices at the model's corners got the faces their association lacked", len(done))
+    return grid.with_points(points, Association.from_slots(faces, uv)), len(done)
+
+
 @dataclass(frozen=True, eq=False)
 class Setup:
     """The set-up of one associated grid, shared by the NURBS and RBF methods.
@@ -117,6 +134,13 @@ class Setup:
         Sign of each triangle's normal against the CAD normal, undeformed.
     quality : dict
         Cell quality of the undeformed grid (:func:`cadadapt.grid.cells.quality`).
+    input_distance : (N, 3) float
+        How far each vertex already is from each of its faces on the
+        undeformed CAD (by projection; NaN in empty slots): the input's own
+        accuracy, which the checks discount.
+    n_corners_completed : int
+        Vertices at the model's corners that got faces their association
+        lacked (:func:`complete_corners`).
     timings_s : dict
         ``associate`` (0 when the grid came associated) and ``setup``.
     """
@@ -128,6 +152,8 @@ class Setup:
     junction: Junction
     orientation: np.ndarray
     quality: dict
+    input_distance: np.ndarray
+    n_corners_completed: int
     timings_s: dict
 
     @classmethod
@@ -143,12 +169,15 @@ class Setup:
             raise GridReadError(f"the grid's association names face {int(assoc.faces[i].max())} at vertex {i}, "
                                 f"but the CAD has faces 0..{cad.n_faces - 1}; re-associate it with "
                                 "`cadadapt associate`")
+        carrier, n_completed = complete_corners(cad, carrier, tolerances)
+        assoc = carrier.association
         face_component = np.array([f.component for f in cad.faces], dtype=object)
         junction = Junction.build(carrier, face_component)
         orientation = normal_signs(cad, carrier.points, carrier.triangles, assoc.faces, assoc.uv)
         quality = carrier.quality()
-        return cls(cad, carrier, tolerances, face_component, junction, orientation, quality,
-                   {"associate": t_assoc, "setup": time.perf_counter() - t0})
+        input_distance = distances(cad, assoc.faces, assoc.uv, carrier.points)
+        return cls(cad, carrier, tolerances, face_component, junction, orientation, quality, input_distance,
+                   n_completed, {"associate": t_assoc, "setup": time.perf_counter() - t0})
 
     @property
     def n_vertices(self) -> int:

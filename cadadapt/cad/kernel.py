@@ -39,7 +39,7 @@ from OCP.GeomAbs import GeomAbs_SurfaceType
 from OCP.GeomAPI import GeomAPI_IntSS, GeomAPI_ProjectPointOnSurf
 from OCP.gp import gp_Pnt, gp_Pnt2d, gp_Vec
 from OCP.Message import Message
-from OCP.TopAbs import TopAbs_FACE, TopAbs_IN, TopAbs_ON, TopAbs_REVERSED, TopAbs_WIRE
+from OCP.TopAbs import TopAbs_EDGE, TopAbs_FACE, TopAbs_IN, TopAbs_ON, TopAbs_REVERSED, TopAbs_VERTEX, TopAbs_WIRE
 from OCP.TopExp import TopExp, TopExp_Explorer
 from OCP.TColgp import TColgp_Array2OfPnt
 from OCP.TColStd import TColStd_Array1OfInteger, TColStd_Array1OfReal, TColStd_Array2OfReal
@@ -245,6 +245,19 @@ def bounding_box(shape) -> np.ndarray:
         return np.zeros((2, 3))
     xmin, ymin, zmin, xmax, ymax, zmax = box.Get()
     return np.array([[xmin, ymin, zmin], [xmax, ymax, zmax]])
+
+
+def largest_tolerance(shape) -> float:
+    """The largest OCCT tolerance of ``shape``'s edges and vertices (model
+    units): how far apart its faces may be where they meet, as the file (or
+    the sewing) left them."""
+    worst = 0.0
+    for kind, cast in ((TopAbs_EDGE, TopoDS.Edge_s), (TopAbs_VERTEX, TopoDS.Vertex_s)):
+        exp = TopExp_Explorer(shape, kind)
+        while exp.More():
+            worst = max(worst, float(BRep_Tool.Tolerance_s(cast(exp.Current()))))
+            exp.Next()
+    return worst
 
 
 def nurbs_shape(shape):

@@ -297,6 +297,14 @@ class CadModel:
         Pairs of faces sharing an edge (after sewing for unsewn files).
     bbox : (2, 3) float
         Bounding box of the whole model.
+    edge_tolerance : float
+        The largest OCCT tolerance of the model's edges and vertices (model
+        units): how far apart its faces may be where they meet. A vertex on
+        an edge is on both faces only to this accuracy.
+    corner_points : (V, 3) float
+        The model's vertices where three or more faces meet.
+    corner_faces : list of tuple of int
+        The faces around each of them.
     tolerances : Tolerances
     timings_s : dict
         Wall times of the loading steps.
@@ -315,6 +323,9 @@ class CadModel:
     component_source: str
     shared_edges: list[tuple[int, int]]
     bbox: np.ndarray
+    edge_tolerance: float = 0.0
+    corner_points: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)), repr=False)
+    corner_faces: list = field(default_factory=list, repr=False)
     tolerances: Tolerances = DEFAULT_TOLERANCES
     timings_s: dict = field(default_factory=dict)
     deformed_faces: tuple = ()
@@ -435,6 +446,7 @@ class CadModel:
             "format": self.format,
             "n_faces": self.n_faces,
             "model_size": self.size,
+            "edge_tolerance": self.edge_tolerance,
             "bbox": self.bbox.tolist(),
             "components": {k: list(v) for k, v in self.components.items()},
             "component_source": self.component_source,

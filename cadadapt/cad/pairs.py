@@ -1,4 +1,5 @@
-"""Points on two surfaces at once: vertices of intersections and seams.
+"""Points on two (or three) surfaces at once: vertices of intersections,
+seams and corners.
 
 A vertex on the edge between faces a and b carries two parameter pairs with
 ``S_a(u_a, v_a) = S_b(u_b, v_b)`` (eq. 3 of the paper). After a deformation,
@@ -24,7 +25,7 @@ from ..coerce import as_face_ids, as_uv
 
 log = logging.getLogger(__name__)
 
-__all__ = ["PairSolution", "solve_pairs", "alternating_newton", "parameter_bounds", "surface_range", "beyond"]
+__all__ = ["PairSolution", "PointSolution", "solve_pairs", "solve_points", "alternating_newton", "parameter_bounds", "surface_range", "beyond", "spread"]
 
 
 @dataclass
@@ -108,6 +109,7 @@ def solve_pairs(cad, face_a, uv_a, face_b, uv_b, *, tol: float, max_iter: int = 
     the surfaces' parameter ranges: a parameter on its bound whose step
     points out is frozen for that step (its Jacobian column dropped), and a
     step that does not reduce |P - Q| is halved, so the residual never grows.
+    (:func:`solve_points` with two faces.)
 
     Parameters
     ----------
@@ -127,32 +129,153 @@ def solve_pairs(cad, face_a, uv_a, face_b, uv_b, *, tol: float, max_iter: int = 
     PairSolution
     """
     face_a, face_b = as_face_ids(face_a, "face_a"), as_face_ids(face_b, "face_b")
-    ua, ub = as_uv(uv_a, "uv_a").copy(), as_uv(uv_b, "uv_b").copy()
-    n = len(face_a)
+    ua, ub = as_uv(uv_a, "uv_a"), as_uv(uv_b, "uv_b")
+    sol = solve_points(cad, np.c_[face_a, face_b], np.stack([ua, ub], axis=1), tol=tol, max_iter=max_iter)
+    return PairSolution(sol.uv[:, 0], sol.uv[:, 1], sol.points, sol.residual, sol.iterations, sol.history,
+                        sol.tol)
+
+
+@dataclass
+class PointSolution:
+    """Result of :func:`solve_points` (arrays over the n points).
+
+    Attributes
+    ----------
+    uv : (n, k, 2) float
+        Solved parameters on each of the k faces.
+    points : (n, 3) float
+        Mean of the k surface points.
+    residual : (n,) float
+        Largest distance between two of the k surface points (model units).
+    iterations : (n,) int
+    history : list of float
+        Largest residual norm after each iteration.
+    tol : float
+    """
+
+    uv: np.ndarray
+    points: np.ndarray
+    residual: np.ndarray
+    iterations: np.ndarray
+    history: list
+    tol: float
+
+    @property
+    def converged(self) -> np.ndarray:
+        """(n,) bool: points whose k surface points are within tol."""
+        return self.residual <= self.tol
+
+
+def spread(points: np.ndarray) -> np.ndarray:
+    """Largest pairwise distance among (n, k, 3) points, per row (rows of
+    NaN, empty slots, are left out)."""
+    k = points.shape[1]
+    out = np.zeros(len(points))
+    for i in range(k):
+        for j in range(i + 1, k):
+            out = np.fmax(out, np.linalg.norm(points[:, i] - points[:, j], axis=1))
+    return out
+
+
+def _line_search(residual, x, step, lo, hi, norm0, halvings: int = 8):
+    """Halve the step (kept inside the bounds) until the residual norm falls
+    below ``norm0``, per row; rows where none does keep ``better`` False."""
+    scale = np.ones(len(x))
+    for _ in range(halvings):
+        xt = np.clip(x + scale[:, None] * step, lo, hi)
+        rt, Jt, pt = residual(xt)
+        nt = np.linalg.norm(rt, axis=1)
+        better = nt < norm0
+        if better.all():
+            break
+        scale = np.where(better, scale, 0.5 * scale)
+    return xt, rt, Jt, pt, nt, better
+
+
+def _active_set_step(J, r, x, lo, hi, eps):
+    """A Gauss-Newton step with the parameters at their bounds (to
+    ``eps``) that point out held, and those it would carry past a bound put
+    on it; the others are solved for what is left of the residual."""
+    step = -np.einsum("mij,mj->mi", np.linalg.pinv(J, rcond=1e-12), r)
+    blocked = np.zeros_like(step, dtype=bool)
+    fixed = np.zeros_like(step)
+    for _ in range(3):
+        out = ((x <= lo + eps) & (step < 0)) | ((x >= hi - eps) & (step > 0))
+        past = ~out & ((x + step < lo) | (x + step > hi))
+        new = (out | past) & ~blocked
+        if not new.any():
+            break
+        fixed = np.where(new & past, np.clip(x + step, lo, hi) - x, np.where(new, 0.0, fixed))
+        blocked |= new
+        rest = r + np.einsum("mij,mj->mi", np.where(blocked[:, None, :], J, 0.0), fixed)
+        Jb = np.where(blocked[:, None, :], 0.0, J)
+        step = np.where(blocked, fixed, -np.einsum("mij,mj->mi", np.linalg.pinv(Jb, rcond=1e-12), rest))
+    return step
+
+
+def solve_points(cad, faces, uv, *, tol: float, max_iter: int = 30) -> PointSolution:
+    """Points that must lie on k faces at once: an edge (k = 2) or a corner (k = 3).
+
+    The unknowns are the k parameter pairs, the equations
+    ``S_1 - S_j = 0`` for j = 2..k (eq. 3 of the paper, extended to a corner:
+    six unknowns, six equations). Gauss-Newton with minimum-norm steps,
+    kept inside the surfaces' parameter ranges: a parameter on its bound whose
+    step points out is frozen for that step (its Jacobian column dropped),
+    and a step that does not reduce the residual is halved, so the residual
+    never grows. At a degenerate point of a surface (a pole, an apex: Su or
+    Sv vanishes) the Jacobian loses rank and the minimum-norm step still
+    moves the other parameters, so the iteration converges to the point.
+
+    Parameters
+    ----------
+    cad : CadModel
+    faces : (n, k) int
+        Face indices of each point.
+    uv : (n, k, 2) float
+        Initial parameters on each face.
+    tol : float
+        Target residual (largest distance between two of the k surface
+        points), model units.
+    max_iter : int
+
+    Returns
+    -------
+    PointSolution
+    """
+    faces = np.asarray(faces, dtype=np.int64)
+    n, k = faces.shape
+    x_all = np.array(uv, dtype=float).reshape(n, 2 * k)
+    if not np.all(np.isfinite(x_all)):
+        raise ValueError("uv has a non-finite value (NaN or inf)")
     iters = np.zeros(n, dtype=int)
     res = np.zeros(n)
     pts = np.empty((n, 3))
     worst_by_iter = np.zeros(max_iter + 1)
-    groups: dict = {}
-    for k, key in enumerate(zip(face_a.tolist(), face_b.tolist())):
-        groups.setdefault(key, []).append(k)
-    for (fa, fb), idx in groups.items():
-        idx = np.asarray(idx)
-        A, B = cad.faces[fa], cad.faces[fb]
-        lo = np.concatenate(parameter_bounds(A)[0:1] + parameter_bounds(B)[0:1])
-        hi = np.concatenate(parameter_bounds(A)[1:2] + parameter_bounds(B)[1:2])
-        x = np.hstack([ua[idx], ub[idx]])                     # (m, 4)
-        x = np.clip(x, lo, hi)
+    keys, inverse = np.unique(faces, axis=0, return_inverse=True) if n else (np.zeros((0, k), int), np.zeros(0, int))
+    for g, key in enumerate(keys):
+        idx = np.flatnonzero(inverse.ravel() == g)
+        surfaces = [cad.faces[int(f)] for f in key]
+        bounds = [parameter_bounds(s) for s in surfaces]
+        lo = np.concatenate([b[0] for b in bounds])
+        hi = np.concatenate([b[1] for b in bounds])
+        eps = 1e-12 * np.where(np.isfinite(hi - lo), hi - lo, 1.0)
+        x = np.clip(x_all[idx], lo, hi)
 
         def residual(x):
-            pa, pau, pav = A.evaluate(x[:, :2], 1)
-            qb, qbu, qbv = B.evaluate(x[:, 2:], 1)
-            return pa - qb, np.stack([pau, pav, -qbu, -qbv], axis=2), pa, qb
+            evals = [s.evaluate(x[:, 2 * j:2 * j + 2], 1) for j, s in enumerate(surfaces)]
+            p = np.stack([e[0] for e in evals], axis=1)                    # (m, k, 3)
+            r = np.concatenate([p[:, 0] - p[:, j] for j in range(1, k)], axis=1)
+            J = np.zeros((len(x), 3 * (k - 1), 2 * k))
+            for j in range(1, k):
+                rows = slice(3 * (j - 1), 3 * j)
+                J[:, rows, 0], J[:, rows, 1] = evals[0][1], evals[0][2]
+                J[:, rows, 2 * j], J[:, rows, 2 * j + 1] = -evals[j][1], -evals[j][2]
+            return r, J, p
 
-        r, J, pa, qb = residual(x)
-        dist = np.linalg.norm(r, axis=1)
-        active = dist > tol
-        worst_by_iter[0] = max(worst_by_iter[0], float(dist.max()))
+        r, J, p = residual(x)
+        norm = np.linalg.norm(r, axis=1)
+        active = spread(p) > tol
+        worst_by_iter[0] = max(worst_by_iter[0], float(norm.max()))
         for it in range(1, max_iter + 1):
             if not active.any():
                 break
@@ -163,29 +286,29 @@ def solve_pairs(cad, face_a, uv_a, face_b, uv_b, *, tol: float, max_iter: int = 
             if blocked.any():
                 Jb = np.where(blocked[:, None, :], 0.0, Ja)
                 step = -np.einsum("mij,mj->mi", np.linalg.pinv(Jb, rcond=1e-12), ra)
-            scale = np.ones(len(a))
-            for _ in range(8):
-                xt = np.clip(xa + scale[:, None] * step, lo, hi)
-                rt, Jt, pt, qt = residual(xt)
-                dt = np.linalg.norm(rt, axis=1)
-                better = dt < dist[a]
-                if better.all():
-                    break
-                scale = np.where(better, scale, 0.5 * scale)
+            xt, rt, Jt, pt, nt, better = _line_search(residual, xa, step, lo, hi, norm[a])
+            if not better.all():
+                # The clipped step bent off the Gauss-Newton direction at a
+                # bound (seen: a trailing-edge corner stalled 4e-5 off, one
+                # parameter 1e-15 inside its bound): an active-set step then.
+                w = np.flatnonzero(~better)
+                s2 = _active_set_step(Ja[w], ra[w], xa[w], lo, hi, eps)
+                x2, r2, J2, p2, n2, b2 = _line_search(residual, xa[w], s2, lo, hi, norm[a[w]])
+                xt[w], rt[w], Jt[w], pt[w], nt[w], better[w] = x2, r2, J2, p2, n2, b2
             ok = a[better]
-            x[ok], r[ok], J[ok], pa[ok], qb[ok], dist[ok] = xt[better], rt[better], Jt[better], pt[better], qt[better], dt[better]
+            x[ok], r[ok], J[ok], p[ok], norm[ok] = xt[better], rt[better], Jt[better], pt[better], nt[better]
             iters[ok] += 1
-            # Converged, or no step reduces the gap any more (a true gap).
-            active[a] = better & (dt > tol)
-            worst_by_iter[it] = max(worst_by_iter[it], float(dist.max()))
-        ua[idx], ub[idx] = x[:, :2], x[:, 2:]
-        res[idx] = dist
-        pts[idx] = 0.5 * (pa + qb)
+            # Converged, or no step reduces the residual any more (a true gap).
+            active[a] = better & (spread(pt) > tol)
+            worst_by_iter[it] = max(worst_by_iter[it], float(norm.max()))
+        x_all[idx] = x
+        res[idx] = spread(p)
+        pts[idx] = p.mean(axis=1)
     last = int(iters.max()) if n else 0
-    sol = PairSolution(ua, ub, pts, res, iters, worst_by_iter[:last + 1].tolist(), float(tol))
+    sol = PointSolution(x_all.reshape(n, k, 2), pts, res, iters, worst_by_iter[:last + 1].tolist(), float(tol))
     if n and not sol.converged.all():
-        log.debug("%d of %d pairs above %.1e after %d iterations (worst %.2e)",
-                  int((~sol.converged).sum()), n, tol, last, float(res.max()))
+        log.debug("%d of %d points on %d faces above %.1e after %d iterations (worst %.2e)",
+                  int((~sol.converged).sum()), n, k, tol, last, float(res.max()))
     return sol
 
 

@@ -201,8 +201,11 @@ def load_cad(path, components: dict | None = None, *, tolerances: Tolerances = D
             surface_bounds=nd.surface_bounds, uv_bounds=nd.uv_bounds,
             bbox=kernel.bounding_box(occ_faces[i]), component=owner.get(i),
             tolerances=tolerances, _occ_face=nd.face))
+    corners = topology.corner_points(topo_shape, topo_faces)
     model = CadModel(path=str(path), format=kind, faces=faces, components=comps,
                      component_source=source, shared_edges=shared, bbox=bbox,
+                     edge_tolerance=kernel.largest_tolerance(topo_shape),
+                     corner_points=corners[0], corner_faces=corners[1],
                      tolerances=tolerances, _shape=shape, _topo=(topo_shape, topo_faces))
     model.timings_s = {"read": t_read, "total": time.perf_counter() - t0}
     log.info("loaded %s: %d faces, %d components, L = %.6g", path, len(faces), len(comps), size)

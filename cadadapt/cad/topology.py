@@ -10,14 +10,15 @@ from __future__ import annotations
 
 import numpy as np
 
+from OCP.BRep import BRep_Tool
 from OCP.BRepAdaptor import BRepAdaptor_Curve2d
 from OCP.BRepBuilderAPI import BRepBuilderAPI_Sewing
-from OCP.TopAbs import TopAbs_EDGE, TopAbs_FACE, TopAbs_SHELL, TopAbs_SOLID
+from OCP.TopAbs import TopAbs_EDGE, TopAbs_FACE, TopAbs_SHELL, TopAbs_SOLID, TopAbs_VERTEX
 from OCP.TopExp import TopExp, TopExp_Explorer
 from OCP.TopoDS import TopoDS
 from OCP.TopTools import TopTools_IndexedDataMapOfShapeListOfShape, TopTools_IndexedMapOfShape
 
-__all__ = ["sew", "shared_edge_pairs", "shared_edge_uv", "connected_groups"]
+__all__ = ["sew", "shared_edge_pairs", "shared_edge_uv", "connected_groups", "corner_points"]
 
 
 def sew(faces: list, tolerance: float):
@@ -129,3 +130,26 @@ def connected_groups(shape, faces: list) -> list[list[int]]:
         if groups:
             return groups
     return []
+
+
+def corner_points(shape, faces: list, min_faces: int = 3) -> tuple[np.ndarray, list]:
+    """The model's vertices where ``min_faces`` or more faces meet (a wing's
+    leading- or trailing-edge seam on the fuselage, a tip corner).
+
+    Returns
+    -------
+    points : (V, 3) float
+    faces : list of tuple of int
+        The faces (by index in ``faces``) around each vertex, sorted.
+    """
+    fmap = _index_map(faces)
+    anc = TopTools_IndexedDataMapOfShapeListOfShape()
+    TopExp.MapShapesAndAncestors_s(shape, TopAbs_VERTEX, TopAbs_FACE, anc)
+    points, owners = [], []
+    for v in range(1, anc.Extent() + 1):
+        idx = tuple(sorted({fmap.FindIndex(f) - 1 for f in anc.FindFromIndex(v)} - {-1}))
+        if len(idx) >= min_faces:
+            p = BRep_Tool.Pnt_s(TopoDS.Vertex_s(anc.FindKey(v)))
+            points.append((p.X(), p.Y(), p.Z()))
+            owners.append(idx)
+    return np.asarray(points, dtype=float).reshape(-1, 3), owners

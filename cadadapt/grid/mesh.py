@@ -26,8 +26,8 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import UserInputError
-from ..cad.pairs import solve_pairs
-from .carrier import SurfaceGrid
+from ..cad.pairs import solve_points
+from .carrier import SLOTS, SurfaceGrid, uv_on_face
 from .cells import normal_signs
 from ..tolerances import DEFAULT_TOLERANCES, Tolerances
 
@@ -174,61 +174,64 @@ def _extract(gmsh, mapping: dict[int, int]):
     return coords, tris[:, :3], tris[:, 3], np.concatenate(node_idx), np.concatenate(node_face), np.vstack(node_uv)
 
 
-def _associate_nodes(n, node_idx, node_face, node_uv, component=None):
-    """First and second (face, uv) of each node, in the contract's arrays."""
-    cad_face = np.full(n, -1, dtype=np.int32)
-    cad_face2 = np.full(n, -1, dtype=np.int32)
-    cad_uv = np.full((n, 2), np.nan)
-    cad_uv2 = np.full((n, 2), np.nan)
+def _associate_nodes(n, node_idx, node_face, node_uv):
+    """The (face, uv) slots of each node: every surface gmsh lists it on,
+    up to three (a node inside a face has one, on a curve two, at a model
+    vertex where three faces meet three), in face order.
+
+    Returns
+    -------
+    faces : (n, 3) int32
+    uv : (n, 3, 2) float
+    n_faces : (n,) int
+        How many distinct faces each node is on (more than 3 where more meet).
+    """
+    faces = np.full((n, SLOTS), -1, dtype=np.int32)
+    uv = np.full((n, SLOTS, 2), np.nan)
     order = np.lexsort((node_face, node_idx))
-    idx, face, uv = node_idx[order], node_face[order], node_uv[order]
-    first = np.r_[True, idx[1:] != idx[:-1]]
-    cad_face[idx[first]] = face[first]
-    cad_uv[idx[first]] = uv[first]
-    rest = ~first & (face != cad_face[idx])
-    # Keep the first other face of each node; a corner of three faces keeps
-    # two, and where one of its faces is of another component than the first
-    # that one is kept: the corner then belongs to the intersection, which is
-    # what moves when a component is deformed.
-    n_faces_per_node = np.bincount(idx[np.r_[True, (idx[1:] != idx[:-1]) | (face[1:] != face[:-1])]], minlength=n)
-    if component is not None:
-        other = np.array([component[f] for f in face.tolist()], dtype=object) != \
-            np.array([component[f] for f in cad_face[idx].tolist()], dtype=object)
-        pref = np.where(rest & other, 0, 1)
-        order2 = np.lexsort((pref, idx))
-        idx, face, uv, rest = idx[order2], face[order2], uv[order2], rest[order2]
-    r_idx, r_face, r_uv = idx[rest], face[rest], uv[rest]
-    once = np.r_[True, r_idx[1:] != r_idx[:-1]] if len(r_idx) else np.zeros(0, bool)
-    cad_face2[r_idx[once]] = r_face[once]
-    cad_uv2[r_idx[once]] = r_uv[once]
-    return cad_face, cad_uv, cad_face2, cad_uv2, n_faces_per_node
+    idx, face, par = node_idx[order], node_face[order], node_uv[order]
+    # One entry per (node, face): a node on a closed face's own seam is
+    # listed once per surface by gmsh anyway.
+    new = np.r_[True, (idx[1:] != idx[:-1]) | (face[1:] != face[:-1])]
+    idx, face, par = idx[new], face[new], par[new]
+    start = np.r_[True, idx[1:] != idx[:-1]]
+    rank = np.arange(len(idx)) - np.maximum.accumulate(np.where(start, np.arange(len(idx)), 0))
+    n_faces = np.bincount(idx, minlength=n)
+    keep = rank < SLOTS
+    faces[idx[keep], rank[keep]] = face[keep]
+    uv[idx[keep], rank[keep]] = par[keep]
+    return faces, uv, n_faces
 
 
-def _snap_to_cad(cad, points, cad_face, cad_uv, cad_face2, cad_uv2, tolerances):
+def _snap_to_cad(cad, points, faces, uv, tolerances):
     """Put every vertex on its face(s): S(u, v) on one face, the common point
-    of both faces on an edge (gmsh's curve nodes are off by its tolerance)."""
+    of its faces on an edge or at a corner (gmsh's curve nodes are off by its
+    tolerance). ``uv`` is updated in place."""
     pts = points.copy()
-    for f in np.unique(cad_face):
-        sel = (cad_face == f) & (cad_face2 < 0)
-        if sel.any():
-            pts[sel] = cad.faces[f].evaluate(cad_uv[sel])
-    two = np.flatnonzero(cad_face2 >= 0)
-    info = {"n_edge_vertices": int(len(two))}
-    if len(two):
+    n_faces = (faces >= 0).sum(axis=1)
+    one = np.flatnonzero(n_faces == 1)
+    for f in np.unique(faces[one, 0]):
+        sel = one[faces[one, 0] == f]
+        pts[sel] = cad.faces[f].evaluate(uv[sel, 0])
+    info = {}
+    for k in (2, 3):
+        many = np.flatnonzero(n_faces == k)
+        if not len(many):
+            continue
         # Newton is quadratic here: solving far below the tolerance costs one
-        # more iteration and leaves the vertices at round-off from both faces.
-        sol = solve_pairs(cad, cad_face[two], cad_uv[two], cad_face2[two], cad_uv2[two],
-                          tol=1e-4 * tolerances.absolute("intersection", cad.size),
-                          max_iter=tolerances.newton_max_iter)
-        pts[two] = sol.points
-        cad_uv[two] = sol.uv_a
-        cad_uv2[two] = sol.uv_b
-        info.update(edge_max_residual=float(sol.residual.max()), edge_max_iterations=int(sol.iterations.max()),
-                    edge_gap_before=float(np.linalg.norm(points[two] - sol.points, axis=1).max()))
+        # more iteration and leaves the vertices at round-off from every face.
+        sol = solve_points(cad, faces[many, :k], uv[many, :k], tol=1e-4 * tolerances.absolute("intersection", cad.size),
+                           max_iter=tolerances.newton_max_iter)
+        pts[many] = sol.points
+        uv[many, :k] = sol.uv
+        name = "edge" if k == 2 else "corner"
+        info.update({f"{name}_max_residual": float(sol.residual.max()),
+                     f"{name}_max_iterations": int(sol.iterations.max()),
+                     f"{name}_gap_before": float(np.linalg.norm(points[many] - sol.points, axis=1).max())})
     return pts, info
 
 
-def _split_shared_chords(cad, tris, tri_face, assoc):
+def _split_shared_chords(cad, tris, tri_face, faces, uv):
     """Split every edge that is interior to two faces' meshes.
 
     Where two faces meet at a sharp angle near a degenerate point (the
@@ -240,15 +243,14 @@ def _split_shared_chords(cad, tris, tri_face, assoc):
     Returns the new triangles, their faces, and the (face, uv) of the added
     vertices (numbered after the existing ones, in order).
     """
-    cad_face, cad_uv, cad_face2, cad_uv2 = assoc
-    n0 = len(cad_face)
+    n0 = len(faces)
     new_face: list[int] = []
     new_uv: list[np.ndarray] = []
 
     def uv_on(v, f):
         if v >= n0:
             return new_uv[v - n0]
-        return cad_uv[v] if cad_face[v] == f else cad_uv2[v]
+        return uv_on_face(faces, uv, f, np.array([v]))[0]
 
     for _ in range(5):
         e = np.sort(np.vstack([tris[:, [0, 1]], tris[:, [1, 2]], tris[:, [2, 0]]]), axis=1)
@@ -281,11 +283,50 @@ def _split_shared_chords(cad, tris, tri_face, assoc):
     return tris, tri_face, np.asarray(new_face, dtype=np.int32), np.asarray(new_uv).reshape(-1, 2)
 
 
-def _orient(cad, points, tris, tri_face, assoc):
+def _merge_coincident(points, faces, uv, tris, tri_face, radius: float):
+    """Merge vertices closer than ``radius`` (a degenerate edge of the CAD,
+    where gmsh puts a curve node on a model vertex): each cluster keeps its
+    vertex with the most faces, takes the union of their faces (up to
+    three), and the triangles collapsed by the merge are dropped.
+
+    Returns
+    -------
+    points, faces, uv, tris, tri_face, n_merged
+        With the vertices renumbered (kept ones in their order).
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+    from scipy.spatial import cKDTree
+
+    pairs = cKDTree(points).query_pairs(radius, output_type="ndarray")
+    if not len(pairs):
+        return points, faces, uv, tris, tri_face, 0
+    n = len(points)
+    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
+    _, label = connected_components(graph, directed=False)
+    n_faces = (faces >= 0).sum(axis=1)
+    # The representative of each cluster: the most faces, then the lowest index.
+    order = np.lexsort((np.arange(n), -n_faces, label))
+    first = np.r_[True, label[order][1:] != label[order][:-1]]
+    rep_of_label = np.empty(label.max() + 1, dtype=np.int64)
+    rep_of_label[label[order][first]] = order[first]
+    rep = rep_of_label[label]
+    faces, uv = faces.copy(), uv.copy()
+    for v in np.flatnonzero(rep != np.arange(n)):
+        r = rep[v]
+        for f, fuv in zip(faces[v], uv[v]):
+            free = np.flatnonzero(faces[r] < 0)
+            if f >= 0 and f not in faces[r] and len(free):
+                faces[r, free[0]], uv[r, free[0]] = f, fuv
+    keep = rep == np.arange(n)
+    new_index = np.cumsum(keep) - 1
+    tris = new_index[rep[tris]]
+    alive = (tris[:, 0] != tris[:, 1]) & (tris[:, 1] != tris[:, 2]) & (tris[:, 2] != tris[:, 0])
+    return points[keep], faces[keep], uv[keep], tris[alive], tri_face[alive], int((~keep).sum())
+
+
+def _orient(cad, points, tris, tri_face, faces, uv):
     """Flip triangles whose normal opposes the face's outward normal."""
-    cad_face, cad_uv, cad_face2, cad_uv2 = assoc
-    faces = np.c_[cad_face, cad_face2]
-    uv = np.stack([cad_uv, cad_uv2], axis=1)
     flip = normal_signs(cad, points, tris, faces, uv, triangle_face=tri_face) < 0
     out = tris.copy()
     out[flip] = out[flip][:, ::-1]
@@ -360,27 +401,35 @@ def mesh_surface(cad, *, size: float | None = None, vertices: int | None = None,
                 break
             size *= math.sqrt(n / target)
         coords, tris, tri_face, node_idx, node_face, node_uv = _extract(gmsh, mapping)
-    cad_face, cad_uv, cad_face2, cad_uv2, nfaces = _associate_nodes(len(coords), node_idx, node_face, node_uv)
-    if np.any(cad_face < 0):
-        raise RuntimeError(f"{int((cad_face < 0).sum())} gmsh nodes belong to no surface")
-    tris, tri_face, add_face, add_uv = _split_shared_chords(cad, tris, tri_face,
-                                                            (cad_face, cad_uv, cad_face2, cad_uv2))
+    faces, uv, nfaces = _associate_nodes(len(coords), node_idx, node_face, node_uv)
+    if np.any(faces[:, 0] < 0):
+        raise RuntimeError(f"{int((faces[:, 0] < 0).sum())} gmsh nodes belong to no surface")
+    if np.any(nfaces > SLOTS):
+        log.warning("%d vertices lie on more than %d faces; they keep the first %d", int((nfaces > SLOTS).sum()),
+                    SLOTS, SLOTS)
+    tris, tri_face, add_face, add_uv = _split_shared_chords(cad, tris, tri_face, faces, uv)
     if len(add_face):
         k = len(add_face)
-        cad_face = np.concatenate([cad_face, add_face])
-        cad_uv = np.vstack([cad_uv, add_uv])
-        cad_face2 = np.concatenate([cad_face2, np.full(k, -1, dtype=np.int32)])
-        cad_uv2 = np.vstack([cad_uv2, np.full((k, 2), np.nan)])
+        faces = np.concatenate([faces, np.full((k, SLOTS), -1, dtype=np.int32)])
+        uv = np.concatenate([uv, np.full((k, SLOTS, 2), np.nan)])
+        faces[-k:, 0], uv[-k:, 0] = add_face, add_uv
         coords = np.vstack([coords, np.full((k, 3), np.nan)])   # set on the CAD next
         nfaces = np.concatenate([nfaces, np.ones(k, dtype=nfaces.dtype)])
-    points, info = _snap_to_cad(cad, coords, cad_face, cad_uv, cad_face2, cad_uv2, tolerances)
+    points, info = _snap_to_cad(cad, coords, faces, uv, tolerances)
     info["n_split_chords"] = int(len(add_face))
-    tris = _orient(cad, points, tris, tri_face, (cad_face, cad_uv, cad_face2, cad_uv2))
-    grid = SurfaceGrid.from_arrays(points, tris, cad_face, cad_uv, cad_face2, cad_uv2)
+    points, faces, uv, tris, tri_face, info["n_merged_vertices"] = _merge_coincident(
+        points, faces, uv, tris, tri_face, tolerances.absolute("on_cad", cad.size))
+    if info["n_merged_vertices"]:
+        log.info("mesh: %d vertices coincident with another (degenerate CAD edges) merged",
+                 info["n_merged_vertices"])
+    tris = _orient(cad, points, tris, tri_face, faces, uv)
+    grid = SurfaceGrid.from_arrays(points, tris, *(a for k in range(SLOTS) for a in (faces[:, k], uv[:, k])))
     dev = cad_deviation(cad, grid)
     stats = {
         "size": size, "passes": passes, "n_vertices": len(points), "n_triangles": len(tris),
-        "n_corner_vertices": int((nfaces > 2).sum()), "max_cad_deviation": dev,
+        "n_edge_vertices": int((grid.association.n_faces == 2).sum()),
+        "n_corner_vertices": int((grid.association.n_faces == 3).sum()),
+        "n_vertices_on_more_than_3_faces": int((nfaces > SLOTS).sum()), "max_cad_deviation": dev,
         "max_cad_deviation_over_L": dev / cad.size, "seconds": time.perf_counter() - t0, **info,
     }
     log.info("mesh: %d vertices, %d triangles, max CAD deviation %.2e L, %.1f s",

@@ -1,0 +1,94 @@
+"""Evaluation of (u, v) slots on a (possibly deformed) CAD.
+
+Every vertex carries up to three (face, (u, v)) slots
+(:class:`cadadapt.grid.carrier.Association`); these plain functions give
+their points, their disagreement and the vertices' positions, and every
+stage calls them instead of looping over faces itself.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..cad.pairs import spread
+from ..cad.project import project_to_face
+
+__all__ = ["evaluate_slot", "slot_points", "face_spread", "positions", "distances"]
+
+
+def evaluate_slot(cad, faces: np.ndarray, uv: np.ndarray, slot: int, idx: np.ndarray) -> np.ndarray:
+    """S(u, v) of vertices ``idx`` on the face in their slot ``slot``.
+
+    Parameters
+    ----------
+    cad : CadModel
+    faces : (N, K) int
+    uv : (N, K, 2) float
+    slot : int
+    idx : (n,) int
+        Vertices that all have a face in that slot.
+
+    Returns
+    -------
+    (n, 3) float
+    """
+    out = np.empty((len(idx), 3))
+    f = faces[idx, slot]
+    for face in np.unique(f):
+        sel = f == face
+        out[sel] = cad.faces[int(face)].evaluate(uv[idx[sel], slot])
+    return out
+
+
+def slot_points(cad, faces: np.ndarray, uv: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """(n, K, 3) S(u, v) of vertices ``idx`` on each of their faces (NaN in
+    empty slots)."""
+    pts = np.full((len(idx), faces.shape[1], 3), np.nan)
+    for slot in range(faces.shape[1]):
+        has = faces[idx, slot] >= 0
+        pts[has, slot] = evaluate_slot(cad, faces, uv, slot, idx[has])
+    return pts
+
+
+def face_spread(cad, faces: np.ndarray, uv: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """(n,) largest distance between the points of vertices ``idx`` on their
+    faces: how far the parameter pairs of an edge or corner vertex disagree."""
+    return spread(slot_points(cad, faces, uv, idx))
+
+
+def positions(cad, faces: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """Vertex positions from their (u, v): S on their face, the mean of
+    S over their faces where they carry several (the parameter pairs of an
+    edge or corner agree to the intersection tolerance).
+
+    Returns
+    -------
+    (N, 3) float
+    """
+    n_faces = (faces >= 0).sum(axis=1)
+    total = np.zeros((len(faces), 3))
+    for slot in range(faces.shape[1]):
+        idx = np.flatnonzero(faces[:, slot] >= 0)
+        if len(idx):
+            total[idx] += evaluate_slot(cad, faces, uv, slot, idx)
+    return total / np.maximum(n_faces, 1)[:, None]
+
+
+def distances(cad, faces, uv, points) -> np.ndarray:
+    """Distance of each vertex to each of its faces, by projection.
+
+    Independently of the (u, v) that placed the vertex (they only seed the
+    projection): its distance to each of its faces' surfaces.
+
+    Returns
+    -------
+    (N, K) float
+        Per vertex and slot (model units; NaN in empty slots).
+    """
+    out = np.full(faces.shape, np.nan)
+    for slot in range(faces.shape[1]):
+        col = faces[:, slot]
+        for f in np.unique(col[col >= 0]):
+            sel = np.flatnonzero(col == f)
+            _, out[sel, slot] = project_to_face(cad.faces[f], points[sel], uv[sel, slot], tol_dist=1e-15 * cad.size)
+    return out
