@@ -7,6 +7,8 @@ machine without ``../shared`` those tests are skipped with a reason.
 
 from __future__ import annotations
 
+import copy
+import dataclasses
 import os
 from pathlib import Path
 
@@ -50,22 +52,114 @@ def all_cad_files() -> list:
     return params
 
 
-def resolve(name_or_path: str) -> Path:
+def resolve(name_or_path) -> Path:
+    """Path of a CAD file: an absolute path as it is, a bundled model by its
+    name (``step_models/``), else a file of ../shared/cad (skipping the test
+    when it is absent)."""
     p = Path(name_or_path)
-    return p if p.is_absolute() else shared_file(name_or_path)
+    if p.is_absolute():
+        return p
+    if (STEP_MODELS / p).is_file():
+        return STEP_MODELS / p
+    return shared_file(str(name_or_path))
 
 
-_CACHE: dict = {}
+def _frozen(value):
+    """A hashable stand-in for a keyword value (dicts and lists frozen), for
+    the keys of the session caches."""
+    if isinstance(value, dict):
+        return tuple(sorted((k, _frozen(v)) for k, v in value.items()))
+    if isinstance(value, (list, tuple)):
+        return tuple(_frozen(v) for v in value)
+    return value
 
 
-def load_cached(name_or_path: str):
-    """Load a model once per test session (loading is the slow part)."""
+# ---------------------------------------------------------------------------
+# Session caches: loading a model, meshing it and setting up an adapter are
+# the slow parts, done once per session per key and shared by every module.
+# What they hand out is never modified by a test: CadModel, SurfaceMesh's
+# SurfaceGrid (read-only arrays) and the NURBS Adapter (stateless after its
+# set-up) are shared; a test that changes something works on a copy.
+# ---------------------------------------------------------------------------
+
+@pytest.fixture(scope="session")
+def cad_model():
+    """``cad_model(name_or_path, components=None)``: the loaded CadModel,
+    once per session per (path, components). ``name_or_path``: a bundled
+    model's name (``"f6_wingbody_coarse.step"``), a file of ../shared/cad by
+    name (skipped with the reason when absent) or an absolute path."""
     import cadadapt as ca
 
-    path = resolve(name_or_path)
-    if path not in _CACHE:
-        _CACHE[path] = ca.load_cad(path)
-    return _CACHE[path]
+    models: dict = {}
+
+    def load(name_or_path, components=None):
+        path = resolve(name_or_path)
+        key = (path, _frozen(components))
+        if key not in models:
+            models[key] = ca.load_cad(path) if components is None else ca.load_cad(path, components=components)
+        return models[key]
+
+    return load
+
+
+@pytest.fixture(scope="session")
+def surface_mesh():
+    """``surface_mesh(cad, vertices=None, **options)``: the
+    :class:`cadadapt.grid.mesh.SurfaceMesh` of ``mesh_surface(cad,
+    vertices=..., **options)`` (``size=``, ``face_sizes=``, ...), once per
+    session per (cad, vertices, options). ``cad`` is a model of
+    :func:`cad_model`; modules asking for the same model and count share the
+    grid (its arrays are read-only); ``triangle_face`` and ``stats`` are
+    copies of the cached ones at every call."""
+    from cadadapt.grid.mesh import mesh_surface
+
+    meshes: dict = {}
+
+    def mesh(cad, vertices=None, **options):
+        key = (id(cad), vertices, _frozen(options))
+        if key not in meshes:
+            meshes[key] = (cad, mesh_surface(cad, vertices=vertices, **options))   # cad kept: its id stays its own
+        m = meshes[key][1]
+        # The grid (read-only arrays) is shared; the mutable rest is each
+        # caller's own (to_pyvista's cell data is a view of triangle_face).
+        return dataclasses.replace(m, triangle_face=m.triangle_face.copy(), stats=copy.deepcopy(m.stats))
+
+    return mesh
+
+
+@pytest.fixture(scope="session")
+def nurbs_adapter(surface_mesh):
+    """``nurbs_adapter(cad, vertices=None, **mesh_options)``: the NURBS
+    ``Adapter(cad, surface_mesh(cad, vertices, **mesh_options).grid)``, once
+    per session per key (its set-up is the slow part; ``adapt`` leaves it as
+    it was)."""
+    from cadadapt.adaptation.nurbs import Adapter
+
+    adapters: dict = {}
+
+    def adapter(cad, vertices=None, **mesh_options):
+        key = (id(cad), vertices, _frozen(mesh_options))
+        if key not in adapters:
+            adapters[key] = (cad, Adapter(cad, surface_mesh(cad, vertices, **mesh_options).grid))
+        return adapters[key][1]
+
+    return adapter
+
+
+@pytest.fixture(scope="session")
+def rbf_adapter(surface_mesh):
+    """``rbf_adapter(cad, vertices=None, options=None, **mesh_options)``: an
+    ``RBFAdapter`` over the cached ``surface_mesh(cad, vertices,
+    **mesh_options)``, a new one at every call: it keeps its last reduction
+    plan (reused when the same centres come again), so no test sees another
+    test's plan. Its set-up is quick; the grid is what is shared."""
+    from cadadapt.adaptation.rbf_method import RBFAdapter
+
+    def adapter(cad, vertices=None, options=None, **mesh_options):
+        grid = surface_mesh(cad, vertices, **mesh_options).grid
+        return RBFAdapter(cad, grid) if options is None else RBFAdapter(cad, grid, options=options)
+
+    return adapter
 
 
 @pytest.fixture

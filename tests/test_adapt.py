@@ -3,30 +3,37 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 import cadadapt as ca
 from cadadapt.adaptation.nurbs import Adapter
 from cadadapt.adaptation.deform import deform_cad, parse_deformations
 from cadadapt.demo import paper_bump
 from cadadapt.cad.pairs import solve_pairs
-from cadadapt.grid.mesh import mesh_surface
 
-from conftest import STEP_MODELS, load_cached, shared_file
+from conftest import STEP_MODELS
 
-_CACHE: dict = {}
-
-
-def setup_case(name, n, components=None, **mesh_options):
-    key = (name, n)
-    if key not in _CACHE:
-        cad = load_cached(name) if components is None else ca.load_cad(shared_file(name), components=components)
-        m = mesh_surface(cad, vertices=n, **mesh_options) if n else mesh_surface(cad, **mesh_options)
-        _CACHE[key] = (cad, m, Adapter(cad, m.grid))
-    return _CACHE[key]
+#: The coarse F6 at 6000 vertices: the grid of every adaptation test here and
+#: in test_rbf_adapt (one mesh and one NURBS set-up per session).
+F6 = "f6_wingbody_coarse.step"
+F6_VERTICES = 6000
+#: The ONERA M6 with its wing named; the wing is 0.5 % of the far-field
+#: sphere: it gets its own element size.
+ONERA_WING = list(range(2, 12))
+ONERA_MESH = {"size": 25.0, "face_sizes": {i: 0.03 for i in ONERA_WING}}
 
 
-def f6():
-    return setup_case(str(STEP_MODELS / "f6_wingbody_coarse.step"), 6000)
+@pytest.fixture
+def f6(cad_model, surface_mesh, nurbs_adapter):
+    """(cad, surface mesh, NURBS adapter) of the coarse F6, from the session caches."""
+    cad = cad_model(F6)
+    return cad, surface_mesh(cad, F6_VERTICES), nurbs_adapter(cad, F6_VERTICES)
+
+
+@pytest.fixture
+def onera_wing(cad_model):
+    """The ONERA M6 (../shared/cad) with the component ``wing``."""
+    return cad_model("onera-m6-sharp-te.stp", components={"wing": ONERA_WING})
 
 
 def paper_bump_amplitude(cad, face=0):
@@ -49,15 +56,15 @@ def assert_valid(report, cad):
     assert q["after"]["min_angle_deg"] >= 0.8 * q["before"]["min_angle_deg"]
 
 
-def test_zero_deformation_returns_the_grid_unchanged():
-    cad, m, ad = f6()
+def test_zero_deformation_returns_the_grid_unchanged(f6):
+    cad, m, ad = f6
     res = ad.adapt(parse_deformations({"deform": [{"kind": "translate", "component": "wing", "vector": [0, 0, 0]}]}))
     assert np.abs(res.points - m.grid.points).max() <= 1e-12 * cad.size
     assert res.report["valid"]
 
 
-def test_paper_bump_on_the_upper_inboard_patch():
-    cad, m, ad = f6()
+def test_paper_bump_on_the_upper_inboard_patch(f6):
+    cad, m, ad = f6
     res = ad.adapt(bump(cad))
     assert_valid(res.report, cad)
     assert res.report["intersection"]["n_vertices"] >= 10
@@ -66,8 +73,8 @@ def test_paper_bump_on_the_upper_inboard_patch():
     assert np.abs(res.points[fus] - m.grid.points[fus]).max() > 1e-4 * cad.size
 
 
-def test_rigid_translation_aft_by_five_percent_root_chord():
-    cad, m, ad = f6()
+def test_rigid_translation_aft_by_five_percent_root_chord(f6):
+    cad, m, ad = f6
     root = cad.faces[0].evaluate([[0.0, cad.faces[0].uv_bounds[2]], [1.0, cad.faces[0].uv_bounds[2]]])
     dx = 0.05 * np.linalg.norm(root[1] - root[0])
     res = ad.adapt(parse_deformations({"deform": [{"kind": "translate", "component": "wing", "vector": [dx, 0, 0]}]}))
@@ -77,8 +84,8 @@ def test_rigid_translation_aft_by_five_percent_root_chord():
                                atol=1e-9 * cad.size)
 
 
-def test_incidence_change_about_the_root_quarter_chord():
-    cad, m, ad = f6()
+def test_incidence_change_about_the_root_quarter_chord(f6):
+    cad, m, ad = f6
     le, te = cad.faces[0].evaluate([[0.0, cad.faces[0].uv_bounds[2]], [1.0, cad.faces[0].uv_bounds[2]]])
     centre = le + 0.25 * (te - le)
     res = ad.adapt(parse_deformations({"deform": [{"kind": "rotate", "component": "wing", "axis": [0, 1, 0],
@@ -86,11 +93,8 @@ def test_incidence_change_about_the_root_quarter_chord():
     assert_valid(res.report, cad)
 
 
-def test_onera_m6_bump_at_the_root_on_the_symmetry_plane():
-    # The wing is 0.5 % of the far-field sphere: it gets its own element size.
-    wing = list(range(2, 12))
-    cad, m, ad = setup_case("onera-m6-sharp-te.stp", None, components={"wing": wing}, size=25.0,
-                            face_sizes={i: 0.03 for i in wing})
+def test_onera_m6_bump_at_the_root_on_the_symmetry_plane(onera_wing, nurbs_adapter):
+    cad, ad = onera_wing, nurbs_adapter(onera_wing, **ONERA_MESH)
     res = ad.adapt(parse_deformations({"deform": [{"kind": "bump", "faces": [3], "amplitude": 0.03,
                                                    "direction": [0, 0, 1], "chord_axis": [1, 0, 0],
                                                    "profile": "sine", "taper_axis": [0, 1, 0]}]}))
@@ -100,8 +104,8 @@ def test_onera_m6_bump_at_the_root_on_the_symmetry_plane():
     assert np.abs(res.points[on_plane, 1]).max() <= 1e-9 * cad.size      # still in the plane
 
 
-def test_newton_converges_quadratically():
-    cad, m, ad = f6()
+def test_newton_converges_quadratically(f6):
+    cad, m, ad = f6
     dcad = deform_cad(cad, bump(cad))
     idx = ad.setup.junction.vertices[np.isin(m.grid.association.cad_face[ad.setup.junction.vertices], [0]) & (m.grid.association.cad_face2[ad.setup.junction.vertices] == 8)]
     sol = solve_pairs(dcad, m.grid.association.cad_face[idx], m.grid.association.cad_uv[idx], m.grid.association.cad_face2[idx], m.grid.association.cad_uv2[idx],
@@ -115,8 +119,8 @@ def test_newton_converges_quadratically():
     assert h[-1] < 1e-3 * h[-2]
 
 
-def test_smoothing_keeps_a_grid_whose_boundary_did_not_move():
-    cad, m, ad = f6()
+def test_smoothing_keeps_a_grid_whose_boundary_did_not_move(f6):
+    cad, m, ad = f6
     for f, sm in ad.smoothing.smoothers.items():
         idx = sm.vertices
         uv = np.where((m.grid.association.cad_face[idx] == f)[:, None], m.grid.association.cad_uv[idx], m.grid.association.cad_uv2[idx])
@@ -125,8 +129,8 @@ def test_smoothing_keeps_a_grid_whose_boundary_did_not_move():
         assert np.abs(d).max(initial=0.0) == 0.0
 
 
-def test_smoothing_reproduces_an_affine_motion():
-    cad, m, ad = f6()
+def test_smoothing_reproduces_an_affine_motion(f6):
+    cad, m, ad = f6
     sm = ad.smoothing.smoothers[8]
     idx = sm.vertices
     uv = np.where((m.grid.association.cad_face[idx] == 8)[:, None], m.grid.association.cad_uv[idx], m.grid.association.cad_uv2[idx])
@@ -136,25 +140,25 @@ def test_smoothing_reproduces_an_affine_motion():
     np.testing.assert_allclose(d, uv[sm.free] @ A, atol=1e-12)
 
 
-def test_a_lifted_off_wing_is_invalid():
-    cad, m, ad = f6()
+def test_a_lifted_off_wing_is_invalid(f6):
+    cad, m, ad = f6
     res = ad.adapt(parse_deformations({"deform": [{"kind": "translate", "component": "wing", "vector": [0, 0, 300.0]}]}))
     assert not res.report["valid"]
     assert any("no longer meet" in r for r in res.report["reasons"])
 
 
-def test_repeated_deformations_reuse_the_adapter():
-    cad, m, ad = f6()
+def test_repeated_deformations_reuse_the_adapter(f6):
+    cad, m, ad = f6
     a = paper_bump_amplitude(cad)
     reports = [ad.adapt(bump(cad, amplitude=s * a)).report for s in np.linspace(0.1, 1.0, 4)]
     assert all(r["valid"] for r in reports)
     assert reports[0]["cad_deviation"]["max"] <= 1e-9 * cad.size
 
 
-def test_occt_intersection_fallback_recovers_lost_vertices():
+def test_occt_intersection_fallback_recovers_lost_vertices(f6):
     """Vertices whose (u, v) ended far along the curve (as after a large
     motion) are put back on the intersection by OCCT's GeomAPI_IntSS."""
-    cad, m, ad = f6()
+    cad, m, ad = f6
     dcad = deform_cad(cad, bump(cad))
     from cadadapt.adaptation.intersection import occt_fallback
     from cadadapt.adaptation.setup import evaluate_slot
@@ -171,8 +175,8 @@ def test_occt_intersection_fallback_recovers_lost_vertices():
     assert r.max() <= tol
 
 
-def test_deformed_cad_is_written_as_step(tmp_path):
-    cad, m, ad = f6()
+def test_deformed_cad_is_written_as_step(f6, tmp_path):
+    cad, m, ad = f6
     res = ad.adapt(bump(cad))
     out = tmp_path / "deformed.step"
     res.cad.save_step(out)
@@ -182,12 +186,12 @@ def test_deformed_cad_is_written_as_step(tmp_path):
     np.testing.assert_array_equal(back.faces[8].poles, cad.faces[8].poles)
 
 
-def test_the_fuselage_grid_moves_no_more_than_the_junction():
+def test_the_fuselage_grid_moves_no_more_than_the_junction(f6):
     # A maximum principle: the springs (a discrete harmonic map) and the
     # affine part carried with them move no free vertex farther, in (u, v),
     # than the intersection that drives it. (Without the cap on the affine
     # part, the far fuselage grid was pushed against the patch edge.)
-    cad, m, ad = f6()
+    cad, m, ad = f6
     res = ad.adapt(bump(cad))
     fus = cad.components["fuselage"]
     free = np.isin(m.grid.association.cad_face, fus) & (m.grid.association.cad_face2 < 0)
@@ -201,11 +205,11 @@ def test_the_fuselage_grid_moves_no_more_than_the_junction():
     assert q["after"]["p01_min_angle_deg"] >= 0.95 * q["before"]["p01_min_angle_deg"]
 
 
-def test_pair_order_of_intersection_vertices_does_not_matter():
+def test_pair_order_of_intersection_vertices_does_not_matter(f6):
     # Other tools' grids (and point inversion) may list an intersection
     # vertex's two faces in either order along one chain; interpolating the
     # (u, v) of different faces when re-spacing the chain folded cells.
-    cad, m, ad = f6()
+    cad, m, ad = f6
     ref = ad.adapt(bump(cad))
     f, uv, f2, uv2 = m.grid.association.cad_face.copy(), m.grid.association.cad_uv.copy(), m.grid.association.cad_face2.copy(), m.grid.association.cad_uv2.copy()
     swap = ad.setup.junction.vertices[::2]
@@ -228,7 +232,7 @@ def test_in_order_drops_a_vertex_sent_back_along_the_chain():
     assert list(_in_order(p0 + 1.0, p0)) == list(range(10))
 
 
-def test_rotation_on_a_wall_grid_from_another_mesher():
+def test_rotation_on_a_wall_grid_from_another_mesher(cad_model):
     # The wall of a gmsh volume grid (its own triangles, associated by point
     # inversion). Under a 2-degree rotation, the alternating scheme slid the
     # trailing-edge corners along the curve, to the other end of the face
@@ -243,7 +247,7 @@ def test_rotation_on_a_wall_grid_from_another_mesher():
 
     model = STEP_MODELS / "f6_wingbody_coarse.step"
     _, wall, _ = mesh_volume(model, body_size=12.0, far_size=120.0, grading=200.0, threads=1).to_pyvista(False)
-    cad = load_cached(str(model))
+    cad = cad_model(model)
     wall = ca.associate(wall, cad)
     rotate = list(f6_cases(cad).values())[2]
     for method in ("nurbs", "rbf"):

@@ -12,12 +12,12 @@ import pytest
 import cadadapt as ca
 from cadadapt.cad import occt as _occt
 
-from conftest import SHARED_FACE_COUNTS, all_cad_files, load_cached, shared_file
+from conftest import SHARED_FACE_COUNTS, all_cad_files, shared_file
 
 
 @pytest.mark.parametrize("name,count", SHARED_FACE_COUNTS.items(), ids=list(SHARED_FACE_COUNTS))
-def test_shared_files_load_with_their_face_count(name, count):
-    cad = load_cached(name)
+def test_shared_files_load_with_their_face_count(cad_model, name, count):
+    cad = cad_model(name)
     assert cad.n_faces == count
     # The contract's numbering: the i-th entry of TopExp.MapShapes_s over the shape as read.
     assert [f.index for f in cad.faces] == list(range(count))
@@ -26,8 +26,8 @@ def test_shared_files_load_with_their_face_count(name, count):
 
 
 @pytest.mark.parametrize("cad_file", all_cad_files())
-def test_nurbs_data_is_consistent(cad_file):
-    cad = load_cached(cad_file)
+def test_nurbs_data_is_consistent(cad_model, cad_file):
+    cad = cad_model(cad_file)
     for f in cad.faces:
         p, q = f.degree
         nu, nv = f.n_poles
@@ -50,8 +50,8 @@ def test_nurbs_data_is_consistent(cad_file):
 
 
 @pytest.mark.parametrize("cad_file", all_cad_files())
-def test_analytic_faces_convert_without_changing_geometry(cad_file, rng):
-    cad = load_cached(cad_file)
+def test_analytic_faces_convert_without_changing_geometry(cad_model, cad_file, rng):
+    cad = cad_model(cad_file)
     originals = _occt.map_faces(cad._shape)
     converted = [f for f in cad.faces if f.surface_type != "bspline"]
     for f in converted:
@@ -68,22 +68,22 @@ def test_analytic_faces_convert_without_changing_geometry(cad_file, rng):
             assert np.abs(pts - ref).max() <= 1e-10 * cad.size
 
 
-def test_analytic_types_are_reported_as_read():
-    kinds = {f.surface_type for f in load_cached("hemisph-cyl.stp").faces}
+def test_analytic_types_are_reported_as_read(cad_model):
+    kinds = {f.surface_type for f in cad_model("hemisph-cyl.stp").faces}
     assert kinds == {"sphere", "plane", "cylinder"}
-    assert "revolution" in {f.surface_type for f in load_cached("test_pipe.iges").faces}
+    assert "revolution" in {f.surface_type for f in cad_model("test_pipe.iges").faces}
 
 
-def test_iges_and_step_of_the_same_wing_agree():
-    igs, stp = load_cached("onera-m6-sharp-te.igs"), load_cached("onera-m6-sharp-te.stp")
+def test_iges_and_step_of_the_same_wing_agree(cad_model):
+    igs, stp = cad_model("onera-m6-sharp-te.igs"), cad_model("onera-m6-sharp-te.stp")
     assert igs.n_faces == stp.n_faces
     np.testing.assert_allclose(igs.bbox, stp.bbox, atol=1e-6 * stp.size)
     # IGES faces arrive unsewn: their shared edges exist only after sewing.
     assert len(igs.shared_edges) == len(stp.shared_edges) > 0
 
 
-def test_shared_edges_of_a_solid():
-    cad = load_cached("hemisph-cyl.stp")
+def test_shared_edges_of_a_solid(cad_model):
+    cad = cad_model("hemisph-cyl.stp")
     pairs = set(cad.shared_edges)
     assert all(a < b for a, b in pairs)
     # Every face of a closed solid shares an edge with at least two others.
@@ -110,8 +110,8 @@ def test_user_components_override_connectivity():
     assert cad.face_ids(component="wing") == [3, 4, 6]
 
 
-def test_unknown_component_and_face_are_refused():
-    cad = load_cached("onera-m6-sharp-te.stp")
+def test_unknown_component_and_face_are_refused(cad_model):
+    cad = cad_model("onera-m6-sharp-te.stp")
     with pytest.raises(ca.ComponentError, match="no component named 'fuselage'"):
         cad.face_ids(component="fuselage")
     with pytest.raises(ca.ComponentError, match="face 99"):
@@ -136,9 +136,9 @@ def test_step_product_names_become_components(tmp_path):
         assert cad.faces[i].surface_type == "sphere"
 
 
-def test_point_in_face_respects_trimming(rng):
+def test_point_in_face_respects_trimming(cad_model, rng):
     # onera-m6 faces 7.. are trimmed B-splines; plane faces are trimmed planes.
-    cad = load_cached("onera-m6-sharp-te.stp")
+    cad = cad_model("onera-m6-sharp-te.stp")
     for f in cad.faces:
         u0, u1, v0, v1 = f.surface_bounds if not any(f.periodic) else f.uv_bounds
         uv = np.c_[rng.uniform(u0, u1, 400), rng.uniform(v0, v1, 400)]
@@ -165,8 +165,8 @@ def test_point_in_face_on_a_face_with_a_hole(tmp_path, rng):
     assert got[np.hypot(pts[:, 0], pts[:, 1]) > 4.0 + 1e-9].all()
 
 
-def test_summary_is_json_ready():
-    s = load_cached("hemisph-cyl.stp").summary()
+def test_summary_is_json_ready(cad_model):
+    s = cad_model("hemisph-cyl.stp").summary()
     back = json.loads(json.dumps(s))
     assert back["n_faces"] == 5 and len(back["faces"]) == 5
     f0 = back["faces"][0]

@@ -15,7 +15,7 @@ from cadadapt.cli import main
 from conftest import REPO, SHARED_FACE_COUNTS, shared_file
 
 
-def test_inspect_json_is_pure_json_even_for_iges(capsys):
+def test_inspect_json_is_pure_json_even_for_iges(cad_model, capsys):
     # OCCT's IGES reader prints progress unless its messenger is silenced.
     path = shared_file("onera-m6-sharp-te.igs")
     env = dict(os.environ, PYTHONPATH=str(REPO))
@@ -24,7 +24,7 @@ def test_inspect_json_is_pure_json_even_for_iges(capsys):
     assert out.returncode == 0, out.stderr
     data = json.loads(out.stdout)
     assert data["n_faces"] == SHARED_FACE_COUNTS[path.name]
-    assert data == json.loads(json.dumps(ca.load_cad(path).summary()))
+    assert data == json.loads(json.dumps(cad_model(path).summary()))
 
 
 def test_inspect_table_lists_every_face(capsys):

@@ -55,7 +55,7 @@ def test_associate_restores_the_association(grids, capsys):
     assert json.loads((grids / "assoc.json").read_text())["n_off_cad"] == 0
 
 
-def test_adapt_with_and_without_association_agree(grids, capsys):
+def test_adapt_with_and_without_association_agree(cad_model, grids, capsys):
     for src, out in (("grid.vtu", "adapted.vtu"), ("bare.vtk", "adapted2.vtu")):
         code = main(["adapt", str(CAD), str(grids / src), "--deform", str(grids / "bump.toml"),
                      "--method", "nurbs", "-o", str(grids / out), "--report", str(grids / (out + ".json"))])
@@ -66,7 +66,7 @@ def test_adapt_with_and_without_association_agree(grids, capsys):
                     "max_gap", "valid", "reasons", "timings_s"):
             assert key in rep
     a, b = ca.load_grid(grids / "adapted.vtu"), ca.load_grid(grids / "adapted2.vtu")
-    L = ca.load_cad(CAD).size
+    L = cad_model(CAD).size
     # The same grid everywhere. (The inversion lists some intersection
     # vertices' two faces in the other order than the mesher; re-spacing the
     # intersection once mixed the two faces' (u, v), and the junction
@@ -185,8 +185,8 @@ def test_bad_mesh_options_exit_2(capsys):
     assert "not allowed with" in capsys.readouterr().err
 
 
-def test_result_plot_writes_a_picture(grids, tmp_path):
-    cad = ca.load_cad(CAD)
+def test_result_plot_writes_a_picture(cad_model, grids, tmp_path):
+    cad = cad_model(CAD)
     res = ca.adapt(ca.load_grid(grids / "grid.vtu"), cad, ca.read_deformations(grids / "bump.toml"))
     png = res.plot(tmp_path / "ba.png")
     from PIL import Image

@@ -8,27 +8,27 @@ import pytest
 from cadadapt.adaptation.deform import deform_cad, parse_deformations, pole_displacements, read_deformations
 from cadadapt.errors import ComponentError, DeformationSpecError, InputFileNotFound, UserInputError
 
-from conftest import STEP_MODELS, load_cached
 
-
-def f6():
-    return load_cached(str(STEP_MODELS / "f6_wingbody_coarse.step"))
+@pytest.fixture
+def f6(cad_model):
+    """The coarse F6, from the session cache."""
+    return cad_model("f6_wingbody_coarse.step")
 
 
 def spec(**table):
     return parse_deformations({"deform": [table]})
 
 
-def test_zero_deformation_is_the_identity(rng):
-    cad = f6()
+def test_zero_deformation_is_the_identity(f6, rng):
+    cad = f6
     new = deform_cad(cad, spec(kind="translate", component="wing", vector=[0, 0, 0]))
     for a, b in zip(cad.faces, new.faces):
         uv = np.c_[rng.uniform(*a.uv_bounds[:2], 50), rng.uniform(*a.uv_bounds[2:], 50)]
         np.testing.assert_array_equal(a.evaluate(uv), b.evaluate(uv))
 
 
-def test_rigid_moves_are_exact(rng):
-    cad = f6()
+def test_rigid_moves_are_exact(f6, rng):
+    cad = f6
     v = np.array([7.0, -1.0, 2.5])
     moved = deform_cad(cad, spec(kind="translate", component="wing", vector=v.tolist()))
     # Two faces of the wing alone: exact rotation when their shared edges
@@ -49,8 +49,8 @@ def test_rigid_moves_are_exact(rng):
         assert moved.faces[i] is cad.faces[i]
 
 
-def test_bump_follows_eq_18():
-    cad = f6()
+def test_bump_follows_eq_18(f6):
+    cad = f6
     face = cad.faces[0]
     d = pole_displacements(cad, spec(kind="bump", faces=[0], amplitude=3.0, direction=[0, 0, 1],
                                      chord_axis=[1, 0, 0], profile="linear"))[0]
@@ -67,8 +67,8 @@ def test_bump_follows_eq_18():
     np.testing.assert_allclose(s[..., 2], 3.0 * np.sin(np.pi * xi) * w, atol=1e-12)
 
 
-def test_ffd_moves_poles_inside_its_box():
-    cad = f6()
+def test_ffd_moves_poles_inside_its_box(f6):
+    cad = f6
     disp = np.zeros((2, 2, 2, 3))
     disp[..., 2] = 1.5                                   # a uniform lattice move is a translation
     d = pole_displacements(cad, spec(kind="ffd", component="wing", box=[[0, 0, -200], [2000, 300, 200]],
@@ -78,8 +78,8 @@ def test_ffd_moves_poles_inside_its_box():
     assert 2 in d and np.all(d[6][..., 2][cad.faces[6].poles[..., 1] > 300] == 0)
 
 
-def test_poles_from_a_file(tmp_path):
-    cad = f6()
+def test_poles_from_a_file(f6, tmp_path):
+    cad = f6
     arr = np.zeros(cad.faces[0].poles.shape)
     arr[3, 1] = [0, 0, 2.0]
     np.save(tmp_path / "d.npy", arr)
@@ -124,18 +124,18 @@ def test_bad_files(tmp_path):
         read_deformations(empty)
 
 
-def test_unknown_component_or_face():
-    cad = f6()
+def test_unknown_component_or_face(f6):
+    cad = f6
     with pytest.raises(ComponentError, match="pylon"):
         deform_cad(cad, spec(kind="translate", component="pylon", vector=[1, 0, 0]))
     with pytest.raises(ComponentError, match="face 42"):
         deform_cad(cad, spec(kind="translate", faces=[42], vector=[1, 0, 0]))
 
 
-def test_edges_with_undeformed_faces_of_the_component_are_held(rng):
+def test_edges_with_undeformed_faces_of_the_component_are_held(f6, rng):
     """A bump without taper on the upper inboard patch would open its kink
     and trailing-edge seams; their pole rows are held, so they stay closed."""
-    cad = f6()
+    cad = f6
     d = spec(kind="bump", faces=[0], amplitude=5.0, direction=[0, 0, 1], chord_axis=[1, 0, 0], profile="linear")
     held = deform_cad(cad, d)
     free = deform_cad(cad, d, hold_edges=False)

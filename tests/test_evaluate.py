@@ -12,7 +12,7 @@ from hypothesis.extra.numpy import arrays
 import cadadapt as ca
 from cadadapt.cad import occt as _occt
 
-from conftest import all_cad_files, load_cached
+from conftest import all_cad_files
 from synthetic import bspline_face_step, rational_open_surface, rational_periodic_surface
 
 #: Derivative orders (a, b) of the tuple (S, Su, Sv, Suu, Suv, Svv).
@@ -41,6 +41,27 @@ def params_in(face, frac):
 fractions = arrays(np.float64, (24, 2), elements=st.floats(0.0, 1.0))
 
 
+# The property test below keeps its source and signature as they were:
+# Hypothesis derives its derandomized examples from them, so a fixture
+# argument would draw other examples (fixed seeds stay fixed). It reads the
+# session's models (conftest's cad_model, no cache of its own) through this
+# module's name ``load_cached``, bound by the fixture.
+_session_models = None
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _bind_session_models(cad_model):
+    global _session_models
+    _session_models = cad_model
+    yield
+    _session_models = None
+
+
+def load_cached(cad_file):
+    """The session's model of ``cad_file`` (``cad_model(cad_file)``)."""
+    return _session_models(cad_file)
+
+
 @pytest.mark.parametrize("cad_file", all_cad_files())
 @settings(max_examples=8, deadline=None, derandomize=True)
 @given(frac=fractions)
@@ -55,8 +76,8 @@ def test_evaluate_equals_occt_on_every_face(cad_file, frac):
 
 
 @pytest.mark.parametrize("cad_file", all_cad_files())
-def test_orders_agree_and_shapes(cad_file, rng):
-    cad = load_cached(cad_file)
+def test_orders_agree_and_shapes(cad_model, cad_file, rng):
+    cad = cad_model(cad_file)
     for face in cad.faces:
         uv = params_in(face, rng.random((7, 2)))
         p0 = face.evaluate(uv, 0)
@@ -69,8 +90,8 @@ def test_orders_agree_and_shapes(cad_file, rng):
 
 
 @pytest.mark.parametrize("cad_file", all_cad_files())
-def test_derivatives_match_central_differences(cad_file, rng):
-    cad = load_cached(cad_file)
+def test_derivatives_match_central_differences(cad_model, cad_file, rng):
+    cad = cad_model(cad_file)
     for face in cad.faces:
         u0, u1, v0, v1 = face.uv_bounds
         hu, hv = 1e-5 * (u1 - u0), 1e-5 * (v1 - v0)
@@ -122,8 +143,8 @@ def test_synthetic_surfaces_on_non_unit_domains(tmp_path, rng, maker):
         np.testing.assert_allclose(face.evaluate(shifted), face.evaluate(uv), atol=TOL * cad.size)
 
 
-def test_single_pair_and_bad_orders(rng):
-    cad = load_cached("hemisph-cyl.stp")
+def test_single_pair_and_bad_orders(cad_model, rng):
+    cad = cad_model("hemisph-cyl.stp")
     face = cad.faces[0]
     u0, _, v0, _ = face.uv_bounds
     assert face.evaluate([u0, v0]).shape == (1, 3)

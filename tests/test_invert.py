@@ -7,9 +7,8 @@ import pytest
 
 from cadadapt.errors import NotOnCadError, UserInputError
 from cadadapt.adaptation.associate import SeedTree, invert_points, project_to_face
-from cadadapt.grid.mesh import mesh_surface
 
-from conftest import STEP_MODELS, load_cached
+from conftest import STEP_MODELS
 
 CASES = [
     pytest.param(str(STEP_MODELS / "f6_wingbody_coarse.step"), 4000, id="f6-coarse-step"),
@@ -19,14 +18,16 @@ CASES = [
     pytest.param("fuse_solidworks.igs", 2000, id="fuselage-iges"),     # surfaces of revolution
 ]
 
-_CACHE: dict = {}
 
+@pytest.fixture
+def case(cad_model, surface_mesh):
+    """``case(name, n)``: (cad, its surface mesh at ``n`` vertices), from the
+    session caches (test_mesh asks for the same grids)."""
+    def get(name, n):
+        cad = cad_model(name)
+        return cad, surface_mesh(cad, n)
 
-def case(name, n):
-    if (name, n) not in _CACHE:
-        cad = load_cached(name)
-        _CACHE[(name, n)] = (cad, mesh_surface(cad, vertices=n))
-    return _CACHE[(name, n)]
+    return get
 
 
 def right_face(inv, m, cad=None):
@@ -53,7 +54,7 @@ def max_deviation(cad, inv, points):
 
 
 @pytest.mark.parametrize("name,n", CASES)
-def test_strip_and_reassociate(name, n):
+def test_strip_and_reassociate(case, name, n):
     cad, m = case(name, n)
     inv = invert_points(cad, m.grid.points)
     assert inv.stats["n_off_cad"] == 0
@@ -65,7 +66,7 @@ def test_strip_and_reassociate(name, n):
 
 
 @pytest.mark.parametrize("name,n", CASES[:3])
-def test_points_with_noise_still_find_their_face(name, n):
+def test_points_with_noise_still_find_their_face(case, name, n):
     cad, m = case(name, n)
     rng = np.random.default_rng(11)
     noise = rng.normal(size=m.grid.points.shape)
@@ -79,7 +80,7 @@ def test_points_with_noise_still_find_their_face(name, n):
     assert inv.distance.max() <= 1e-5 * cad.size
 
 
-def test_control_polyhedron_seeds():
+def test_control_polyhedron_seeds(case):
     cad, m = case(str(STEP_MODELS / "f6_wingbody_coarse.step"), 4000)
     inv = invert_points(cad, m.grid.points, seeds="polyhedron")
     assert right_face(inv, m).mean() >= 0.999
@@ -87,14 +88,14 @@ def test_control_polyhedron_seeds():
         invert_points(cad, m.grid.points[:10], seeds="guess")
 
 
-def test_a_grid_far_from_the_cad_is_refused():
+def test_a_grid_far_from_the_cad_is_refused(case):
     cad, m = case(str(STEP_MODELS / "f6_wingbody_coarse.step"), 4000)
     with pytest.raises(NotOnCadError, match=r"of \d+ vertices .* farther than") as err:
         invert_points(cad, m.grid.points * 1.1)         # a grid of another size (units)
     assert isinstance(err.value, UserInputError)
 
 
-def test_a_grid_partly_off_the_cad_is_reported():
+def test_a_grid_partly_off_the_cad_is_reported(case):
     cad, m = case(str(STEP_MODELS / "f6_wingbody_coarse.step"), 4000)
     pts = m.grid.points.copy()
     off = np.arange(0, len(pts), 2000)[:2]                 # two vertices, well under the refusal threshold
@@ -105,9 +106,9 @@ def test_a_grid_partly_off_the_cad_is_reported():
     assert np.all(inv.cad_face[off] == -1) and np.all(np.isnan(inv.cad_uv[off]))
 
 
-def test_projection_inverts_evaluation_on_non_unit_domains(rng):
+def test_projection_inverts_evaluation_on_non_unit_domains(cad_model, rng):
     # evaluate(invert(x)) = x, on faces whose (u, v) domains are not [0, 1]
-    cad = load_cached("hemisph-cyl.stp")
+    cad = cad_model("hemisph-cyl.stp")
     for face in cad.faces:
         u0, u1, v0, v1 = face.uv_bounds
         uv = np.c_[rng.uniform(u0, u1, 200), rng.uniform(v0, v1, 200)]
@@ -118,7 +119,7 @@ def test_projection_inverts_evaluation_on_non_unit_domains(rng):
         np.testing.assert_allclose(face.evaluate(got), x, atol=1e-12 * cad.size)
 
 
-def test_seed_tree_is_reusable():
+def test_seed_tree_is_reusable(case):
     cad, m = case(str(STEP_MODELS / "f6_wingbody_coarse.step"), 4000)
     tree = SeedTree.build(cad)
     a = invert_points(cad, m.grid.points, seed_tree=tree)

@@ -9,26 +9,28 @@ from scipy.spatial import cKDTree
 from cadadapt.cad import occt as _occt
 from cadadapt.grid.mesh import cad_deviation, mesh_surface
 
-from conftest import STEP_MODELS, load_cached
+from conftest import STEP_MODELS
 
 CASES = [
     pytest.param(str(STEP_MODELS / "f6_wingbody_coarse.step"), 4000, id="f6-coarse-step"),
     pytest.param(str(STEP_MODELS / "f6_wingbody_coarse.igs"), 3000, id="f6-coarse-iges"),
-    pytest.param("onera-m6-sharp-te.stp", 6000, id="onera-m6-step"),
+    pytest.param("onera-m6-sharp-te.stp", 5000, id="onera-m6-step"),    # test_invert's grid
 ]
 
-_MESHES: dict = {}
 
+@pytest.fixture
+def meshed(cad_model, surface_mesh):
+    """``meshed(name, n)``: (cad, its surface mesh at ``n`` vertices), from
+    the session caches (the grids test_invert inverts)."""
+    def get(name, n):
+        cad = cad_model(name)
+        return cad, surface_mesh(cad, n)
 
-def meshed(name, n):
-    if (name, n) not in _MESHES:
-        cad = load_cached(name)
-        _MESHES[(name, n)] = (cad, mesh_surface(cad, vertices=n))
-    return _MESHES[(name, n)]
+    return get
 
 
 @pytest.mark.parametrize("name,n", CASES)
-def test_every_vertex_lies_on_its_faces(name, n, rng):
+def test_every_vertex_lies_on_its_faces(meshed, name, n, rng):
     cad, m = meshed(name, n)
     assert abs(m.grid.n_vertices - n) <= 0.15 * n
     assert np.all(m.grid.association.cad_face >= 0) and np.all(np.isfinite(m.grid.association.cad_uv))
@@ -47,7 +49,7 @@ def test_every_vertex_lies_on_its_faces(name, n, rng):
 
 
 @pytest.mark.parametrize("name,n", CASES)
-def test_conforming_at_shared_edges(name, n):
+def test_conforming_at_shared_edges(meshed, name, n):
     cad, m = meshed(name, n)
     # One vertex per location: no two vertices closer than 1e-9 L.
     assert len(cKDTree(m.grid.points).query_pairs(1e-9 * cad.size)) == 0
@@ -61,7 +63,7 @@ def test_conforming_at_shared_edges(name, n):
     assert set(cad.shared_edges) <= pairs
 
 
-def test_closed_solid_grid_is_watertight_and_outward(rng):
+def test_closed_solid_grid_is_watertight_and_outward(meshed, rng):
     cad, m = meshed(str(STEP_MODELS / "f6_wingbody_coarse.step"), 4000)
     edges = np.sort(np.vstack([m.grid.triangles[:, [0, 1]], m.grid.triangles[:, [1, 2]], m.grid.triangles[:, [2, 0]]]), axis=1)
     _, counts = np.unique(edges, axis=0, return_counts=True)
@@ -71,14 +73,14 @@ def test_closed_solid_grid_is_watertight_and_outward(rng):
     assert volume > 0                                # outward normals
 
 
-def test_intersection_vertices_carry_both_components():
+def test_intersection_vertices_carry_both_components(meshed):
     cad, m = meshed(str(STEP_MODELS / "f6_wingbody_coarse.step"), 4000)
     on_both = (m.grid.association.cad_face2 >= 0) & np.isin(m.grid.association.cad_face, [0, 1, 4]) & (m.grid.association.cad_face2 == 8)
     assert on_both.sum() >= 20                      # the wing-fuselage junction
 
 
-def test_size_and_vertices_are_exclusive():
-    cad = load_cached(str(STEP_MODELS / "f6_wingbody_coarse.step"))
+def test_size_and_vertices_are_exclusive(cad_model):
+    cad = cad_model(str(STEP_MODELS / "f6_wingbody_coarse.step"))
     from cadadapt.errors import UserInputError
 
     with pytest.raises(UserInputError, match="not both"):

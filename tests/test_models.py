@@ -7,20 +7,14 @@ import pytest
 
 from cadadapt.cad import occt as _occt
 
-from conftest import STEP_MODELS, load_cached
-
 MODELS = ["f6_wingbody.step", "f6_wingbody.igs", "f6_wingbody_coarse.step", "f6_wingbody_coarse.igs"]
 ROLES = {0: "wing", 1: "wing", 2: "wing", 3: "wing", 4: "wing", 5: "wing", 6: "wing",
          7: "fuselage", 8: "fuselage", 9: "fuselage", 10: "symmetry"}
 
 
-def model(name):
-    return load_cached(str(STEP_MODELS / name))
-
-
 @pytest.mark.parametrize("name", MODELS)
-def test_faces_and_types(name):
-    cad = model(name)
+def test_faces_and_types(cad_model, name):
+    cad = cad_model(name)
     assert cad.n_faces == 11
     wing = [f for f in cad.faces if ROLES[f.index] == "wing"]
     assert len(wing) == 7 and all(f.surface_type == "bspline" for f in wing)
@@ -32,17 +26,17 @@ def test_faces_and_types(name):
 
 
 @pytest.mark.parametrize("name", MODELS)
-def test_components_are_named(name):
+def test_components_are_named(cad_model, name):
     # STEP: XCAF face names; IGES: the entity labels of the trimmed surfaces.
-    cad = model(name)
+    cad = cad_model(name)
     assert cad.component_source == "file"
     assert cad.components == {"wing": list(range(7)), "fuselage": [7, 8, 9], "symmetry": [10]}
     assert cad.face_ids(component="wing") == list(range(7))
 
 
 @pytest.mark.parametrize("name", [m for m in MODELS if m.endswith(".step")])
-def test_valid_and_watertight(name):
-    cad = model(name)
+def test_valid_and_watertight(cad_model, name):
+    cad = cad_model(name)
     assert _occt.is_valid(cad._shape)
     # Watertight: every face shares edges, and the faces form one closed solid.
     groups = _occt.connected_groups(cad._shape, _occt.map_faces(cad._shape))
@@ -53,10 +47,10 @@ def test_valid_and_watertight(name):
 
 
 @pytest.mark.parametrize("name", MODELS)
-def test_wing_surfaces_continue_inside_the_fuselage(name, rng):
+def test_wing_surfaces_continue_inside_the_fuselage(cad_model, name, rng):
     """The inboard wing faces are trimmed along the intersection but their
     surfaces go on: this is what lets the intersection move."""
-    cad = model(name)
+    cad = cad_model(name)
     fus = cad.faces[8]
     for k in (0, 1, 4):
         f = cad.faces[k]
@@ -71,8 +65,8 @@ def test_wing_surfaces_continue_inside_the_fuselage(name, rng):
     assert len(fus._trim_loops()[0]) == 2
 
 
-def test_fine_model_follows_the_f6_planform():
-    cad = model("f6_wingbody.step")
+def test_fine_model_follows_the_f6_planform(cad_model):
+    cad = cad_model("f6_wingbody.step")
     lo, hi = cad.bbox
     assert hi[0] - lo[0] == pytest.approx(1192, rel=1e-3)      # fuselage length, mm
     assert hi[1] == pytest.approx(585.6, rel=2e-3)             # half span, mm

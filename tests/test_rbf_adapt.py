@@ -12,16 +12,22 @@ from cadadapt.adaptation.deform import parse_deformations
 from cadadapt.adaptation.rbf import RBFOptions, reduce
 from cadadapt.adaptation.rbf_method import RBFAdapter
 
-from test_adapt import bump, f6, setup_case
-
-_RBF: dict = {}
+from test_adapt import F6, F6_VERTICES, ONERA_MESH, ONERA_WING, bump
 
 
-def rbf_f6():
-    cad, m, _ = f6()
-    if "f6" not in _RBF:
-        _RBF["f6"] = RBFAdapter(cad, m.grid)
-    return cad, m, _RBF["f6"]
+@pytest.fixture
+def f6(cad_model, surface_mesh):
+    """(cad, surface mesh) of the coarse F6: the grid of test_adapt."""
+    cad = cad_model(F6)
+    return cad, surface_mesh(cad, F6_VERTICES)
+
+
+@pytest.fixture
+def rbf_f6(f6, rbf_adapter):
+    """(cad, surface mesh, RBF adapter): a new adapter (no reduction plan
+    yet) over the session's grid."""
+    cad, m = f6
+    return cad, m, rbf_adapter(cad, F6_VERTICES)
 
 
 def per_component(report):
@@ -37,16 +43,16 @@ def assert_on_cad(report, cad):
     assert report["n_covered"] == 0
 
 
-def test_zero_deformation_is_the_identity():
-    cad, m, ad = rbf_f6()
+def test_zero_deformation_is_the_identity(rbf_f6):
+    cad, m, ad = rbf_f6
     res = ad.adapt(parse_deformations({"deform": [{"kind": "translate", "component": "wing", "vector": [0, 0, 0]}]}))
     assert np.abs(res.points - m.grid.points).max() <= 1e-12 * cad.size
     assert res.report["valid"] and res.report["method"] == "rbf"
 
 
 @pytest.mark.parametrize("case", ["bump", "translate", "rotate"])
-def test_the_nurbs_cases_by_rbf_stay_on_the_cad(case):
-    cad, m, ad = rbf_f6()
+def test_the_nurbs_cases_by_rbf_stay_on_the_cad(rbf_f6, case):
+    cad, m, ad = rbf_f6
     defs = {
         "bump": bump(cad),
         "translate": parse_deformations({"deform": [{"kind": "translate", "component": "wing",
@@ -67,8 +73,8 @@ def test_the_nurbs_cases_by_rbf_stay_on_the_cad(case):
     assert far.sum() > 200 and moved[far].max() == 0.0
 
 
-def test_plain_rbf_moves_the_fuselage_off_its_cad_and_says_so():
-    cad, m, ad = rbf_f6()
+def test_plain_rbf_moves_the_fuselage_off_its_cad_and_says_so(rbf_f6):
+    cad, m, ad = rbf_f6
     res = ad.adapt(bump(cad), reproject=False)
     r = res.report
     assert r["valid"], r["reasons"]
@@ -82,8 +88,8 @@ def test_plain_rbf_moves_the_fuselage_off_its_cad_and_says_so():
     assert per_component(again.report)["fuselage"] <= 1e-9 * cad.size
 
 
-def test_rigid_translation_is_reproduced_exactly():
-    cad, m, ad = rbf_f6()
+def test_rigid_translation_is_reproduced_exactly(rbf_f6):
+    cad, m, ad = rbf_f6
     vec = np.array([0.0, 0.0, 3.0])
     res = ad.adapt(parse_deformations({"deform": [{"kind": "translate", "component": "wing",
                                                    "vector": vec.tolist()}]}), reproject=False)
@@ -92,8 +98,8 @@ def test_rigid_translation_is_reproduced_exactly():
                                atol=1e-12 * cad.size)
 
 
-def test_reduced_interpolant_matches_the_dense_reference():
-    cad, m, ad = rbf_f6()
+def test_reduced_interpolant_matches_the_dense_reference(rbf_f6):
+    cad, m, ad = rbf_f6
     centres, values, free = ad.problem(bump(cad)).arrays(m.grid.points)
     dmax = np.linalg.norm(values, axis=1).max()
     ref = RBFInterpolator(centres, values, kernel="linear", degree=1)(free)
@@ -104,16 +110,16 @@ def test_reduced_interpolant_matches_the_dense_reference():
     assert gap <= 1e-3 * dmax
 
 
-def test_repeated_deformations_through_one_adapter_are_independent():
-    cad, m, ad = rbf_f6()
+def test_repeated_deformations_through_one_adapter_are_independent(rbf_f6):
+    cad, m, ad = rbf_f6
     a = ad.adapt(bump(cad, amplitude=5.0)).points
     ad.adapt(bump(cad, amplitude=9.0))
     b = ad.adapt(bump(cad, amplitude=5.0)).points
     np.testing.assert_array_equal(a, b)
 
 
-def test_api_rbf_method_and_side_by_side_report():
-    cad, m, _ = f6()
+def test_api_rbf_method_and_side_by_side_report(f6):
+    cad, m = f6
     grid = m.to_pyvista()
     out = ca.compare_methods(grid, cad, bump(cad, amplitude=8.0))
     assert set(out) == {"nurbs", "rbf"}
@@ -127,12 +133,10 @@ def test_api_rbf_method_and_side_by_side_report():
     assert dict((r[0], r[1:]) for r in rows)["valid"] == ["True", "True"]
 
 
-def test_onera_m6_root_bump_by_rbf():
+def test_onera_m6_root_bump_by_rbf(cad_model, rbf_adapter):
     # The wing meets the symmetry plane: the plane is the fixed component.
-    wing = list(range(2, 12))
-    cad, m, _ = setup_case("onera-m6-sharp-te.stp", None, components={"wing": wing}, size=25.0,
-                           face_sizes={i: 0.03 for i in wing})
-    ad = RBFAdapter(cad, m.grid)
+    cad = cad_model("onera-m6-sharp-te.stp", components={"wing": ONERA_WING})
+    ad = rbf_adapter(cad, **ONERA_MESH)
     res = ad.adapt(parse_deformations({"deform": [{"kind": "bump", "faces": [3], "amplitude": 0.03,
                                                    "direction": [0, 0, 1], "chord_axis": [1, 0, 0],
                                                    "profile": "sine", "taper_axis": [0, 1, 0]}]}))
@@ -146,10 +150,10 @@ def test_onera_m6_root_bump_by_rbf():
     assert r["rbf"]["n_interpolated"] > 0
 
 
-def test_fixed_radius_reuses_the_factorised_coupling_route():
-    cad, m, _ = f6()
-    ad = RBFAdapter(cad, m.grid,
-                    options=RBFOptions(fixed_radius=0.08 * cad.size))
+def test_fixed_radius_reuses_the_factorised_coupling_route(f6):
+    cad, m = f6
+    # Its own adapter: the test follows the reduction plan it keeps.
+    ad = RBFAdapter(cad, m.grid, options=RBFOptions(fixed_radius=0.08 * cad.size))
     first = ad.adapt(bump(cad, amplitude=6.0))
     assert first.report["rbf"]["route"] == "greedy + local"
     again = ad.adapt(bump(cad, amplitude=6.0))
@@ -180,8 +184,8 @@ def test_linear_plan_is_the_two_level_interpolant(rng):
     np.testing.assert_allclose(plan(2 * h - h2)[0], 2 * out - plan(h2)[0], atol=1e-8 * np.abs(h2).max())
 
 
-def test_report_gives_the_fixed_components_deviation_either_way():
-    cad, m, ad = rbf_f6()
+def test_report_gives_the_fixed_components_deviation_either_way(rbf_f6):
+    cad, m, ad = rbf_f6
     for reproject in (True, False):
         cd = ad.adapt(bump(cad), reproject=reproject).report["cad_deviation"]
         assert cd["fixed_max"] == max(d for c, d in cd["per_component"].items() if c != "wing")

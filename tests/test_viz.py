@@ -38,14 +38,16 @@ def cad_distance(grid, cad):
 
 
 @pytest.fixture(scope="module")
-def case():
+def case(cad_model, surface_mesh):
     """Baseline grid (with its distance to the CAD) and the NURBS adaptation
-    of the bump (with ``displacement`` and ``cad_distance``)."""
+    of the bump (with ``displacement`` and ``cad_distance``). The grid is
+    the session's coarse F6 at 4000 vertices (test_mesh's, test_invert's),
+    as ``ca.mesh`` would give it: a pyvista copy of its own."""
     import cadadapt as ca
     from cadadapt.adaptation.deform import parse_deformations
 
-    cad = ca.load_cad(MODEL)
-    grid = ca.mesh(cad, vertices=3000)
+    cad = cad_model(MODEL)
+    grid = surface_mesh(cad, 4000).to_pyvista()
     res = ca.adapt(grid, cad, parse_deformations(BUMP), method="nurbs")
     assert res.valid, res.report["reasons"]
     after = res.grid

@@ -35,7 +35,7 @@ BODY_LO, BODY_HI = np.array([0.0, 0.0, -75.0]), np.array([1192.0, 585.647, 75.0]
 # ---------------------------------------------------------------------------
 
 @pytest.fixture(scope="module")
-def f6(tmp_path_factory):
+def f6(tmp_path_factory, cad_model):
     """(cad, volume, wall surface (associated), volume node of each surface vertex)."""
     path = tmp_path_factory.mktemp("volume") / "f6_volume.msh"
     vm = mesh_volume(F6, body_size=25.0, far_size=250.0, grading=400.0)
@@ -43,7 +43,7 @@ def f6(tmp_path_factory):
     save_grid(grid, path)
     volume = load_grid(path)            # what the command line would read: tets + the wall triangles
     assert np.array_equal(np.asarray(volume.points)[nodes], np.asarray(surf.points))
-    cad = ca.load_cad(F6)
+    cad = cad_model(F6)
     surf = ca.associate(surf, cad)
     return cad, volume, surf, nodes
 
