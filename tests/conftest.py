@@ -75,6 +75,22 @@ def _frozen(value):
 
 
 # ---------------------------------------------------------------------------
+# The ``slow`` marker (registered in pyproject.toml). ``pytest -m "not slow"``
+# is the quick subset; the README's command and .ci/run run everything.
+# A test is marked slow when it runs something end to end that takes about a
+# second or more by itself once the session caches below are warm:
+#   * a child process or a kernel: the notebook runs, the demo, the command
+#     line in a subprocess (test_cli; all of test_cli_pipeline, which drives
+#     the command line on a grid it meshed), the crash tests that feed random
+#     or garbled bytes to the readers, many round trips in one process;
+#   * a gmsh volume grid: meshing it and moving it (test_volume's wing-body
+#     volume, test_adapt's wall of a volume grid).
+# Tests of one stage on the shared grids stay in the quick subset, even at
+# a second each (point inversion, adaptations of the coarse F6).
+# ---------------------------------------------------------------------------
+
+
+# ---------------------------------------------------------------------------
 # Session caches: loading a model, meshing it and setting up an adapter are
 # the slow parts, done once per session per key and shared by every module.
 # What they hand out is never modified by a test: CadModel, SurfaceMesh's

@@ -232,6 +232,7 @@ def test_in_order_drops_a_vertex_sent_back_along_the_chain():
     assert list(_in_order(p0 + 1.0, p0)) == list(range(10))
 
 
+@pytest.mark.slow
 def test_rotation_on_a_wall_grid_from_another_mesher(cad_model):
     # The wall of a gmsh volume grid (its own triangles, associated by point
     # inversion). Under a 2-degree rotation, the alternating scheme slid the

@@ -8,6 +8,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 
 import cadadapt as ca
 from cadadapt.cli import main
@@ -15,6 +16,7 @@ from cadadapt.cli import main
 from conftest import REPO, SHARED_FACE_COUNTS, shared_file
 
 
+@pytest.mark.slow
 def test_inspect_json_is_pure_json_even_for_iges(cad_model, capsys):
     # OCCT's IGES reader prints progress unless its messenger is silenced.
     path = shared_file("onera-m6-sharp-te.igs")
@@ -50,6 +52,7 @@ def test_console_script_and_module_agree():
     assert a.returncode == 0 and a.stdout.strip() == f"cadadapt {ca.__version__}"
 
 
+@pytest.mark.slow
 def test_demo_runs_on_the_bundled_model(tmp_path, capsys):
     from PIL import Image
 

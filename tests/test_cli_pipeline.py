@@ -18,6 +18,9 @@ from conftest import REPO, STEP_MODELS
 
 CAD = STEP_MODELS / "f6_wingbody_coarse.step"
 
+#: The command line end to end, on a grid it meshed: slow (see conftest.py).
+pytestmark = pytest.mark.slow
+
 BUMP = """
 [[deform]]
 kind = "bump"

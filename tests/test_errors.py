@@ -71,6 +71,7 @@ def test_unsupported_suffix(tmp_path, capsys):
     assert_main_error(capsys, ["inspect", path], str(path), "unsupported suffix '.obj'")
 
 
+@pytest.mark.slow
 def test_random_bytes_do_not_crash_the_interpreter(tmp_path):
     rng = np.random.default_rng(7)
     for suffix in (".stp", ".igs"):
@@ -113,6 +114,7 @@ def test_truncated_iges(tmp_path, capsys):
     assert_main_error(capsys, ["inspect", path], str(path), "truncated")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", range(3))
 def test_garbled_step_does_not_crash_the_interpreter(tmp_path, seed):
     # Junk inside the DATA section: OCCT's reader says "done", and its
@@ -166,6 +168,7 @@ def test_usage_errors_are_one_line(capsys):
     assert_main_error(capsys, ["frobnicate"], "invalid choice")
 
 
+@pytest.mark.slow
 def test_inputs_are_never_modified(tmp_path):
     src = shared_file("onera-m6-sharp-te.igs")
     before = hashlib.sha256(src.read_bytes()).hexdigest()

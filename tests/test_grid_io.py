@@ -748,6 +748,7 @@ def test_association_as_cell_data_or_incomplete_is_refused(tmp_path):
         Association([0, -3], np.zeros((2, 2)))
 
 
+@pytest.mark.slow
 def test_no_reader_crashes_the_interpreter_on_garbage(tmp_path):
     """Random bytes, and valid headers followed by random bytes, in a child
     process: every file must end in GridReadError, none in a crash."""
@@ -886,6 +887,7 @@ def test_save_does_not_touch_a_float32_grid(tmp_path):
     assert np.array_equal(load_grid(tmp_path / "s.vtu").points, before.astype(np.float64))
 
 
+@pytest.mark.slow
 def test_many_round_trips_in_one_process(tmp_path):
     """Regression: handing VTK numpy views of VTK memory corrupted VTK's
     object map after a few round trips (a segfault much later). In a child

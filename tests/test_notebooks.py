@@ -104,6 +104,7 @@ def executed(tmp_path_factory):
     return nb, summary, out
 
 
+@pytest.mark.slow
 def test_notebook_runs_and_adapts(executed):
     _, s, out = executed
     assert s["n_vertices"] > 3000
@@ -117,6 +118,7 @@ def test_notebook_runs_and_adapts(executed):
     assert json.loads((out / "summary.json").read_text()) == s
 
 
+@pytest.mark.slow
 def test_notebook_writes_its_files(executed):
     from cadadapt.viz import is_blank
 
@@ -135,6 +137,7 @@ def test_notebook_writes_its_files(executed):
     assert report["valid"] and report["method"] == "nurbs"
 
 
+@pytest.mark.slow
 def test_notebook_shows_pictures_inline(executed):
     nb, _, _ = executed
     images = [o for c in nb.cells if c.cell_type == "code" for o in c.outputs

@@ -70,6 +70,7 @@ def _classes(volume, nodes):
     return wall, bnd & ~wall, ~bnd & ~wall
 
 
+@pytest.mark.slow
 def test_fixture_is_a_real_volume_grid_sharing_the_wall_vertices(f6):
     cad, volume, surf, nodes = f6
     types = set(np.unique(volume.celltypes).tolist())
@@ -86,6 +87,7 @@ def test_fixture_is_a_real_volume_grid_sharing_the_wall_vertices(f6):
     assert on_box.all()
 
 
+@pytest.mark.slow
 def test_rigid_motion_of_the_wall(f6):
     cad, volume, surf, nodes = f6
     # 0.5 deg about the y axis through the body's middle, then (2, 0, -1) mm:
@@ -113,6 +115,7 @@ def test_rigid_motion_of_the_wall(f6):
     assert rep["cell_types"]["tetra"] == int((volume.celltypes == pv.CellType.TETRA).sum())
 
 
+@pytest.mark.slow
 def test_nurbs_bump_propagated(f6, f6_bump):
     cad, volume, surf, nodes = f6
     res, out, rep = f6_bump
@@ -132,6 +135,7 @@ def test_nurbs_bump_propagated(f6, f6_bump):
     assert rep["n_centres"] > 16 and rep["seconds"] < 10
 
 
+@pytest.mark.slow
 def test_bump_adapted_surface_stays_on_the_deformed_cad(f6_bump):
     # The wall of the new volume is the adapted surface grid itself, which
     # lies on the deformed CAD.
@@ -139,6 +143,7 @@ def test_bump_adapted_surface_stays_on_the_deformed_cad(f6_bump):
     assert res.report["cad_deviation"]["max_over_L"] <= 1e-9
 
 
+@pytest.mark.slow
 def test_zero_motion_returns_the_same_points(f6):
     cad, volume, surf, nodes = f6
     out, rep = propagate(volume, surf.points, surf.points, model_size=cad.size)
@@ -146,6 +151,7 @@ def test_zero_motion_returns_the_same_points(f6):
     assert rep["n_inverted"] == 0 and rep["max_displacement"] == 0.0 and rep["n_centres"] == 0
 
 
+@pytest.mark.slow
 def test_surface_grid_covering_part_of_the_wall(f6):
     # A surface grid covering only part of the wall: the rest of the wall is
     # fixed boundary; the unmatched count is reported.
@@ -451,6 +457,7 @@ def test_bad_volumes():
 # End to end: ca.adapt(volume=...) by both methods, and the command line
 # ---------------------------------------------------------------------------
 
+@pytest.mark.slow
 @pytest.mark.parametrize("method", ["nurbs", "rbf"])
 def test_adapt_moves_the_volume_by_both_methods(f6, method):
     cad, volume, surf, nodes = f6
@@ -469,6 +476,7 @@ def per_component_ok(report, cad):
     return all(d <= 1e-9 * cad.size for d in report["cad_deviation"]["per_component"].values())
 
 
+@pytest.mark.slow
 def test_cli_adapt_with_volume(f6, tmp_path, capsys):
     from cadadapt.cli import main
 
@@ -491,6 +499,7 @@ def test_cli_adapt_with_volume(f6, tmp_path, capsys):
     np.testing.assert_array_equal(np.asarray(moved.points)[nodes], np.asarray(load_grid(tmp_path / "wall_out.vtu").points))
 
 
+@pytest.mark.slow
 def test_cli_volume_of_another_grid_exits_2(f6, tmp_path, capsys):
     from cadadapt.cli import main
 
@@ -529,6 +538,7 @@ def test_mixed_cell_volume_through_each_format(tmp_path, ext):
     np.testing.assert_allclose(np.delete(np.asarray(back.points), wall, 0), np.delete(pts, wall, 0), atol=1e-12)
 
 
+@pytest.mark.slow
 def test_cgns_tet_volume(f6, f6_bump, tmp_path):
     cad, volume, surf, nodes = f6
     res, _, _ = f6_bump
