@@ -3,6 +3,10 @@
 Tests never mock the CAD kernel: they read real IGES/STEP files. The files of
 ``../shared/cad`` are read in place (never copied into the repository); on a
 machine without ``../shared`` those tests are skipped with a reason.
+
+The loaded models, their surface grids and the NURBS set-ups are made once
+per session by the fixtures ``cad_model``, ``surface_mesh``, ``nurbs_adapter``
+and ``rbf_adapter`` below; tests take them as arguments.
 """
 
 from __future__ import annotations
