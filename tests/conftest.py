@@ -88,9 +88,12 @@ def _frozen(value):
 #     the command line on a grid it meshed), the crash tests that feed random
 #     or garbled bytes to the readers, many round trips in one process;
 #   * a gmsh volume grid: meshing it and moving it (test_volume's wing-body
-#     volume, test_adapt's wall of a volume grid).
-# Tests of one stage on the shared grids stay in the quick subset, even at
-# a second each (point inversion, adaptations of the coarse F6).
+#     volume, test_adapt's wall of a volume grid);
+#   * every vertex of five models' grids associated again from scratch
+#     (test_invert's strip-and-reassociate, two of whose grids nothing else
+#     meshes; the noise, seed and refusal tests keep point inversion quick).
+# Other tests of one stage on the shared grids stay in the quick subset, even
+# at a second each (the adaptations of the coarse F6 by both methods).
 # ---------------------------------------------------------------------------
 
 

@@ -53,6 +53,7 @@ def max_deviation(cad, inv, points):
     return worst
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name,n", CASES)
 def test_strip_and_reassociate(case, name, n):
     cad, m = case(name, n)
