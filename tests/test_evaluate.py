@@ -42,10 +42,10 @@ fractions = arrays(np.float64, (24, 2), elements=st.floats(0.0, 1.0))
 
 
 # The property test below keeps its source and signature as they were:
-# Hypothesis derives its derandomized examples from them, so a fixture
-# argument would draw other examples (fixed seeds stay fixed). It reads the
-# session's models (conftest's cad_model, no cache of its own) through this
-# module's name ``load_cached``, bound by the fixture.
+# Hypothesis derives its derandomized examples from both, and a fixture
+# argument would draw other examples. It reads the session's models
+# (conftest's cad_model; no cache of its own) through the module name
+# ``load_cached``, bound to cad_model by the fixture below.
 _session_models = None
 
 
