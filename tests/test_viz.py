@@ -38,14 +38,16 @@ def cad_distance(grid, cad):
 
 
 @pytest.fixture(scope="module")
-def case():
+def case(cad_model, surface_mesh):
     """Baseline grid (with its distance to the CAD) and the NURBS adaptation
-    of the bump (with ``displacement`` and ``cad_distance``)."""
+    of the bump (with ``displacement`` and ``cad_distance``). The grid is
+    the session's coarse F6 at 4000 vertices (test_mesh's, test_invert's),
+    as ``ca.mesh`` would give it: a pyvista copy of its own."""
     import cadadapt as ca
     from cadadapt.adaptation.deform import parse_deformations
 
-    cad = ca.load_cad(MODEL)
-    grid = ca.mesh(cad, vertices=3000)
+    cad = cad_model(MODEL)
+    grid = surface_mesh(cad, 4000).to_pyvista()
     res = ca.adapt(grid, cad, parse_deformations(BUMP), method="nurbs")
     assert res.valid, res.report["reasons"]
     after = res.grid
@@ -176,11 +178,14 @@ def test_compare_fields_shares_one_colour_range(case, tmp_path):
 
     from cadadapt.viz import compare_fields
 
-    before, after = case["before"], case["after"]
+    before, after = case["before"], case["after"].copy()
     d0 = np.asarray(before.point_data["cad_distance"])
+    # Ranges that differ by construction (sharing them matters): both grids
+    # sit on their CAD to round-off, often with the same extremes.
+    after.point_data["cad_distance"] = 100.0 * np.asarray(after.point_data["cad_distance"])
     d1 = np.asarray(after.point_data["cad_distance"])
     both = np.concatenate([d0, d1])
-    assert d0.max() != d1.max()                         # the ranges differ: sharing them matters
+    assert (d0[d0 > 0].min(), d0.max()) != (d1[d1 > 0].min(), d1.max())
     plotter = compare_fields([before, after], "cad_distance", labels=["baseline", "NURBS"], log_scale=True,
                              window_size=(2 * SMALL[0], SMALL[1]))
     assert isinstance(plotter, pv.Plotter)

@@ -245,11 +245,11 @@ def solve(setup, dcad, uv: np.ndarray, moving: np.ndarray) -> dict:
 
 def close_seams(setup, dcad, uv: np.ndarray) -> dict:
     """Re-solve the vertices on two or three faces of one component (seams,
-    and corners where a seam meets another face) that touch a deformed face,
-    from their old parameters, in place.
+    and corners where a seam meets another face) that the deformation pulled
+    apart, from their old parameters, in place.
 
-    A seam held by pole rows stays closed and costs no iteration; where the
-    deformed face no longer passes through the old point exactly (a corner
+    A seam held by pole rows stays as closed as it was and is left alone;
+    where a deformed face no longer passes through the old point (a corner
     where it touches another face at a vertex only, a seam the holding does
     not cover exactly), the vertex goes to the nearest point common to its
     faces. Where they no longer meet at all, the opening is left and the
@@ -264,8 +264,14 @@ def close_seams(setup, dcad, uv: np.ndarray) -> dict:
     n_faces = (faces >= 0).sum(axis=1)
     touched = np.isin(faces, np.asarray(dcad.deformed_faces, dtype=int)).any(axis=1)
     seam = np.flatnonzero((n_faces >= 2) & touched & ~np.isin(np.arange(len(faces)), setup.junction.vertices))
-    info = {"n_vertices": int(len(seam)), "max_residual": 0.0}
     tol = setup.tolerances.absolute("intersection", dcad.size)
+    # Only where the deformation opened the seam: a vertex whose faces meet
+    # as closely as in the input (a held seam, a file's own gap) keeps its
+    # parameters; re-solving it would slide it along the edge (seen: slivers
+    # on a thin trailing-edge face flipped by a 1e-6 slide).
+    widened = face_spread(dcad, faces, uv, seam) > face_spread(setup.cad, faces, setup.grid.association.uv, seam) + tol
+    seam = seam[widened]
+    info = {"n_vertices": int(len(seam)), "max_residual": 0.0}
     for k in (2, 3):
         sel = seam[n_faces[seam] == k]
         if len(sel):

@@ -417,8 +417,11 @@ def mesh_surface(cad, *, size: float | None = None, vertices: int | None = None,
         nfaces = np.concatenate([nfaces, np.ones(k, dtype=nfaces.dtype)])
     points, info = _snap_to_cad(cad, coords, faces, uv, tolerances)
     info["n_split_chords"] = int(len(add_face))
+    # Vertices closer than the file's own edge tolerance are one point of the
+    # CAD (gmsh puts several curve nodes on a degenerate edge, a sharp
+    # trailing edge's tip): one vertex, or slivers below the CAD's accuracy.
     points, faces, uv, tris, tri_face, info["n_merged_vertices"] = _merge_coincident(
-        points, faces, uv, tris, tri_face, tolerances.absolute("on_cad", cad.size))
+        points, faces, uv, tris, tri_face, max(tolerances.absolute("on_cad", cad.size), cad.edge_tolerance))
     if info["n_merged_vertices"]:
         log.info("mesh: %d vertices coincident with another (degenerate CAD edges) merged",
                  info["n_merged_vertices"])
