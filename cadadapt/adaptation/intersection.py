@@ -153,6 +153,13 @@ class Junction:
         The two faces of each chain.
     fractions : list of (k,) float arrays
         Each chain's undeformed arc-length fractions.
+    seam_chains : list of (k,) int arrays
+        The seams of one component that start at a corner (a wing's leading
+        or trailing edge from where it meets the fuselage): the corner first,
+        then the seam's vertices along grid edges to its other end.
+    seam_pairs : list of (int, int)
+        The two faces of each seam chain.
+    seam_fractions : list of (k,) float arrays
     """
 
     vertices: np.ndarray
@@ -160,6 +167,9 @@ class Junction:
     chains: list
     pairs: list
     fractions: list
+    seam_chains: list
+    seam_pairs: list
+    seam_fractions: list
 
     @classmethod
     def build(cls, grid, face_component) -> "Junction":
@@ -183,7 +193,34 @@ class Junction:
             for ch in _chains(on_both, grid.edges):
                 chains.append(ch)
                 pairs.append((fa, fb))
-        return cls(idx, corners, chains, pairs, [_fractions(grid.points, ch) for ch in chains])
+        seam_chains, seam_pairs = _seam_chains(grid, comp, idx, corners)
+        return cls(idx, corners, chains, pairs, [_fractions(grid.points, ch) for ch in chains],
+                   seam_chains, seam_pairs, [_fractions(grid.points, ch) for ch in seam_chains])
+
+
+def _seam_chains(grid, comp, junction, corners):
+    """The seams of one component that start at a junction corner: for each
+    corner and each pair of its faces of one component, the chain of the
+    vertices on both faces (not on the junction) that leaves the corner."""
+    faces = grid.association.faces
+    is_junction = np.zeros(len(faces), dtype=bool)
+    is_junction[junction] = True
+    n_faces = (faces >= 0).sum(axis=1)
+    out, pairs = [], []
+    for c in corners.tolist():
+        for i in range(3):
+            for j in range(i + 1, 3):
+                if comp[c, i] != comp[c, j]:
+                    continue
+                fa, fb = sorted((int(faces[c, i]), int(faces[c, j])))
+                on_both = np.flatnonzero(np.any(faces == fa, axis=1) & np.any(faces == fb, axis=1)
+                                         & (~is_junction | (np.arange(len(faces)) == c)) & (n_faces >= 2))
+                for ch in _chains(on_both, grid.edges):
+                    if len(ch) < 3 or c not in (ch[0], ch[-1]):
+                        continue
+                    out.append(ch if ch[0] == c else ch[::-1])
+                    pairs.append((fa, fb))
+    return out, pairs
 
 
 def solve(setup, dcad, uv: np.ndarray, moving: np.ndarray) -> dict:
@@ -231,6 +268,7 @@ def solve(setup, dcad, uv: np.ndarray, moving: np.ndarray) -> dict:
         solved[two], it_alt, it_two = _solve_two(setup, dcad, uv, two, tol)
         iters = max(iters, it_two)
     iters = max(iters, _respace(setup, dcad, uv, moving, solved, tol))
+    iters = max(iters, _respace_seams(setup, dcad, uv, corners, solved, tol))
     r = face_spread(dcad, faces, uv, moving)
     n_fallback = 0
     lost = (r > tol) & ~corner
@@ -334,22 +372,55 @@ def _solve_two(setup, dcad, uv, idx, tol):
 
 
 def _respace(setup, dcad, uv, moving, solved, tol) -> int:
-    """Keep the vertices spread along the new curve as along the old one
-    (in place); returns the Newton iterations it took.
+    """Keep the junction vertices spread along the new curve as along the
+    old one (in place); returns the Newton iterations it took.
 
     Each chain between two solved ends is re-drawn through its solved
     vertices, and its inner vertices are put at their old arc-length
     fractions along it (their (u, v) on the chain's two faces interpolated,
     then solved on both)."""
+    j = setup.junction
+    # Only a chain that moved: one of its two faces deformed (a corner
+    # ending it may move with another chain).
+    todo = [(ch, pair, s0) for ch, pair, s0 in zip(j.chains, j.pairs, j.fractions)
+            if len(ch) >= 3 and np.isin(ch, moving).all()]
+    return _respace_chains(setup, dcad, uv, todo, solved, tol)
+
+
+def _respace_seams(setup, dcad, uv, corners, solved, tol) -> int:
+    """Slide the seams that start at a moving corner along their own curve
+    (in place): the corner moved along the wing's leading or trailing edge
+    (the wing pushed into the fuselage slides the junction out along it), and
+    the seam's vertices follow it, spread as before between the corner's new
+    place and the seam's far end (which stays). Without it the corner would
+    pass its held neighbours and fold the cells between them."""
+    j = setup.junction
+    faces = setup.grid.association.faces
+    todo = []
+    pts = solved.copy()
+    for ch, pair, s0 in zip(j.seam_chains, j.seam_pairs, j.seam_fractions):
+        if ch[0] not in corners:
+            continue
+        # The seam's own vertices where the deformed faces put them (a held
+        # seam: on its new curve already), its corner where it was solved.
+        inner = ch[1:]
+        pts[inner] = 0.5 * (_pair_point(dcad, faces, uv, inner, pair[0]) + _pair_point(dcad, faces, uv, inner, pair[1]))
+        todo.append((ch, pair, s0))
+    return _respace_chains(setup, dcad, uv, todo, pts, tol)
+
+
+def _pair_point(dcad, faces, uv, idx, face):
+    return dcad.faces[face].evaluate(uv_on_face(faces, uv, face, idx))
+
+
+def _respace_chains(setup, dcad, uv, chains, solved, tol) -> int:
+    """Put the inner vertices of each (chain, (fa, fb), old fractions) at
+    their old arc-length fractions along the polyline through ``solved``
+    (its vertices that went back along it left out), on both faces."""
     faces = setup.grid.association.faces
     points0 = setup.grid.points
-    junction = setup.junction
     seeds_a, seeds_b, targets, fa_all, fb_all = [], [], [], [], []
-    for chain, (fa, fb), s0 in zip(junction.chains, junction.pairs, junction.fractions):
-        # Only a chain that moved: one of its two faces deformed (a corner
-        # ending it may move with another chain).
-        if len(chain) < 3 or not np.isin(chain, moving).all():
-            continue
+    for chain, (fa, fb), s0 in chains:
         # The new curve as the solved vertices draw it, without those the
         # Newton sent back along the chain (out of order: a polyline
         # through them doubles back, and its fractions would fold cells).

@@ -164,11 +164,11 @@ class RBFAdapter:
         t1 = time.perf_counter()
         uv = np.array(s.grid.association.uv)
         moving = s.moving(dcad.deformed_faces)
-        exact, inter_info, target_I = self._junction(dcad, uv, moving, reproject)
+        exact, carried, inter_info = self._junction(dcad, uv, moving, reproject)
         t["intersection"] = time.perf_counter() - t1
 
         t2 = time.perf_counter()
-        problem = self._problem(dcad, exact, moving, target_I, reproject)
+        problem = self._problem(dcad, exact, carried, moving, reproject)
         points = s.grid.points + problem.known
         info = {"kernel": self.options.kernel, "reproject": bool(reproject), "radius": problem.radius,
                 "intersection_slide": problem.slide, "n_interpolated": int(len(problem.targets)),
@@ -206,34 +206,49 @@ class RBFAdapter:
         dcad = deformed_cad if deformed_cad is not None else deform_cad(self.setup.cad, deformations or [])
         uv = np.array(self.setup.grid.association.uv)
         moving = self.setup.moving(dcad.deformed_faces)
-        exact, _, target_I = self._junction(dcad, uv, moving, reproject)
-        return self._problem(dcad, exact, moving, target_I, reproject)
+        exact, carried, _ = self._junction(dcad, uv, moving, reproject)
+        return self._problem(dcad, exact, carried, moving, reproject)
 
     # ------------------------------------------------------------------ steps
     def _junction(self, dcad, uv, moving, reproject):
-        """Exact positions from (u, v) on the deformed CAD, and the moving
-        junction's new positions: re-solved on both faces, or (the paper's
-        plain RBF) where the moved face's (u, v) put them."""
+        """Positions from (u, v) on the deformed CAD and the moving junction's
+        new positions: re-solved on both faces, or (the paper's plain RBF)
+        where the moved face's (u, v) put them.
+
+        Returns
+        -------
+        exact : (N, 3) float
+            Every vertex at its (u, v) after the solve (the seams it slid
+            along with the corners at their new place).
+        carried : (n, 3) float
+            The moving junction vertices where the moved face's (u, v)
+            carried them, before the solve (how far the junction slid across
+            the moved component is measured from there).
+        inter_info : dict
+        """
         s = self.setup
         faces = s.grid.association.faces
         seams = intersection.close_seams(s, dcad, uv)
-        exact = positions(dcad, faces, uv)
+        carried = positions(dcad, faces, uv)[moving]
         deformed = np.asarray(dcad.deformed_faces, dtype=int)
         if reproject:
             inter_info = intersection.solve(s, dcad, uv, moving)
-            target = 0.5 * (evaluate_slot(dcad, faces, uv, 0, moving) + evaluate_slot(dcad, faces, uv, 1, moving))
         else:
             # The first face of the pair on the moved component, or the second.
             moved_comps = {s.face_component[f] for f in deformed}
             first_moves = np.isin(s.vertex_components(0)[moving], list(moved_comps))
             inter_info = _paper_intersection(dcad, faces, uv, moving, first_moves)
-            target = np.where(first_moves[:, None], evaluate_slot(dcad, faces, uv, 0, moving),
-                              evaluate_slot(dcad, faces, uv, 1, moving))
             inter_info["exempt"] = True
+        exact = positions(dcad, faces, uv)
+        if not reproject:
+            # The junction where the moved component's (u, v) put it; the
+            # fixed face's pair was only projected to measure the distance.
+            exact[moving] = np.where(first_moves[:, None], evaluate_slot(dcad, faces, uv, 0, moving),
+                                     evaluate_slot(dcad, faces, uv, 1, moving))
         inter_info["seams"] = seams
-        return exact, inter_info, target
+        return exact, carried, inter_info
 
-    def _problem(self, dcad, exact, moving, target_I, reproject) -> RBFProblem:
+    def _problem(self, dcad, exact, carried, moving, reproject) -> RBFProblem:
         """Who is interpolated: fixed single-face vertices near the junction,
         and (re-projecting) the moved component's single-face vertices in
         the band the intersection slid across."""
@@ -249,13 +264,13 @@ class RBFAdapter:
         radius = slide = 0.0
         I = moving
         if len(I):
-            dmax = float(np.linalg.norm(np.r_[disp_exact[on_moved], target_I - points0[I]], axis=1).max())
+            dmax = float(np.linalg.norm(disp_exact[on_moved | np.isin(np.arange(n), I)], axis=1).max())
             extent = float(np.linalg.norm(np.ptp(points0[I], axis=0)))
             radius = self.options.fixed_radius or max(10.0 * dmax, 0.25 * extent)
             d_I, _ = cKDTree(points0[I]).query(points0, distance_upper_bound=radius)
             free |= single & ~on_moved & (d_I < radius)
             if reproject:
-                slide = float(np.linalg.norm(target_I - exact[I], axis=1).max())
+                slide = float(np.linalg.norm(exact[I] - carried, axis=1).max())
                 # Four slides wide; a quarter of a fixed radius when the user
                 # fixed one, so an optimisation loop keeps the same sets (and
                 # the factorised coupling route) from one deformation to the next.
@@ -264,7 +279,7 @@ class RBFAdapter:
                     free |= single & on_moved & (d_I < band)
         known = np.zeros((n, 3))
         known[on_moved] = disp_exact[on_moved]
-        known[I] = target_I - points0[I]
+        known[I] = disp_exact[I]
         cand = np.zeros(0, dtype=np.int64)
         if free.any():
             # Only the interpolated vertices are evaluated, so only centres

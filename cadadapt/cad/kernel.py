@@ -43,7 +43,8 @@ from OCP.TopAbs import TopAbs_EDGE, TopAbs_FACE, TopAbs_IN, TopAbs_ON, TopAbs_RE
 from OCP.TopExp import TopExp, TopExp_Explorer
 from OCP.TColgp import TColgp_Array2OfPnt
 from OCP.TColStd import TColStd_Array1OfInteger, TColStd_Array1OfReal, TColStd_Array2OfReal
-from OCP.TopoDS import TopoDS
+from OCP.GeomAdaptor import GeomAdaptor_Surface
+from OCP.TopoDS import TopoDS, TopoDS_Face
 from OCP.TopTools import TopTools_IndexedMapOfShape
 
 __all__ = ["SURFACE_TYPE_NAMES", "silence_messages", "map_faces", "is_reversed", "NurbsData",
@@ -407,7 +408,7 @@ def occt_evaluate(face, uv: np.ndarray, order: int = 0):
 
     Parameters
     ----------
-    face : TopoDS_Face
+    face : TopoDS_Face or Geom_Surface
     uv : (M, 2) float
     order : {0, 1, 2}
 
@@ -416,7 +417,7 @@ def occt_evaluate(face, uv: np.ndarray, order: int = 0):
     (M, 3) float, or a tuple of (M, 3) float arrays
         S, or (S, Su, Sv), or (S, Su, Sv, Suu, Suv, Svv).
     """
-    surf = BRepAdaptor_Surface(face)
+    surf = BRepAdaptor_Surface(face) if isinstance(face, TopoDS_Face) else GeomAdaptor_Surface(face)
     m = len(uv)
     outs = [np.empty((m, 3)) for _ in range((1, 3, 6)[order])]
     p = gp_Pnt()

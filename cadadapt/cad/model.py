@@ -180,6 +180,15 @@ class Face:
             return kernel.project_on_surface(kernel.bspline_surface(self), points)
         return kernel.occt_project(self._occ_face, points)
 
+    def evaluate_occt(self, uv, order: int = 0):
+        """OCCT's own D0/D1/D2 of this face's current surface at ``uv``, one
+        call per point: the slow, independent reference of :meth:`evaluate`
+        (same return layout)."""
+        uv = as_uv(uv)
+        if self._moved or self._occ_face is None:
+            return kernel.occt_evaluate(kernel.bspline_surface(self), uv, order)
+        return kernel.occt_evaluate(self._occ_face, uv, order)
+
     def _reversed(self) -> bool:
         return kernel.is_reversed(self._occ_face)
 
