@@ -16,9 +16,10 @@ import numpy as np
 
 from ..grid.carrier import uv_on_face
 from ..grid.cells import normal_signs
+from .intersection import junction_loops
 from .slots import distances, face_spread
 
-__all__ = ["Report", "SurfaceCheck", "check_surface", "build_report"]
+__all__ = ["Report", "SurfaceCheck", "check_surface", "build_report", "folded_faces"]
 
 
 def _read_only(self, *args, **kwargs):
@@ -141,28 +142,68 @@ def _gap(setup, dcad, uv, moving) -> float:
 
 
 def _covered(setup, dcad, uv) -> int:
-    """Vertices of the fixed side lying inside the new intersection loop on
-    their face (the region the moved component now covers)."""
+    """Vertices of a fixed face inside the loop the moved component's
+    junction draws on it, in that face's (u, v), that were outside the old
+    loop: the region the moved component now covers (its wing root's
+    footprint on the fuselage). The loop is the whole junction on the face,
+    its upper, lower and trailing-edge chains joined at the corners."""
     from matplotlib.path import Path as MplPath
 
     faces, uv0 = setup.grid.association.faces, setup.grid.association.uv
     n_faces = (faces >= 0).sum(axis=1)
-    moved = set(dcad.deformed_faces)
+    comp_of = setup.face_component
+    moved_comps = {comp_of[f] for f in dcad.deformed_faces}
+    moved_faces = {int(f) for f in np.flatnonzero(np.isin(comp_of, list(moved_comps)))}
+    fixed = {int(f) for pair in setup.junction.pairs for f in pair} - moved_faces
     covered = 0
-    for chain in setup.junction.chains:
-        if len(chain) < 3:
+    for f in sorted(fixed):
+        idx = np.flatnonzero((faces[:, 0] == f) & (n_faces == 1))
+        if not len(idx):
             continue
-        for f in (faces[chain[0], 0], faces[chain[0], 1]):
-            if f in moved:
-                continue
-            idx = np.flatnonzero((faces[:, 0] == f) & (n_faces == 1))
-            if not len(idx):
-                continue
+        face = dcad.faces[f]
+        for loop in junction_loops(setup.junction, f, moved_faces, setup.grid.edges):
             # Vertices outside the old loop must stay outside the new one.
-            before = MplPath(uv_on_face(faces, uv0, f, chain)).contains_points(uv0[idx, 0])
-            after = MplPath(uv_on_face(faces, uv, f, chain)).contains_points(uv[idx, 0])
+            before = MplPath(face.wrap(uv_on_face(faces, uv0, f, loop))).contains_points(face.wrap(uv0[idx, 0]))
+            after = MplPath(face.wrap(uv_on_face(faces, uv, f, loop))).contains_points(face.wrap(uv[idx, 0]))
             covered += int(np.sum(after & ~before))
     return covered
+
+
+def folded_faces(cad, dcad, per_span: int = 8, min_per_dir: int = 64) -> list:
+    """Deformed faces whose surface folds back on itself: the normal
+    Su x Sv reverses (or vanishes) against the undeformed one somewhere in
+    the trimmed face, sampled on a fine (u, v) grid (``per_span`` points per
+    knot span, at least ``min_per_dir`` per direction). Such a deformation
+    (a linear bump whose trailing-edge row is held curls the surface back
+    within the last per cent of the chord) has no valid grid.
+
+    Returns
+    -------
+    list of (int, (float, float))
+        Each folded face and a (u, v) where it folds.
+    """
+    out = []
+    for f in dcad.deformed_faces:
+        face0, face1 = cad.faces[f], dcad.faces[f]
+        u0, u1, v0, v1 = face0.uv_bounds
+        nu = max(min_per_dir, per_span * (len(face0.knots_u) - 1))
+        nv = max(min_per_dir, per_span * (len(face0.knots_v) - 1))
+        uu, vv = np.meshgrid(np.linspace(u0, u1, nu), np.linspace(v0, v1, nv), indexing="ij")
+        uv = np.c_[uu.ravel(), vv.ravel()]
+        uv = uv[face0.contains(uv, exact=False)]
+        if not len(uv):
+            continue
+        _, su0, sv0 = face0.evaluate(uv, 1)
+        _, su1, sv1 = face1.evaluate(uv, 1)
+        n0, n1 = np.cross(su0, sv0), np.cross(su1, sv1)
+        scale = np.linalg.norm(n0, axis=1)
+        # Where the undeformed surface is regular (not at a collapsed pole).
+        regular = scale > 1e-9 * scale.max(initial=0.0)
+        fold = regular & (np.einsum("ij,ij->i", n0, n1) <= 1e-12 * scale ** 2)
+        if fold.any():
+            k = int(np.flatnonzero(fold)[0])
+            out.append((int(f), (float(uv[k, 0]), float(uv[k, 1]))))
+    return out
 
 
 def check_surface(setup, dcad, points, uv, inter_info: dict, outside, moving, *, exempt=()) -> SurfaceCheck:
@@ -240,6 +281,9 @@ def check_surface(setup, dcad, points, uv, inter_info: dict, outside, moving, *,
         reasons.append(f"{len(outside)} vertices would cross a patch boundary (outside their face's range)")
     if gap > tol_cad:
         reasons.append(f"an edge between two faces of one component opened by {gap / L:.1e} L")
+    for f, (u, v) in folded_faces(setup.cad, dcad):
+        reasons.append(f"the deformation folds face {f} back on itself (its normal reverses at "
+                       f"(u, v) = ({u:.4g}, {v:.4g})): no grid can follow it")
     deviation = {"max": max(per_face.values(), default=0.0),
                  "limit": tol_cad, "input_max": float(np.nanmax(setup.input_distance, initial=0.0)),
                  "max_over_L": max(per_face.values(), default=0.0) / L,

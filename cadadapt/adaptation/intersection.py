@@ -34,7 +34,7 @@ from .slots import face_spread
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Junction", "solve", "close_seams"]
+__all__ = ["Junction", "solve", "close_seams", "junction_loops"]
 
 
 def _chains(idx, edges):
@@ -196,6 +196,46 @@ class Junction:
         seam_chains, seam_pairs = _seam_chains(grid, comp, idx, corners)
         return cls(idx, corners, chains, pairs, [_fractions(grid.points, ch) for ch in chains],
                    seam_chains, seam_pairs, [_fractions(grid.points, ch) for ch in seam_chains])
+
+
+def junction_loops(junction, face: int, others, edges) -> list:
+    """The closed loops the junction draws on ``face``: its chains with a
+    face of ``others`` (a wing's upper, lower and trailing-edge faces on the
+    fuselage), joined end to end at the corners they share.
+
+    Returns
+    -------
+    list of (k,) int arrays
+        Each loop's vertices in order (open ends that do not close a loop are
+        left out: they bound no region).
+    """
+    pieces = [ch for ch, (a, b) in zip(junction.chains, junction.pairs)
+              if (a == face and b in others) or (b == face and a in others)]
+    edge_set = {(int(a), int(b)) for a, b in edges.tolist()}
+
+    def joined(x, y):
+        return (min(x, y), max(x, y)) in edge_set or x == y
+
+    loops, used = [], [False] * len(pieces)
+    for i, ch in enumerate(pieces):
+        if used[i]:
+            continue
+        used[i] = True
+        loop = list(ch)
+        while not (len(loop) > 2 and joined(int(loop[-1]), int(loop[0]))):
+            nxt = next((k for k, c in enumerate(pieces) if not used[k] and (c[0] == loop[-1] or c[-1] == loop[-1])),
+                       None)
+            if nxt is None:
+                loop = None
+                break
+            used[nxt] = True
+            c = pieces[nxt] if pieces[nxt][0] == loop[-1] else pieces[nxt][::-1]
+            loop.extend(int(v) for v in c[1:])
+        if loop is not None and len(loop) > 2:
+            if loop[-1] == loop[0]:
+                loop = loop[:-1]
+            loops.append(np.asarray(loop))
+    return loops
 
 
 def _seam_chains(grid, comp, junction, corners):

@@ -1,0 +1,164 @@
+"""The moving junction under real motions (issue 12): corners on three faces,
+seams sliding with them, folded faces refused, the envelope of motions.
+
+Every result reported valid here is checked again without the report's own
+code (``benchmarks/_cases.independent_check``: OCCT's projection of the
+vertices onto their deformed faces, or OCCT's own evaluation at their (u, v);
+no reversed cell; no fixed vertex inside the moved component).
+"""
+
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+import pytest
+
+import cadadapt as ca
+from cadadapt.adaptation.check import check_surface, folded_faces
+from cadadapt.adaptation.deform import deform_cad, parse_deformations
+from cadadapt.adaptation.nurbs import Adapter
+from cadadapt.adaptation.rbf_method import RBFAdapter
+
+from conftest import REPO
+from test_adapt import F6, F6_VERTICES
+
+sys.path.insert(0, str(REPO / "benchmarks"))
+from _cases import envelope_cases, independent_check, root_section  # noqa: E402
+
+
+def translate(vector):
+    return parse_deformations({"deform": [{"kind": "translate", "component": "wing", "vector": list(vector)}]})
+
+
+@pytest.fixture
+def f6(cad_model, surface_mesh, nurbs_adapter):
+    cad = cad_model(F6)
+    return cad, surface_mesh(cad, F6_VERTICES), nurbs_adapter(cad, F6_VERTICES)
+
+
+# ---------------------------------------------------------------------------
+# Corners: where the wing's leading- and trailing-edge seams meet the fuselage
+# ---------------------------------------------------------------------------
+
+def test_mesh_gives_the_corners_their_three_faces(f6):
+    cad, m, ad = f6
+    faces = m.grid.association.faces
+    corners = [tuple(sorted(f)) for f in faces[(faces >= 0).sum(axis=1) == 3].tolist()]
+    # The wing root's leading edge (0, 1) and trailing-edge closure (4) on the fuselage patch 8.
+    assert {(0, 1, 8), (0, 4, 8), (1, 4, 8)} <= set(corners)
+    assert {(0, 1, 8), (0, 4, 8), (1, 4, 8)} <= {tuple(sorted(f)) for f in faces[ad.setup.junction.corners].tolist()}
+
+
+@pytest.mark.parametrize("vector", [[0.0, -12.0, 0.0], [0.0, 0.0, 10.0], [-8.0, -8.0, 4.0]],
+                         ids=["into the fuselage", "up", "forward-in-up"])
+def test_corners_stay_on_all_three_faces_as_the_wing_moves(f6, vector):
+    cad, m, ad = f6
+    res = ad.adapt(translate(vector))
+    assert res.valid, res.report["reasons"]
+    assert independent_check(cad, res) == []
+    faces, uv = res.surface.association.faces, res.surface.association.uv
+    corners = ad.setup.junction.corners
+    for c in corners:
+        for f, fuv in zip(faces[c], uv[c]):
+            d = np.linalg.norm(res.cad.faces[f].evaluate_occt(fuv[None]) - res.points[c])
+            assert d <= 1e-10 * cad.size, (c, f)
+    # The wing moved, and its corners with it, onto the (fixed) fuselage.
+    moved = np.linalg.norm(res.points[corners] - m.grid.points[corners], axis=1)
+    assert moved.max() > 1.0
+
+
+def test_a_grid_without_third_faces_gets_its_corners_back(f6):
+    cad, m, _ = f6
+    a = m.grid.association
+    # What an older tool writes: two faces per vertex, a corner on two wing faces.
+    two = m.grid.from_arrays(m.grid.points, m.grid.triangles, a.cad_face, a.cad_uv, a.cad_face2, a.cad_uv2)
+    ad = Adapter(cad, two)
+    assert ad.setup.n_corners_completed >= 3
+    assert set(ad.setup.junction.corners.tolist()) >= set(np.flatnonzero(a.n_faces == 3).tolist()) & set(
+        ad.setup.junction.vertices.tolist())
+    res = ad.adapt(translate([0.0, -12.0, 0.0]))
+    assert res.valid, res.report["reasons"]
+    assert independent_check(cad, res) == []
+
+
+# ---------------------------------------------------------------------------
+# Faces folded by a deformation; fixed vertices the moved component covers
+# ---------------------------------------------------------------------------
+
+def test_a_deformation_that_folds_a_face_is_refused_naming_it(f6):
+    cad, m, ad = f6
+    # A linear bump lifts the trailing edge's last free row while the row on
+    # the trailing-edge closure is held: the surface hooks back there.
+    folds = parse_deformations({"deform": [{"kind": "bump", "faces": [1], "amplitude": 5.0, "direction": [0, 0, 1],
+                                            "chord_axis": [1, 0, 0], "profile": "linear", "taper_axis": [0, 1, 0]}]})
+    assert [f for f, _ in folded_faces(cad, deform_cad(cad, folds))] == [1]
+    res = ad.adapt(folds)
+    assert not res.valid
+    assert any("folds face 1" in r for r in res.report["reasons"])
+    # The sine profile leaves the trailing edge's rows together: no fold.
+    sine = parse_deformations({"deform": [{"kind": "bump", "faces": [1], "amplitude": 5.0, "direction": [0, 0, 1],
+                                           "chord_axis": [1, 0, 0], "profile": "sine", "taper_axis": [0, 1, 0]}]})
+    assert folded_faces(cad, deform_cad(cad, sine)) == []
+
+
+def test_a_fuselage_vertex_under_the_wing_is_counted_covered(f6):
+    cad, m, ad = f6
+    res = ad.adapt(translate([0.0, 0.0, 5.0]))
+    assert res.valid and res.report["n_covered"] == 0
+    # Put a free vertex of fuselage patch 8 under the wing root: inside the
+    # loop the junction draws on the patch (upper, lower, trailing-edge chains).
+    from cadadapt.adaptation.intersection import junction_loops
+    from cadadapt.grid.carrier import uv_on_face
+
+    s = ad.setup
+    faces = s.grid.association.faces
+    uv = np.array(res.surface.association.uv)
+    (loop,) = junction_loops(s.junction, 8, set(cad.components["wing"]), s.grid.edges)
+    centre = uv_on_face(faces, uv, 8, loop).mean(axis=0)          # inside the root's airfoil-shaped footprint
+    free = np.flatnonzero((faces[:, 0] == 8) & ((faces >= 0).sum(axis=1) == 1))
+    k = free[np.argmin(np.linalg.norm(uv[free, 0] - centre, axis=1))]
+    uv[k, 0] = centre
+    points = np.array(res.points)
+    points[k] = res.cad.faces[8].evaluate(centre[None])[0]
+    check = check_surface(s, res.cad, points, uv, res.report["intersection"], np.zeros(0, int),
+                          s.moving(res.cad.deformed_faces))
+    assert check.n_covered == 1
+    assert any("covered" in r for r in check.reasons)
+
+
+# ---------------------------------------------------------------------------
+# The envelope: seeded random motions, both methods
+# ---------------------------------------------------------------------------
+
+@pytest.mark.slow
+@pytest.mark.parametrize("method", ["nurbs", "rbf"])
+def test_envelope_of_motions_on_the_coarse_model(f6, method):
+    """Translations up to 10 % of the root chord in any direction, rotations
+    up to 5 degrees about any axis through the root, root bumps up to 10 % of
+    the chord, FFD lattices up to 5 %: every case valid, and valid in fact."""
+    cad, m, nurbs = f6
+    ad = nurbs if method == "nurbs" else RBFAdapter(cad, m.grid)
+    cases = envelope_cases(cad, np.random.default_rng(2026), 5)
+    failed = []
+    for kind, magnitude, defs in cases:
+        res = ad.adapt(defs)
+        problems = list(res.report["reasons"]) if not res.valid else independent_check(cad, res, sample=300)
+        if problems:
+            failed.append((kind, round(magnitude, 2), problems[0]))
+    assert failed == []
+
+
+@pytest.mark.slow
+def test_envelope_on_the_fine_model(cad_model, surface_mesh):
+    cad = cad_model("f6_wingbody.step")
+    m = surface_mesh(cad, 8000)
+    ad = Adapter(cad, m.grid)
+    le, te, chord = root_section(cad)
+    failed = []
+    for kind, magnitude, defs in envelope_cases(cad, np.random.default_rng(7), 2):
+        res = ad.adapt(defs)
+        problems = list(res.report["reasons"]) if not res.valid else independent_check(cad, res, sample=300)
+        if problems:
+            failed.append((kind, round(magnitude, 2), problems[0]))
+    assert failed == []
