@@ -162,3 +162,39 @@ def test_envelope_on_the_fine_model(cad_model, surface_mesh):
         if problems:
             failed.append((kind, round(magnitude, 2), problems[0]))
     assert failed == []
+
+
+# ---------------------------------------------------------------------------
+# Degenerate points and self-crossing junctions
+# ---------------------------------------------------------------------------
+
+@pytest.mark.parametrize("perturbation", [1e-6, 1e-4, 1e-2])
+def test_newton_converges_at_a_pole_of_a_surface(cad_model, perturbation):
+    """A corner at a sphere's pole (where Su vanishes, the Jacobian loses
+    rank): the hemisphere-cylinder's quarter sphere on its two planes. The
+    Newton on its three faces, and on the sphere and one plane, reaches the
+    point from perturbed parameters."""
+    from cadadapt.cad.pairs import solve_points
+
+    cad = cad_model("hemisph-cyl.stp")
+    k = cad.corner_faces.index((0, 1, 2))
+    pole = cad.corner_points[k]
+    uv0 = np.array([[cad.faces[f].project_occt(pole[None])[1][0] for f in (0, 1, 2)]])
+    rng = np.random.default_rng(5)
+    start = uv0 + rng.normal(size=uv0.shape) * perturbation * np.array([[[1.0], [100.0], [100.0]]])
+    sol = solve_points(cad, np.array([[0, 1, 2]]), start, tol=1e-14 * cad.size, max_iter=50)
+    assert sol.residual[0] <= 1e-12 * cad.size
+    assert np.linalg.norm(sol.points[0] - pole) <= 1e-12 * cad.size
+    pair = solve_points(cad, np.array([[0, 1]]), start[:, :2], tol=1e-14 * cad.size, max_iter=50)
+    assert pair.residual[0] <= 1e-12 * cad.size
+
+
+def test_a_junction_that_crosses_itself_is_refused():
+    from cadadapt.adaptation.check import _self_crossing
+
+    th = np.linspace(0, 2 * np.pi, 40, endpoint=False)
+    loop = np.c_[np.cos(th), np.sin(th)]
+    assert not _self_crossing(loop)
+    twisted = loop.copy()
+    twisted[[5, 15]] = twisted[[15, 5]]                      # two vertices swapped along the loop
+    assert _self_crossing(twisted)

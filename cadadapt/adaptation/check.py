@@ -155,18 +155,41 @@ def _covered(setup, dcad, uv) -> int:
     moved_comps = {comp_of[f] for f in dcad.deformed_faces}
     moved_faces = {int(f) for f in np.flatnonzero(np.isin(comp_of, list(moved_comps)))}
     fixed = {int(f) for pair in setup.junction.pairs for f in pair} - moved_faces
-    covered = 0
+    covered, crossing = 0, []
     for f in sorted(fixed):
         idx = np.flatnonzero((faces[:, 0] == f) & (n_faces == 1))
-        if not len(idx):
-            continue
         face = dcad.faces[f]
         for loop in junction_loops(setup.junction, f, moved_faces, setup.grid.edges):
+            new_loop = face.wrap(uv_on_face(faces, uv, f, loop))
+            if _self_crossing(new_loop) and not _self_crossing(face.wrap(uv_on_face(faces, uv0, f, loop))):
+                crossing.append(f)
+            if not len(idx):
+                continue
             # Vertices outside the old loop must stay outside the new one.
             before = MplPath(face.wrap(uv_on_face(faces, uv0, f, loop))).contains_points(face.wrap(uv0[idx, 0]))
-            after = MplPath(face.wrap(uv_on_face(faces, uv, f, loop))).contains_points(face.wrap(uv[idx, 0]))
+            after = MplPath(new_loop).contains_points(face.wrap(uv[idx, 0]))
             covered += int(np.sum(after & ~before))
-    return covered
+    return covered, crossing
+
+
+def _self_crossing(loop: np.ndarray) -> bool:
+    """Whether a closed (k, 2) polygon crosses itself (two of its segments
+    that share no vertex intersect properly)."""
+    a = loop
+    b = np.roll(loop, -1, axis=0)
+    k = len(a)
+    if k < 4:
+        return False
+    i, j = np.triu_indices(k, 2)
+    keep = ~((i == 0) & (j == k - 1))                  # the closing segment touches the first
+    i, j = i[keep], j[keep]
+
+    def orient(p, q, r):
+        return np.sign((q[:, 0] - p[:, 0]) * (r[:, 1] - p[:, 1]) - (q[:, 1] - p[:, 1]) * (r[:, 0] - p[:, 0]))
+
+    d1, d2 = orient(a[i], b[i], a[j]), orient(a[i], b[i], b[j])
+    d3, d4 = orient(a[j], b[j], a[i]), orient(a[j], b[j], b[i])
+    return bool(np.any((d1 * d2 < 0) & (d3 * d4 < 0)))
 
 
 def folded_faces(cad, dcad, per_span: int = 8, min_per_dir: int = 64) -> list:
@@ -251,7 +274,7 @@ def check_surface(setup, dcad, points, uv, inter_info: dict, outside, moving, *,
     gap = _gap(setup, dcad, uv, moving)
     orient = normal_signs(dcad, points, setup.grid.triangles, faces, uv)
     n_inverted = int(np.sum(orient * setup.orientation < 0))
-    n_covered = _covered(setup, dcad, uv)
+    n_covered, crossing = _covered(setup, dcad, uv)
     q_after = setup.grid.quality(points)
     tol_cad = setup.tolerances.absolute("on_cad", L)
     tol_int = setup.tolerances.absolute("intersection", L)
@@ -277,6 +300,9 @@ def check_surface(setup, dcad, points, uv, inter_info: dict, outside, moving, *,
         reasons.append(f"{n_inverted} inverted cells")
     if n_covered:
         reasons.append(f"{n_covered} vertices of a fixed component covered by the moved one")
+    for f in crossing:
+        reasons.append(f"the junction crosses itself on face {f}: this motion cannot be followed without "
+                       "remeshing")
     if len(outside):
         reasons.append(f"{len(outside)} vertices would cross a patch boundary (outside their face's range)")
     if gap > tol_cad:
