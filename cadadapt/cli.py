@@ -302,8 +302,20 @@ def format_summary(s: dict) -> str:
     lines.append(f"components ({s['component_source']}):")
     for name, ids in s["components"].items():
         lines.append(f"  {name}: {', '.join(map(str, ids))}")
-    pairs = ", ".join(f"{a}-{b}" for a, b in s["shared_edges"]) or "none"
-    lines.append(f"faces sharing an edge: {pairs}")
+    lines.append("")
+    lines.append(f"shared edges ({len(s['shared_edges'])}):" if s["shared_edges"] else "shared edges: none")
+    if s["shared_edges"]:
+        lines.append(f"{'edge':>4}  {'faces':<9} {'kind':<13} {'length':>10}  {'iso-parametric':<15} "
+                     f"{'fold':>6}  why")
+
+    def iso(side):
+        return "-" if side is None else f"{'uv'[side[0]]}={'01'[side[1]]}"
+
+    for k, e in enumerate(s["shared_edges"]):
+        a, b = e["faces"]
+        angle = "?" if e["angle_deg"] is None else f"{e['angle_deg']:.1f}"
+        lines.append(f"{k:>4}  {f'{a}-{b}':<9} {e['kind']:<13} {e['length']:>10.4g}  "
+                     f"{iso(e['sides'][0]) + ' / ' + iso(e['sides'][1]):<15} {angle:>6}  {e['why']}")
     return "\n".join(lines) + "\n"
 
 

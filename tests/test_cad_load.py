@@ -85,7 +85,7 @@ def test_iges_and_step_of_the_same_wing_agree(cad_model):
 
 def test_shared_edges_of_a_solid(cad_model):
     cad = cad_model("hemisph-cyl.stp")
-    pairs = set(cad.shared_edges)
+    pairs = set(cad.shared_pairs)
     assert all(a < b for a, b in pairs)
     # Every face of a closed solid shares an edge with at least two others.
     for i in range(cad.n_faces):
@@ -225,7 +225,7 @@ def test_project_occt_projects_onto_the_current_surface(cad_model, rng):
 def test_surface_intersection_lies_on_both_faces(cad_model):
     cad = cad_model("f6_wingbody_coarse.step")
     wing, body = set(cad.components["wing"]), set(cad.components["fuselage"])
-    pairs = [(a, b) for a, b in cad.shared_edges if {a, b} & wing and {a, b} & body]
+    pairs = [(a, b) for a, b in cad.shared_pairs if {a, b} & wing and {a, b} & body]
     assert pairs
     for a, b in pairs:
         lines = ca.cad.surface_intersection(cad.faces[a], cad.faces[b], 1e-7 * cad.size)
@@ -256,4 +256,4 @@ def test_write_brep_gives_the_faces_gmsh_meshes(cad_model, tmp_path, name):
     # (Sewing renumbers the faces, which gmsh's surfaces are matched to by
     # geometry: the pairs are compared by number.)
     assert {kernel.face_nurbs(f).surface_type for f in faces} <= {"bspline", "plane"}
-    assert len(topology.shared_edge_pairs(shape, faces)) == len(cad.shared_edges)
+    assert len(topology.shared_edge_pairs(shape, faces)) == len(cad.shared_pairs)

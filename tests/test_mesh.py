@@ -64,7 +64,7 @@ def test_conforming_at_shared_edges(meshed, name, n):
     assert counts.max() <= 2
     # Vertices on both faces of every shared edge.
     pairs = {tuple(sorted(p)) for p in zip(m.grid.association.cad_face[m.grid.association.cad_face2 >= 0].tolist(), m.grid.association.cad_face2[m.grid.association.cad_face2 >= 0].tolist())}
-    assert set(cad.shared_edges) <= pairs
+    assert set(cad.shared_pairs) <= pairs
 
 
 def test_closed_solid_grid_is_watertight_and_outward(meshed, rng):

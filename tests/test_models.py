@@ -41,7 +41,7 @@ def test_valid_and_watertight(cad_model, name):
     # Watertight: every face shares edges, and the faces form one closed solid.
     groups = topology.connected_groups(cad._shape, kernel.map_faces(cad._shape))
     assert groups == [list(range(11))]
-    pairs = set(cad.shared_edges)
+    pairs = set(cad.shared_pairs)
     assert {(0, 8), (1, 8), (4, 8)} <= pairs                # wing root on the fuselage
     assert (0, 1) in pairs and (2, 3) in pairs               # leading edges
 

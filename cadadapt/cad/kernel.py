@@ -32,6 +32,8 @@ from OCP.BRepAdaptor import BRepAdaptor_Curve2d, BRepAdaptor_Surface
 from OCP.BRepBndLib import BRepBndLib
 from OCP.BRepBuilderAPI import BRepBuilderAPI_NurbsConvert
 from OCP.BRepCheck import BRepCheck_Analyzer
+from OCP.BRepGProp import BRepGProp
+from OCP.GProp import GProp_GProps
 from OCP.BRepTools import BRepTools, BRepTools_WireExplorer
 from OCP.BRepTopAdaptor import BRepTopAdaptor_FClass2d
 from OCP.Geom import Geom_BSplineSurface, Geom_RectangularTrimmedSurface
@@ -47,7 +49,7 @@ from OCP.TopoDS import TopoDS
 from OCP.TopTools import TopTools_IndexedMapOfShape
 
 __all__ = ["SURFACE_TYPE_NAMES", "silence_messages", "map_faces", "is_reversed", "NurbsData",
-           "face_nurbs", "face_loops", "classify_exact", "bounding_box", "nurbs_shape", "write_brep",
+           "face_nurbs", "face_loops", "face_area", "classify_exact", "bounding_box", "nurbs_shape", "write_brep",
            "is_valid", "bspline_surface", "surface_intersection", "OcctReadFailed", "load_fails",
            "describe_fails", "occt_evaluate", "occt_project", "project_on_surface"]
 
@@ -245,6 +247,13 @@ def bounding_box(shape) -> np.ndarray:
         return np.zeros((2, 3))
     xmin, ymin, zmin, xmax, ymax, zmax = box.Get()
     return np.array([[xmin, ymin, zmin], [xmax, ymax, zmax]])
+
+
+def face_area(face) -> float:
+    """Area of a trimmed face (model units squared), OCCT's integration."""
+    props = GProp_GProps()
+    BRepGProp.SurfaceProperties_s(face, props)
+    return abs(float(props.Mass()))
 
 
 def largest_tolerance(shape) -> float:

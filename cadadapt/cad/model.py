@@ -27,7 +27,7 @@ from .evaluate import SplineSurface, full_knots, wrap_periodic
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Face", "CadModel"]
+__all__ = ["Face", "CadModel", "SharedEdge"]
 
 
 @dataclass(eq=False)
@@ -276,6 +276,72 @@ def _even_odd(uv: np.ndarray, loops: list[np.ndarray], band: float):
     return odd, near
 
 
+@dataclass(frozen=True, eq=False)
+class SharedEdge:
+    """One edge two faces share, classified from the geometry
+    (:mod:`cadadapt.cad.components`).
+
+    Attributes
+    ----------
+    index : int
+        Its position in :attr:`CadModel.shared_edges`.
+    faces : (int, int)
+        The two faces, the smaller index first.
+    kind : str
+        ``"seam"`` (two patches of one component: kept watertight),
+        ``"intersection"`` (two components meet: it moves) or
+        ``"boundary"`` (two faces of the domain's boundary, a symmetry plane
+        on a far field).
+    why : str
+        What decided the kind (``"tangent"``, ``"iso-parametric on both
+        sides"``, ``"closes the end of its component"``, ...).
+    length : float
+        Model units.
+    iso_parametric : (bool, bool)
+        Per face: the edge lies along a parameter boundary of the face's
+        surface, where one row of poles alone defines it (holding that row
+        keeps the edge in place).
+    sides : (tuple or None, tuple or None)
+        Per face: that boundary as (direction, end), direction 0 for u, 1
+        for v, end 0 (minimum) or 1 (maximum); None where not iso-parametric.
+    angle_deg : float
+        The largest fold angle between the faces along it: 0 where they
+        continue each other smoothly (NaN where it could not be told).
+    gap : float
+        How far apart the two faces are along it, as read (model units).
+    points : (k, 3) float
+        Samples along the edge (its ends left out).
+    uv : ((k, 2) float, (k, 2) float)
+        Their (u, v) on each of the two faces.
+    """
+
+    index: int
+    faces: tuple
+    kind: str
+    why: str
+    length: float
+    iso_parametric: tuple
+    sides: tuple
+    angle_deg: float
+    gap: float
+    points: np.ndarray = field(repr=False)
+    uv: tuple = field(repr=False)
+
+    def side(self, face: int) -> int:
+        """0 or 1: which of :attr:`faces` ``face`` is."""
+        return self.faces.index(face)
+
+    def other(self, face: int) -> int:
+        return self.faces[1 - self.side(face)]
+
+    def to_dict(self) -> dict:
+        """The contract's ``shared_edges`` entry (JSON-ready)."""
+        return {"faces": list(self.faces), "kind": self.kind, "why": self.why, "length": self.length,
+                "iso_parametric": list(self.iso_parametric),
+                "sides": [list(s) if s is not None else None for s in self.sides],
+                "angle_deg": None if not np.isfinite(self.angle_deg) else self.angle_deg, "gap": self.gap}
+
+
 @dataclass(eq=False)
 class CadModel:
     """A CAD model as read: faces in contract order, components, shared edges.
@@ -291,10 +357,14 @@ class CadModel:
     components : dict of str to list of int
         Named groups of face indices.
     component_source : str
-        Where the components came from: ``"file"``, ``"connectivity"`` or
-        ``"user"`` (or a mix such as ``"user+file"``).
-    shared_edges : list of (int, int)
-        Pairs of faces sharing an edge (after sewing for unsewn files).
+        Where the components came from: ``"topology"`` (the shared edges'
+        classification, no names), ``"file"`` (the file's names, which agree
+        with the topology), ``"topology+file"`` (the topology's components,
+        labelled by the file's names where it has them), each prefixed
+        ``"user+"`` where ``--component`` overrides.
+    shared_edges : list of SharedEdge
+        Every edge two faces share (after sewing for unsewn files), one
+        record per edge, classified (:mod:`cadadapt.cad.components`).
     bbox : (2, 3) float
         Bounding box of the whole model.
     edge_tolerance : float
@@ -313,7 +383,13 @@ class CadModel:
         see :func:`cadadapt.adaptation.deform.deform_cad`).
     held_sides : dict of int to list of (int, int)
         Per deformed face, the iso-parametric boundaries whose pole rows were
-        held to keep the component watertight (:meth:`iso_sides`).
+        held (or moved equally with the neighbour's) to keep its seams closed.
+    seam_holds : tuple of dict
+        How a deformation kept each seam it touched closed
+        (:func:`cadadapt.adaptation.deform.deform_cad`).
+    deformation_records : tuple of dict
+        Per deformation: its kind, faces, the largest pole displacement asked
+        for and the largest surface displacement realised.
     """
 
     path: str
@@ -321,7 +397,7 @@ class CadModel:
     faces: list[Face]
     components: dict[str, list[int]]
     component_source: str
-    shared_edges: list[tuple[int, int]]
+    shared_edges: list[SharedEdge]
     bbox: np.ndarray
     edge_tolerance: float = 0.0
     corner_points: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)), repr=False)
@@ -330,9 +406,11 @@ class CadModel:
     timings_s: dict = field(default_factory=dict)
     deformed_faces: tuple = ()
     held_sides: dict = field(default_factory=dict)
+    seam_holds: tuple = ()
+    deformation_records: tuple = ()
     _shape: object = field(default=None, repr=False)
     _topo: tuple = field(default=None, repr=False)
-    _edge_uv: dict | None = field(default=None, repr=False)
+    _samples: dict = field(default_factory=dict, repr=False)
 
     @property
     def size(self) -> float:
@@ -343,28 +421,28 @@ class CadModel:
     def n_faces(self) -> int:
         return len(self.faces)
 
-    def iso_sides(self, face: int, neighbours) -> list[tuple[int, int]]:
-        """Iso-parametric boundaries of ``face`` along which it shares an edge
-        with any face of ``neighbours``: a list of (direction, end), direction
-        0 for u, 1 for v, end 0 (minimum) or 1 (maximum). Holding the poles of
-        such a boundary row keeps that edge closed under a pole move."""
-        f = self.faces[face]
-        if self._edge_uv is None:
-            topo_shape, topo_faces = self._topo
-            self._edge_uv = topology.shared_edge_uv(topo_shape, topo_faces)
-        u0, u1, v0, v1 = f.surface_bounds
-        sides = set()
-        for j in neighbours:
-            uv = self._edge_uv.get((face, int(j)))
-            if uv is None:
-                continue
-            for d, (lo, hi) in enumerate(((u0, u1), (v0, v1))):
-                tol = 1e-7 * (hi - lo)
-                if np.all(np.abs(uv[:, d] - lo) <= tol):
-                    sides.add((d, 0))
-                if np.all(np.abs(uv[:, d] - hi) <= tol):
-                    sides.add((d, 1))
-        return sorted(sides)
+    @property
+    def shared_pairs(self) -> list[tuple[int, int]]:
+        """The pairs (a, b), a < b, of faces sharing at least one edge."""
+        return sorted({e.faces for e in self.shared_edges})
+
+    def edges_of(self, face: int, kind: str | None = None) -> list[SharedEdge]:
+        """The shared edges of ``face`` (of one ``kind`` only, if given)."""
+        return [e for e in self.shared_edges if face in e.faces and (kind is None or e.kind == kind)]
+
+    def face_samples(self, face: int, n: int = 24) -> np.ndarray:
+        """(m, 2) (u, v) inside the trimmed face: the nodes of an n x n grid
+        over its (u, v) box that the face contains, for measuring how far a
+        deformation moved it (computed once per face; a deformed copy
+        shares them: its faces keep their (u, v))."""
+        key = (face, n)
+        if key not in self._samples:
+            f = self.faces[face]
+            u0, u1, v0, v1 = f.uv_bounds
+            uu, vv = np.meshgrid(np.linspace(u0, u1, n), np.linspace(v0, v1, n), indexing="ij")
+            uv = np.c_[uu.ravel(), vv.ravel()]
+            self._samples[key] = uv[f.contains(uv, exact=False)]
+        return self._samples[key]
 
     def component_of(self, face: int) -> str | None:
         return self.faces[face].component
@@ -462,5 +540,5 @@ class CadModel:
                 "bbox": f.bbox.tolist(),
                 "component": f.component,
             } for f in self.faces],
-            "shared_edges": [list(p) for p in self.shared_edges],
+            "shared_edges": [e.to_dict() for e in self.shared_edges],
         }

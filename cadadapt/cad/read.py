@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from . import iges as _iges
+from . import components as _topo_components
 from . import isolate, kernel, step, topology
 from .iges_read import read_iges_tolerant
 from ..files import check_input_file
@@ -178,7 +179,6 @@ def load_cad(path, components: dict | None = None, *, tolerances: Tolerances = D
     topo_shape, topo_faces = shape, occ_faces
     if needs_sewing and len(occ_faces) > 1:
         topo_shape, topo_faces = topology.sew(occ_faces, tolerances.absolute("sewing", size))
-    shared = topology.shared_edge_pairs(topo_shape, topo_faces)
 
     nurbs = []
     for i, occ_face in enumerate(occ_faces):
@@ -189,8 +189,6 @@ def load_cad(path, components: dict | None = None, *, tolerances: Tolerances = D
                                "re-export the surface as a B-spline") from err
     if parsed is not None:
         file_groups = _iges_groups(*parsed, nurbs)
-    comps, source = _components(path, kind, file_groups, topo_shape, topo_faces, components, len(occ_faces))
-    owner = {f: name for name, ids in comps.items() for f in ids}
 
     faces = []
     for i, nd in enumerate(nurbs):
@@ -199,8 +197,18 @@ def load_cad(path, components: dict | None = None, *, tolerances: Tolerances = D
             knots_u=nd.knots_u, mults_u=nd.mults_u, knots_v=nd.knots_v, mults_v=nd.mults_v,
             poles=nd.poles, weights=nd.weights, periodic=nd.periodic,
             surface_bounds=nd.surface_bounds, uv_bounds=nd.uv_bounds,
-            bbox=kernel.bounding_box(occ_faces[i]), component=owner.get(i),
+            bbox=kernel.bounding_box(occ_faces[i]), component=None,
             tolerances=tolerances, _occ_face=nd.face))
+    # Components from the topology: every shared edge classified from the
+    # geometry; the file's names label what that gives, the user's override.
+    measured = _topo_components.measure_edges(faces, topology.edge_samples(topo_shape, topo_faces), size)
+    areas = np.array([kernel.face_area(f) for f in occ_faces])
+    names = {i: name for name, ids in file_groups.items() for i in ids}
+    comps, source, shared = _topo_components.components(faces, measured, bbox, areas, names)
+    comps, source = _user_components(path, comps, source, components, len(occ_faces))
+    owner = {f: name for name, ids in comps.items() for f in ids}
+    for f in faces:
+        f.component = owner.get(f.index)
     corners = topology.corner_points(topo_shape, topo_faces)
     model = CadModel(path=str(path), format=kind, faces=faces, components=comps,
                      component_source=source, shared_edges=shared, bbox=bbox,
@@ -257,36 +265,24 @@ def _iges_groups(iges, surfaces, nurbs) -> dict[str, list[int]]:
     return groups
 
 
-def _components(path, kind, file_groups, topo_shape, topo_faces, user, n_faces):
-    """Components by precedence: user, then file names, then connectivity."""
-    comps: dict[str, list[int]] = {}
-    source = []
-    if file_groups:
-        comps = {k: list(v) for k, v in file_groups.items()}
-        source.append("file")
-    else:
-        groups = topology.connected_groups(topo_shape, topo_faces)
-        if len(groups) == 1:
-            comps = {"body": groups[0]}
-        else:
-            comps = {f"body{k}": g for k, g in enumerate(groups)}
-        if comps:
-            source.append("connectivity")
-    if user:
-        taken = set()
-        parsed = {}
-        for name, ids in user.items():
-            if isinstance(ids, str):
-                ids = parse_component_spec(f"{name}={ids}")[1]
-            ids = [int(i) for i in ids]
-            for i in ids:
-                if not 0 <= i < n_faces:
-                    raise ComponentError(f"{path}: component {name!r} names face {i}, but the file "
-                                         f"has faces 0..{n_faces - 1}")
-            parsed[str(name)] = sorted(set(ids))
-            taken |= set(ids)
-        comps = {k: [i for i in v if i not in taken] for k, v in comps.items() if k not in parsed}
-        comps = {k: v for k, v in comps.items() if v}
-        comps.update(parsed)
-        source.insert(0, "user")
-    return comps, "+".join(source) or "none"
+def _user_components(path, comps, source, user, n_faces):
+    """The user's components (``--component``) over the topology's: the
+    faces they name leave the components they were in."""
+    if not user:
+        return comps, source
+    taken = set()
+    parsed = {}
+    for name, ids in user.items():
+        if isinstance(ids, str):
+            ids = parse_component_spec(f"{name}={ids}")[1]
+        ids = [int(i) for i in ids]
+        for i in ids:
+            if not 0 <= i < n_faces:
+                raise ComponentError(f"{path}: component {name!r} names face {i}, but the file "
+                                     f"has faces 0..{n_faces - 1}")
+        parsed[str(name)] = sorted(set(ids))
+        taken |= set(ids)
+    comps = {k: [i for i in v if i not in taken] for k, v in comps.items() if k not in parsed}
+    comps = {k: v for k, v in comps.items() if v}
+    comps.update(parsed)
+    return comps, f"user+{source}"

@@ -11,14 +11,15 @@ from __future__ import annotations
 import numpy as np
 
 from OCP.BRep import BRep_Tool
-from OCP.BRepAdaptor import BRepAdaptor_Curve2d
+from OCP.BRepAdaptor import BRepAdaptor_Curve, BRepAdaptor_Curve2d
 from OCP.BRepBuilderAPI import BRepBuilderAPI_Sewing
+from OCP.GCPnts import GCPnts_AbscissaPoint
 from OCP.TopAbs import TopAbs_EDGE, TopAbs_FACE, TopAbs_SHELL, TopAbs_SOLID, TopAbs_VERTEX
 from OCP.TopExp import TopExp, TopExp_Explorer
 from OCP.TopoDS import TopoDS
 from OCP.TopTools import TopTools_IndexedDataMapOfShapeListOfShape, TopTools_IndexedMapOfShape
 
-__all__ = ["sew", "shared_edge_pairs", "shared_edge_uv", "connected_groups", "corner_points"]
+__all__ = ["sew", "shared_edge_pairs", "edge_samples", "connected_groups", "corner_points"]
 
 
 def sew(faces: list, tolerance: float):
@@ -79,31 +80,63 @@ def shared_edge_pairs(shape, faces: list) -> list[tuple[int, int]]:
     return sorted(pairs)
 
 
-def shared_edge_uv(shape, faces: list, samples: int = 9) -> dict:
-    """For each ordered pair (i, j) of faces sharing edges, the (u, v) on
-    face i of points along those edges: {(i, j): (k, 2) array}.
+def edge_samples(shape, faces: list, samples: int = 33) -> list[dict]:
+    """Every edge of ``shape`` that two faces of ``faces`` share, sampled.
 
-    ``samples`` points per edge, evenly spaced in the pcurve's parameter;
-    an edge without a pcurve on face i is skipped.
+    One record per edge (not per face pair: the upper and lower surfaces
+    of a wing share two, the leading and the trailing edge). An edge
+    shared by a face with itself (a periodic seam) and a degenerate edge
+    (a pole of a sphere, a collapsed nose) are left out; an edge of three
+    or more faces (non-manifold) gives a record per pair.
+
+    Parameters
+    ----------
+    shape : TopoDS_Shape
+    faces : list of TopoDS_Face
+        In the contract's numbering (the faces of ``shape``).
+    samples : int
+        Points per edge, at the midpoints of ``samples`` equal steps of the
+        edge's parameter (its ends, shared with other edges, left out).
+
+    Returns
+    -------
+    list of dict
+        ``faces`` (a, b) with a < b; ``points`` (samples, 3) on the edge's
+        3D curve; ``uv`` ((samples, 2), (samples, 2)): the pcurve's (u, v)
+        on each face's surface as read (None where a face has no pcurve);
+        ``length`` of the edge (model units), in the order OCCT maps edges.
     """
     fmap = _index_map(faces)
     anc = _edge_owners(shape)
-    out: dict = {}
+    out = []
     for e in range(1, anc.Extent() + 1):
         edge = TopoDS.Edge_s(anc.FindKey(e))
-        owners = [(fmap.FindIndex(f) - 1, f) for f in anc.FindFromIndex(e)]
-        owners = [(i, f) for i, f in owners if i >= 0]
-        for i, fi in owners:
-            for j, _ in owners:
-                if i == j:
-                    continue
-                try:
-                    c2d = BRepAdaptor_Curve2d(edge, TopoDS.Face_s(fi))
-                except Exception:  # no pcurve on that face
-                    continue
-                t = np.linspace(c2d.FirstParameter(), c2d.LastParameter(), samples)
-                uv = np.array([[c2d.Value(x).X(), c2d.Value(x).Y()] for x in t])
-                out[(i, j)] = np.vstack([out[(i, j)], uv]) if (i, j) in out else uv
+        if BRep_Tool.Degenerated_s(edge):
+            continue
+        owners = {}
+        for f in anc.FindFromIndex(e):
+            i = fmap.FindIndex(f) - 1
+            if i >= 0 and i not in owners:
+                owners[i] = TopoDS.Face_s(f)
+        idx = sorted(owners)
+        if len(idx) < 2:
+            continue
+        curve = BRepAdaptor_Curve(edge)
+        t0, t1 = curve.FirstParameter(), curve.LastParameter()
+        t = t0 + (np.arange(samples) + 0.5) / samples * (t1 - t0)
+        points = np.array([[p.X(), p.Y(), p.Z()] for p in (curve.Value(x) for x in t)])
+        length = float(GCPnts_AbscissaPoint.Length_s(curve))
+        uv = {}
+        for i in idx:
+            try:
+                c2d = BRepAdaptor_Curve2d(edge, owners[i])
+                uv[i] = np.array([[q.X(), q.Y()] for q in (c2d.Value(x) for x in t)])
+            except Exception:  # no pcurve on that face
+                uv[i] = None
+        for a in range(len(idx)):
+            for b in range(a + 1, len(idx)):
+                fa, fb = idx[a], idx[b]
+                out.append({"faces": (fa, fb), "points": points, "uv": (uv[fa], uv[fb]), "length": length})
     return out
 
 
