@@ -10,6 +10,7 @@ into the one :class:`Report`. No other module builds or changes a report.
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass, field, fields
 
 import numpy as np
@@ -19,6 +20,8 @@ from ..grid.cells import normal_signs
 from .slots import distances, face_spread
 
 __all__ = ["Report", "SurfaceCheck", "check_surface", "build_report"]
+
+log = logging.getLogger(__name__)
 
 
 def _read_only(self, *args, **kwargs):
@@ -66,6 +69,11 @@ class Report(dict):
         The volume grid's figures, when one was moved.
     timings_s : dict
         Seconds per stage.
+    deformations : list of dict
+        Per deformation of the spec: ``kind``, ``faces``, ``requested_max``
+        (the largest pole displacement it asks for), ``realised_max`` (the
+        largest displacement of its faces' surfaces, as deformed: holding
+        seams takes some back), ``held_edges`` (the seams held on its faces).
     """
 
     method: str
@@ -86,6 +94,7 @@ class Report(dict):
     rbf: dict | None = None
     volume: dict | None = None
     timings_s: dict = field(default_factory=dict)
+    deformations: list = field(default_factory=list)
 
     def __post_init__(self):
         dict.update(self, self.to_dict())
@@ -272,6 +281,7 @@ def build_report(setup, method: str, dcad, inter_info: dict, outside, surface: S
     """
     comp_of = setup.face_component
     reasons = list(surface.reasons) if surface is not None else []
+    deformations, told = _deformations(setup, dcad)
     if volume is not None and volume["n_inverted"]:
         reasons.append(f"{volume['n_inverted']} inverted volume cells")
     return Report(
@@ -290,8 +300,56 @@ def build_report(setup, method: str, dcad, inter_info: dict, outside, surface: S
         max_gap=surface.max_gap if surface is not None else None,
         valid=not reasons if surface is not None else None,
         reasons=reasons,
-        notes=list(surface.notes) if surface is not None else [],
+        notes=(list(surface.notes) if surface is not None else []) + told,
         rbf=rbf,
         volume=volume,
         timings_s=dict(timings_s or {}),
+        deformations=deformations,
     )
+
+
+def _deformations(setup, dcad) -> tuple[list, list]:
+    """The report's ``deformations`` and what a user must be told about them:
+    a deformation that asks for nothing, one whose seams held back more than
+    half of what it would have moved (naming the held edges), one that moves
+    an intersection the grid has no vertices on. Each such line is also a
+    warning (on stderr from the command line).
+
+    Returns
+    -------
+    list of dict, list of str
+    """
+    cad = setup.cad
+    L = cad.size
+    tol = setup.tolerances.absolute("on_cad", L)
+    faces = setup.grid.association.faces
+    out, notes = [], []
+    for r in dcad.deformation_records:
+        ids = r["faces"]
+        what = f"{r['where']} ({r['kind']} on face{'s' if len(ids) > 1 else ''} {', '.join(map(str, ids))})"
+        out.append({"kind": r["kind"], "faces": list(ids), "requested_max": r["requested_max"],
+                    "realised_max": r["realised_max"], "held_edges": list(r["held_edges"])})
+        if r["requested_max"] <= tol:
+            notes.append(f"{what} moves no pole (largest pole displacement {r['requested_max']:.1e}): "
+                         "nothing was deformed")
+        elif r["held_edges"] and r["realised_max"] < 0.5 * r["free_max"]:
+            held = "; ".join(f"edge {k} (faces {'-'.join(map(str, cad.shared_edges[k].faces))})"
+                             for k in r["held_edges"])
+            notes.append(f"{what}: holding its seams closed kept {r['realised_max']:.3g} of the "
+                         f"{r['free_max']:.3g} model units it would move the surface (poles asked to move "
+                         f"{r['requested_max']:.3g}); held: {held}")
+        for e in cad.shared_edges:
+            f = next((f for f in e.faces if f in ids), None)
+            if e.kind != "intersection" or f is None:
+                continue
+            s = e.side(f)
+            moved = float(np.linalg.norm(dcad.faces[f].evaluate(e.uv[s]) - cad.faces[f].evaluate(e.uv[s]),
+                                         axis=1).max())
+            on_both = np.any(faces == e.faces[0], axis=1) & np.any(faces == e.faces[1], axis=1)
+            if moved > tol and not on_both.any():
+                notes.append(f"{what} moves the intersection of faces {e.faces[0]}-{e.faces[1]} (edge "
+                             f"{e.index}) by {moved:.3g} model units, but the grid has no vertex on both "
+                             "faces to move with it (re-associate the grid with this CAD)")
+    for line in notes:
+        log.warning("%s", line)
+    return out, notes

@@ -252,7 +252,10 @@ def _bump(poles, p):
     axis = 0 if spread_u >= spread_v else 1
     lo, hi = c.min(axis=axis, keepdims=True), c.max(axis=axis, keepdims=True)
     xi = np.where(hi > lo, (c - lo) / np.where(hi > lo, hi - lo, 1.0), 0.0)
-    f = xi if p["profile"] == "linear" else np.sin(np.pi * xi)
+    # sin(pi min(xi, 1 - xi)) is sin(pi xi), and exactly 0 at both ends of a
+    # row (np.sin(np.pi) is 1.2e-16): the rows at a leading and a trailing
+    # edge stay where they are, bit for bit.
+    f = xi if p["profile"] == "linear" else np.sin(np.pi * np.minimum(xi, 1.0 - xi))
     w = np.ones_like(c)
     if p["taper_axis"] is not None:
         t = poles @ p["taper_axis"]
@@ -290,15 +293,15 @@ def _ffd(poles, p):
     return disp
 
 
-def pole_displacements(cad, deformations) -> dict[int, np.ndarray]:
-    """Displacement (nu, nv, 3) of the poles of every face the deformations
-    touch, summed over the deformations (applied to the original poles, so
-    their order does not matter for the small-motion kinds; rigid rotations
-    compose with what came before)."""
+def _steps(cad, deformations):
+    """Per deformation, the displacement (nu, nv, 3) it adds to the poles of
+    each face it touches (applied in order: a rotation turns what came
+    before). Returns a list of dict face -> displacement."""
     poles = {f.index: f.poles.copy() for f in cad.faces}
-    touched = set()
+    out = []
     for d in deformations:
         ids = cad.face_ids(faces=list(d.faces) if d.faces is not None else None, component=d.component)
+        step = {}
         for i in ids:
             P = poles[i]
             if d.kind == "bump":
@@ -316,9 +319,220 @@ def pole_displacements(cad, deformations) -> dict[int, np.ndarray]:
                 P = P + disp
             elif d.kind == "ffd":
                 P = P + _ffd(P, d.params)
+            step[i] = step.get(i, 0.0) + (P - poles[i])
             poles[i] = P
-            touched.add(i)
-    return {i: poles[i] - cad.faces[i].poles for i in sorted(touched)}
+        out.append(step)
+    return out
+
+
+def pole_displacements(cad, deformations) -> dict[int, np.ndarray]:
+    """Displacement (nu, nv, 3) of the poles of every face the deformations
+    touch, summed over the deformations (applied to the original poles, so
+    their order does not matter for the small-motion kinds; rigid rotations
+    compose with what came before)."""
+    total: dict[int, np.ndarray] = {}
+    for step in _steps(cad, deformations):
+        for i, d in step.items():
+            total[i] = total.get(i, 0.0) + d
+    return {i: np.asarray(total[i], dtype=float) for i in sorted(total)}
+
+
+# ----------------------------------------------------------------------------
+# Keeping the seams closed, edge by edge
+# ----------------------------------------------------------------------------
+
+def _row(face, side):
+    """Index of the pole row along the iso-parametric boundary ``side``
+    (direction, end) of ``face``'s poles: ``poles[index]`` is (n, 3)."""
+    d, end = side
+    k = 0 if end == 0 else face.poles.shape[d] - 1
+    return (k, slice(None)) if d == 0 else (slice(None), k)
+
+
+def _row_knots(face, side):
+    """The knots along a boundary row (the other direction's), scaled to [0, 1]."""
+    k = face.full_knots_v if side[0] == 0 else face.full_knots_u
+    return (k - k[0]) / (k[-1] - k[0])
+
+
+def _matching_rows(fa, sa, fb, sb, tol):
+    """How the poles of two boundary rows pair up when the two faces share
+    one boundary curve (same poles, weights and knots, in the same or the
+    reverse order): a (n,) index into b's row per pole of a's row, or None."""
+    ra, rb = fa.poles[_row(fa, sa)], fb.poles[_row(fb, sb)]
+    if ra.shape != rb.shape:
+        return None
+    ka, kb = _row_knots(fa, sa), _row_knots(fb, sb)
+    wa = fa.weights[_row(fa, sa)] if fa.weights is not None else np.ones(len(ra))
+    wb = fb.weights[_row(fb, sb)] if fb.weights is not None else np.ones(len(rb))
+    n = len(ra)
+    for order, knots in ((np.arange(n), kb), (np.arange(n)[::-1], 1.0 - kb[::-1])):
+        if (len(knots) == len(ka) and np.allclose(ka, knots, atol=1e-12)
+                and np.abs(ra - rb[order]).max() <= tol
+                and np.allclose(wa / wa[0], wb[order] / wb[order][0], rtol=1e-12)):
+            return order
+    return None
+
+
+def _support(face, uv) -> np.ndarray:
+    """(nu, nv) bool: the poles whose basis functions reach the curve through
+    ``uv`` ((k, 2), in order along it): holding them holds the curve.
+
+    Consecutive samples bound the curve between them by their (u, v) box
+    (the ends extended by half a step); a pole reaches a box when its
+    support overlaps it in both directions (closed intervals: a pole whose
+    support only touches the curve is held too)."""
+    ext = np.vstack([uv[0] - 0.5 * (uv[1] - uv[0]), uv, uv[-1] + 0.5 * (uv[-1] - uv[-2])]) if len(uv) > 1 else uv
+    u0, u1, v0, v1 = face.surface_bounds
+    ext = np.clip(ext, [u0, v0], [u1, v1])
+    lo = np.minimum(ext[:-1], ext[1:]) if len(ext) > 1 else ext
+    hi = np.maximum(ext[:-1], ext[1:]) if len(ext) > 1 else ext
+    p, q = face.degree
+    mask = np.zeros(face.poles.shape[:2], dtype=bool)
+    spans = []
+    for knots, deg, n, d in ((face.full_knots_u, p, face.poles.shape[0], 0), (face.full_knots_v, q, face.poles.shape[1], 1)):
+        eps = 1e-12 * (knots[-1] - knots[0])
+        start, end = knots[:n], knots[deg + 1:deg + 1 + n]
+        spans.append((start[None, :] <= hi[:, d:d + 1] + eps) & (end[None, :] >= lo[:, d:d + 1] - eps))
+    for su, sv in zip(*spans):
+        mask |= su[:, None] & sv[None, :]
+    return mask
+
+
+def _edge_opening(cad, faces, e, disp) -> float:
+    """How much wider than as read the edge ``e`` is with the pole
+    displacements ``disp`` (dict face -> displacement) applied, along its
+    samples (model units)."""
+    pts = []
+    for f, uv in zip(e.faces, e.uv):
+        face = cad.faces[f]
+        if f in disp:
+            face = faces.setdefault(f, face.with_poles(face.poles + disp[f]))
+        pts.append(face.evaluate(uv))
+    before = np.linalg.norm(cad.faces[e.faces[0]].evaluate(e.uv[0]) - cad.faces[e.faces[1]].evaluate(e.uv[1]), axis=1)
+    return float((np.linalg.norm(pts[0] - pts[1], axis=1) - before).max())
+
+
+def _close_seams(cad, disp):
+    """Keep every seam a deformation would open closed, edge by edge (in
+    place on ``disp``).
+
+    A seam that is an iso-parametric boundary of a deformed face there
+    depends on that boundary's row of poles only: where both faces are
+    deformed and share the boundary curve (the same poles and knots), the
+    two rows move by their mean; otherwise the row is held. Poles that
+    coincide across several such seams (a corner) form one group, held as a
+    whole when any of them is held or belongs to an undeformed face. A seam
+    that is not iso-parametric on a deformed face's side (a trimming curve)
+    is held through the poles whose basis functions reach it. Either way the
+    seam's points on both faces keep agreeing exactly (to round-off). A seam
+    the deformation leaves closed is left alone (a rigid motion of the
+    whole component, a bump that vanishes there); one that the holding of
+    others opens (through a shared corner pole) is handled in turn.
+
+    Returns
+    -------
+    held_sides : dict of int to list of (int, int)
+    holds : list of dict
+        Per seam handled: ``edge``, ``faces``, ``how`` (per face: "row",
+        "equal", "support" or None), ``opening`` before and ``after``
+        (model units).
+    """
+    tol = 1e-3 * cad.tolerances.absolute("on_cad", cad.size)
+    seams = [e for e in cad.shared_edges if e.kind == "seam" and set(e.faces) & set(disp)]
+    free = {f: d.copy() for f, d in disp.items()}
+    opening = {e.index: _edge_opening(cad, {}, e, free) for e in seams}
+    chosen = [e for e in seams if opening[e.index] > tol]
+    while True:
+        trial = {f: d.copy() for f, d in free.items()}
+        held_sides, holds = _hold(cad, trial, chosen, opening)
+        cache: dict = {}
+        more = [e for e in seams if e not in chosen and _edge_opening(cad, cache, e, trial) > tol]
+        if not more:
+            break
+        chosen += more
+    for f in disp:
+        disp[f][...] = trial[f]
+    after: dict = {}
+    for h in holds:
+        e = cad.shared_edges[h["edge"]]
+        h["after"] = max(_edge_opening(cad, after, e, disp), 0.0)
+        if h["after"] > cad.tolerances.absolute("on_cad", cad.size):
+            log.warning("faces %d-%d: their seam (edge %d) opens by %.1e L under the deformation although "
+                        "it was held", *e.faces, e.index, h["after"] / cad.size)
+    return held_sides, holds
+
+
+def _hold(cad, disp, chosen, opening):
+    """Hold or equally move the seams ``chosen`` (in place on ``disp``); see
+    :func:`_close_seams`."""
+    parent: dict = {}
+
+    def find(x):
+        while parent.setdefault(x, x) != x:
+            parent[x] = parent[parent[x]]
+            x = parent[x]
+        return x
+
+    zero = {f: np.zeros(d.shape[:2], dtype=bool) for f, d in disp.items()}
+    held_sides: dict = {}
+    holds = []
+    for e in chosen:
+        how = [None, None]
+        order = None
+        if all(f in disp for f in e.faces) and all(s is not None for s in e.sides):
+            fa, fb = (cad.faces[f] for f in e.faces)
+            order = _matching_rows(fa, e.sides[0], fb, e.sides[1], 1e-9 * cad.size)
+        if order is not None:
+            ia, ib = _row(fa, e.sides[0]), _row(fb, e.sides[1])
+            for k, j in zip(range(len(order)), order):
+                a = (e.faces[0],) + tuple(k if isinstance(x, slice) else x for x in ia)
+                b = (e.faces[1],) + tuple(int(j) if isinstance(x, slice) else x for x in ib)
+                parent[find(a)] = find(b)
+            how = ["equal", "equal"]
+        else:
+            for s, f in enumerate(e.faces):
+                if f not in disp:
+                    continue
+                if e.sides[s] is not None:
+                    zero[f][_row(cad.faces[f], e.sides[s])] = True
+                    how[s] = "row"
+                else:
+                    zero[f] |= _support(cad.faces[f], e.uv[s])
+                    how[s] = "support"
+        for s, f in enumerate(e.faces):
+            if how[s] in ("row", "equal"):
+                held_sides.setdefault(f, set()).add(tuple(e.sides[s]))
+        holds.append({"edge": e.index, "faces": list(e.faces), "how": how, "opening": opening[e.index]})
+    # Groups of coincident boundary poles move by their mean, or not at all.
+    groups: dict = {}
+    for x in list(parent):
+        groups.setdefault(find(x), []).append(x)
+    for members in groups.values():
+        if any(zero[f][i, j] for f, i, j in members):
+            for f, i, j in members:
+                zero[f][i, j] = True
+        else:
+            mean = np.mean([disp[f][i, j] for f, i, j in members], axis=0)
+            for f, i, j in members:
+                disp[f][i, j] = mean
+    for f, z in zero.items():
+        disp[f][z] = 0.0
+    return {f: sorted(v) for f, v in held_sides.items()}, holds
+
+
+def _realised(cad, faces_after, ids) -> float:
+    """Largest surface displacement of faces ``ids`` (model units), sampled
+    inside each trimmed face."""
+    worst = 0.0
+    for i in ids:
+        if i not in faces_after:
+            continue
+        uv = cad.face_samples(i)
+        if len(uv):
+            worst = max(worst, float(np.linalg.norm(faces_after[i].evaluate(uv) - cad.faces[i].evaluate(uv),
+                                                    axis=1).max()))
+    return worst
 
 
 def deform_cad(cad, deformations, *, hold_edges: bool = True):
@@ -329,34 +543,43 @@ def deform_cad(cad, deformations, *, hold_edges: bool = True):
     cad : CadModel
     deformations : list of Deformation
     hold_edges : bool
-        Keep the model watertight within each component: where a deformed
-        face shares an edge with an undeformed face of its own component
-        along one of its iso-parametric boundaries, that boundary's row of
-        poles is held (the boundary curve of a clamped B-spline depends on
-        those poles only). Edges between components are the moving
-        intersections and are never held. Gaps that remain (edges that are
-        not iso-parametric) are measured in the adaptation report.
+        Keep the components watertight: every seam (an edge between two
+        patches of one component, :attr:`CadModel.shared_edges`) the
+        deformation would open is kept closed, edge by edge (the pole row of
+        an iso-parametric boundary held, or moved as the neighbour's; the
+        poles reaching a trimming curve held). Intersections between
+        components are never held: they move.
 
     Returns
     -------
     CadModel
         Same faces, knots, weights and trimming; moved poles. Its faces
-        evaluate the deformed surfaces exactly.
+        evaluate the deformed surfaces exactly. ``held_sides`` and
+        ``seam_holds`` say what was held; ``deformation_records``, per
+        deformation, the largest pole displacement asked for
+        (``requested_max``) and the largest surface displacement realised on
+        its faces (``realised_max``), and what the seams held back
+        (``free_max``: the same without holding).
     """
-    disp = pole_displacements(cad, deformations)
-    held = {}
-    if hold_edges:
-        moved = set(disp)
-        for i, d in disp.items():
-            comp = cad.faces[i].component
-            still = [j for a, b in cad.shared_edges for j in ((b,) if a == i else (a,) if b == i else ())
-                     if j not in moved and cad.faces[j].component == comp]
-            sides = cad.iso_sides(i, still)
-            for direction, end in sides:
-                row = (slice(None), 0 if end == 0 else -1) if direction == 1 else (0 if end == 0 else -1,)
-                d[row] = 0.0
-            held[i] = sides
+    steps = _steps(cad, deformations)
+    disp: dict[int, np.ndarray] = {}
+    for step in steps:
+        for i, d in step.items():
+            disp[i] = disp.get(i, 0.0) + d
+    disp = {i: np.array(disp[i], dtype=float) for i in sorted(disp)}
+    free = {i: d.copy() for i, d in disp.items()}
+    held, holds = ({}, []) if not hold_edges else _close_seams(cad, disp)
     faces = list(cad.faces)
     for i, d in disp.items():
         faces[i] = cad.faces[i].with_poles(cad.faces[i].poles + d)
-    return dataclasses.replace(cad, faces=faces, deformed_faces=tuple(sorted(disp)), held_sides=held)
+    after = {i: faces[i] for i in disp}
+    free_faces = {i: cad.faces[i].with_poles(cad.faces[i].poles + free[i]) for i in disp}
+    records = []
+    for d, step in zip(deformations, steps):
+        ids = sorted(step)
+        requested = max((float(np.linalg.norm(x, axis=-1).max(initial=0.0)) for x in step.values()), default=0.0)
+        records.append({"kind": d.kind, "faces": ids, "where": d.where, "requested_max": requested,
+                        "realised_max": _realised(cad, after, ids), "free_max": _realised(cad, free_faces, ids),
+                        "held_edges": sorted({h["edge"] for h in holds if set(h["faces"]) & set(ids)})})
+    return dataclasses.replace(cad, faces=faces, deformed_faces=tuple(sorted(disp)), held_sides=held,
+                               seam_holds=tuple(holds), deformation_records=tuple(records))
