@@ -177,7 +177,7 @@ def fixed_faces(faces, bbox, measured, areas) -> dict[int, str]:
 
     A far field encloses everything else: faces whose box is at least half
     the model's, when the rest fits in a box less than half the model's
-    size. A symmetry plane (or a wind-tunnel wall) is a flat face lying on a
+    size, whose boxes hold the rest's, and that share no edge with it. A symmetry plane (or a wind-tunnel wall) is a flat face lying on a
     side of the model's box, whose faces there cover at least half of that
     side in both directions, which meets a curved face (a box's side meets
     planes only), and which is large beside the bodies it meets
@@ -193,7 +193,12 @@ def fixed_faces(faces, bbox, measured, areas) -> dict[int, str]:
     if len(big) and len(rest):
         inner = _box_union([faces[i].bbox for i in rest])
         if np.linalg.norm(inner[1] - inner[0]) <= 0.5 * L:
-            out.update({int(i): "farfield" for i in big})
+            # Of those, the far field touches no body (a symmetry plane,
+            # also big, does; a long wing's own faces do).
+            touching = {f for e in measured if set(e["faces"]) & set(rest.tolist()) for f in e["faces"]}
+            pad = 1e-6 * L
+            out.update({int(i): "farfield" for i in big if i not in touching
+                        and np.all(faces[i].bbox[0] <= inner[0] + pad) and np.all(faces[i].bbox[1] >= inner[1] - pad)})
     extent = bbox[1] - bbox[0]
     candidates = []
     for axis in range(3):
