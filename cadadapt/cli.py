@@ -314,7 +314,7 @@ def format_summary(s: dict) -> str:
     for k, e in enumerate(s["shared_edges"]):
         a, b = e["faces"]
         angle = "?" if e["angle_deg"] is None else f"{e['angle_deg']:.1f}"
-        lines.append(f"{k:>4}  {f'{a}-{b}':<9} {e['kind']:<13} {e['length']:>10.4g}  "
+        lines.append(f"{f'e{k}':>4}  {f'{a}-{b}':<9} {e['kind']:<13} {e['length']:>10.4g}  "
                      f"{iso(e['sides'][0]) + ' / ' + iso(e['sides'][1]):<15} {angle:>6}  {e['why']}")
     return "\n".join(lines) + "\n"
 

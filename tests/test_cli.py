@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 
@@ -35,7 +36,13 @@ def test_inspect_table_lists_every_face(capsys):
     out = capsys.readouterr().out
     rows = [ln for ln in out.splitlines() if ln[:4].strip().isdigit()]
     assert len(rows) == 5
-    assert "sphere" in out and "cylinder" in out and "faces sharing an edge:" in out
+    assert "sphere" in out and "cylinder" in out
+    # Every shared edge, one row each, with its faces and kind.
+    edges = [ln.split() for ln in out.splitlines() if re.match(r"\s*e\d+\s", ln)]
+    cad = ca.load_cad(path)
+    assert f"shared edges ({len(cad.shared_edges)}):" in out and len(edges) == len(cad.shared_edges)
+    assert [(row[1], row[2]) for row in edges] == [(f"{e.faces[0]}-{e.faces[1]}", e.kind) for e in cad.shared_edges]
+    assert "components (topology):" in out and "  body: 3, 4" in out
 
 
 def test_inspect_with_user_component(capsys):

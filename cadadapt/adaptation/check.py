@@ -323,6 +323,8 @@ def _deformations(setup, dcad) -> tuple[list, list]:
     L = cad.size
     tol = setup.tolerances.absolute("on_cad", L)
     faces = setup.grid.association.faces
+    n_faces = (faces >= 0).sum(axis=1)
+    spacing = {}
     out, notes = [], []
     for r in dcad.deformation_records:
         ids = r["faces"]
@@ -345,11 +347,26 @@ def _deformations(setup, dcad) -> tuple[list, list]:
             s = e.side(f)
             moved = float(np.linalg.norm(dcad.faces[f].evaluate(e.uv[s]) - cad.faces[f].evaluate(e.uv[s]),
                                          axis=1).max())
-            on_both = np.any(faces == e.faces[0], axis=1) & np.any(faces == e.faces[1], axis=1)
-            if moved > tol and not on_both.any():
+            # Vertices along it (on its two faces only): an edge some grid
+            # spacings long with none has no vertices to move; its ends (the
+            # model's corners, restored at set-up) do not count.
+            on_both = np.any(faces == e.faces[0], axis=1) & np.any(faces == e.faces[1], axis=1) & (n_faces == 2)
+            if f not in spacing:
+                spacing[f] = _spacing(setup.grid, faces, f)
+            if moved > tol and not on_both.any() and e.length > 3.0 * spacing[f]:
                 notes.append(f"{what} moves the intersection of faces {e.faces[0]}-{e.faces[1]} (edge "
                              f"{e.index}) by {moved:.3g} model units, but the grid has no vertex on both "
                              "faces to move with it (re-associate the grid with this CAD)")
     for line in notes:
         log.warning("%s", line)
     return out, notes
+
+
+def _spacing(grid, faces, f) -> float:
+    """Median length of the grid's edges between vertices of face ``f``."""
+    on = np.any(faces == f, axis=1)
+    e = grid.edges
+    e = e[on[e[:, 0]] & on[e[:, 1]]]
+    if not len(e):
+        return 0.0
+    return float(np.median(np.linalg.norm(grid.points[e[:, 0]] - grid.points[e[:, 1]], axis=1)))

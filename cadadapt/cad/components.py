@@ -362,7 +362,7 @@ def _name(parts, fixed, names, areas):
     share gets a suffix (``_2``...): names never merge groups."""
     comps: dict[str, list[int]] = {}
     used_file = agree = False
-    n_bodies = sum(1 for p in parts if p[0] not in fixed)
+    n_bodies = sum(1 for p in parts if p[0] not in fixed and not any(i in names for i in p))
     k_body = 0
     labels = []
     for p in parts:

@@ -226,8 +226,9 @@ def _iges_groups(iges, surfaces, nurbs) -> dict[str, list[int]]:
     Each face is matched to the 128 surface it was made from by its poles
     (the same numbers OCCT read), and gets the label of the 144 (or 143)
     entity that uses it; a face no 128 explains (a plane written as 108)
-    takes the one labelled surface entity left, if exactly one is. Unless
-    every face gets a label this way, the file's labels are not used.
+    takes the one labelled surface entity left, if exactly one is. Faces
+    left without a label are left out: the topology makes the components,
+    the labels only name them.
 
     Parameters
     ----------
@@ -244,21 +245,22 @@ def _iges_groups(iges, surfaces, nurbs) -> dict[str, list[int]]:
     scale = iges.unit_mm or 1.0
     names: dict[int, str] = {}
     used = set()
+    explained = set()
     for i, nd in enumerate(nurbs):
         for s in surfaces:
-            owners = [d for d in s["used_by"] if d in label_of]
             poles = np.asarray(s["poles"], float) * scale
-            if owners and poles.shape == nd.poles.shape and np.allclose(poles, nd.poles, rtol=0,
-                                                                         atol=1e-9 * (1 + np.abs(poles).max())):
-                names[i] = label_of[owners[0]]
-                used.add(owners[0])
+            if poles.shape == nd.poles.shape and np.allclose(poles, nd.poles, rtol=0,
+                                                             atol=1e-9 * (1 + np.abs(poles).max())):
+                explained.add(i)
+                owners = [d for d in s["used_by"] if d in label_of]
+                if owners:
+                    names[i] = label_of[owners[0]]
+                    used.add(owners[0])
                 break
-    missing = [i for i in range(len(nurbs)) if i not in names]
+    missing = [i for i in range(len(nurbs)) if i not in explained]
     left = [d for d in label_of if d not in used and not any(d in s["used_by"] for s in surfaces)]
     if len(missing) == 1 and len(left) == 1:
         names[missing[0]] = label_of[left[0]]
-    if len(names) != len(nurbs):
-        return {}
     groups: dict[str, list[int]] = {}
     for i, name in sorted(names.items()):
         groups.setdefault(name, []).append(i)
