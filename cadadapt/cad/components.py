@@ -65,13 +65,20 @@ _ISO_TOL = 1e-6
 
 def _on_face(face, points, uv_seed, tol):
     """(u, v) of edge points on a model face: the pcurve's where the face
-    kept its parameters (B-splines, planes), else OCCT's projection, then
-    refined by Newton on the NURBS form. Returns (uv, distance)."""
+    kept its parameters (B-splines, planes), refined by Newton on the NURBS
+    form. Returns (uv, distance)."""
     from .project import project_to_face
 
     if uv_seed is None or face.surface_type not in ("bspline", "plane"):
-        _, uv_seed = face.project_occt(points)
-        uv_seed = np.where(np.isfinite(uv_seed), uv_seed, np.array(face.uv_bounds)[[0, 2]])
+        # A converted face has other parameters than its pcurves: seeds from
+        # the nearest node of a grid over the face's (u, v) box.
+        from scipy.spatial import cKDTree
+
+        u0, u1, v0, v1 = face.uv_bounds
+        uu, vv = np.meshgrid(np.linspace(u0, u1, 41), np.linspace(v0, v1, 41), indexing="ij")
+        grid = np.c_[uu.ravel(), vv.ravel()]
+        _, k = cKDTree(face.evaluate(grid)).query(points)
+        uv_seed = grid[k]
     uv, dist = project_to_face(face, points, uv_seed, tol_dist=tol)
     return face.wrap(uv), dist
 
@@ -92,21 +99,31 @@ def _iso_side(face, uv) -> tuple[int, int] | None:
     return None
 
 
-def _inward(face, uv, tangent, step):
-    """(k, 3) unit directions in ``face``'s tangent plane, normal to the edge,
-    pointing into the face (NaN where the face's side cannot be told: a
-    sample at a corner of the face)."""
+def _off_edge(face, uv, step, every=1):
+    """The edge's in-face normal directions in (u, v) and in space, and the
+    two points ``step`` (model units) off the edge on either side of it in
+    (u, v), for the classifier to tell which side the face is on.
+
+    Returns n2d (m, 2), d (m, 3), probes (2m, 2) at every ``every``-th sample."""
     du = np.gradient(uv, axis=0)
     n2d = np.c_[-du[:, 1], du[:, 0]]
     n2d /= np.maximum(np.linalg.norm(n2d, axis=1, keepdims=True), 1e-300)
     _, su, sv = face.evaluate(uv, 1)
     d = su * n2d[:, :1] + sv * n2d[:, 1:]
-    # Step off the edge by ``step`` in space: far enough for the exact
-    # classifier, short of the face's other edges (a blunt trailing edge's
-    # base is a few tenths of a millimetre wide).
+    # Far enough for the exact classifier, short of the face's other edges
+    # (a blunt trailing edge's base is a few tenths of a millimetre wide).
     eps = (step / np.maximum(np.linalg.norm(d, axis=1), 1e-300))[:, None]
-    plus = face.contains(uv + eps * n2d, tol=0.0, exact=True)
-    minus = face.contains(uv - eps * n2d, tol=0.0, exact=True)
+    n2d, d, uv, eps = n2d[::every], d[::every], uv[::every], eps[::every]
+    return n2d, d, np.vstack([uv + eps * n2d, uv - eps * n2d])
+
+
+def _inward(d, inside, tangent):
+    """(k, 3) unit directions in the face's tangent plane, normal to the
+    edge, pointing into the face (NaN where the face's side cannot be told:
+    a sample at a corner of the face). ``inside`` (2k,) is the classifier's
+    answer for the probes of :func:`_off_edge`."""
+    k = len(d)
+    plus, minus = inside[:k], inside[k:]
     sign = np.where(plus & ~minus, 1.0, np.where(minus & ~plus, -1.0, np.nan))
     d = d * sign[:, None]
     d -= np.einsum("ij,ij->i", d, tangent)[:, None] * tangent
@@ -143,23 +160,36 @@ def measure_edges(faces, samples: list[dict], size: float) -> list[dict]:
         ``angle_deg`` (the largest fold angle), ``gap`` (how far apart the
         faces are along it, as read).
     """
-    out = []
+    per_edge = []
+    probes: dict[int, list] = {}
     for s in samples:
         pts = s["points"]
         tangent = np.gradient(pts, axis=0)
         tangent /= np.maximum(np.linalg.norm(tangent, axis=1, keepdims=True), 1e-300)
-        uv, dist, sides, inward = [], [], [], []
+        sides = []
         for face_id, seed in zip(s["faces"], s["uv"]):
             f = faces[face_id]
-            fuv, d = _on_face(f, pts, seed, 1e-15 * size)
-            uv.append(fuv)
-            dist.append(d)
-            sides.append(_iso_side(f, fuv))
-            inward.append(_inward(f, fuv, tangent, min(1e-3 * s["length"], 1e-5 * size)))
-        gap = float(np.linalg.norm(faces[s["faces"][0]].evaluate(uv[0]) - faces[s["faces"][1]].evaluate(uv[1]),
-                                   axis=1).max())
-        out.append({"faces": tuple(s["faces"]), "points": pts, "length": s["length"], "uv": tuple(uv),
-                    "sides": tuple(sides), "angle_deg": _fold_angle(*inward), "gap": gap})
+            fuv, _ = _on_face(f, pts, seed, 1e-15 * size)
+            # Every other sample tells the fold angle well enough (the
+            # classifier near a long trimming loop is the slow part).
+            _, d, probe = _off_edge(f, fuv, min(1e-3 * s["length"], 1e-5 * size), every=2)
+            # The probes of all edges of a face go to its classifier at once.
+            probes.setdefault(face_id, []).append(probe)
+            sides.append((face_id, fuv, d, len(probes[face_id]) - 1))
+        per_edge.append((s, tangent, sides))
+    inside = {}
+    for face_id, chunks in probes.items():
+        flat = faces[face_id].contains(np.vstack(chunks), tol=0.0, exact=True)
+        inside[face_id] = np.split(flat, np.cumsum([len(c) for c in chunks])[:-1])
+    out = []
+    for s, tangent, sides in per_edge:
+        uv = tuple(fuv for _, fuv, _, _ in sides)
+        inward = [_inward(d, inside[f][k], tangent[::2]) for f, _, d, k in sides]
+        fa, fb = (faces[f] for f in s["faces"])
+        gap = float(np.linalg.norm(fa.evaluate(uv[0]) - fb.evaluate(uv[1]), axis=1).max())
+        out.append({"faces": tuple(s["faces"]), "points": s["points"], "length": s["length"], "uv": uv,
+                    "sides": tuple(_iso_side(faces[f], fuv) for f, fuv, _, _ in sides),
+                    "angle_deg": _fold_angle(*inward), "gap": gap})
     return out
 
 
