@@ -275,7 +275,7 @@ def test_a_seam_iso_parametric_on_neither_side_is_held_exactly(split, surface_me
     # Holding the poles that reach the seam took most of the bump back: the
     # report and a warning say so, naming the edge.
     rec = r["deformations"][0]
-    assert rec["realised_max"] < 0.5 * res.cad.deformation_records[0]["free_max"]
+    assert rec["realised_max"] < 0.5 * res.cad.deformation_records[0]["unheld_max"]
     assert any("edge 0 (faces 0-1)" in n for n in r["notes"])
     assert any("edge 0 (faces 0-1)" in m for m in caplog.messages)
     # The same bump over both faces moves them alike: nothing to hold.

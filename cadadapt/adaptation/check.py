@@ -73,7 +73,8 @@ class Report(dict):
         Per deformation of the spec: ``kind``, ``faces``, ``requested_max``
         (the largest pole displacement it asks for), ``realised_max`` (the
         largest displacement of its faces' surfaces, as deformed: holding
-        seams takes some back), ``held_edges`` (the seams held on its faces).
+        seams takes some back), ``unheld_max`` (the same without holding),
+        ``held_edges`` (the seams held on its faces).
     """
 
     method: str
@@ -330,15 +331,16 @@ def _deformations(setup, dcad) -> tuple[list, list]:
         ids = r["faces"]
         what = f"{r['where']} ({r['kind']} on face{'s' if len(ids) > 1 else ''} {', '.join(map(str, ids))})"
         out.append({"kind": r["kind"], "faces": list(ids), "requested_max": r["requested_max"],
-                    "realised_max": r["realised_max"], "held_edges": list(r["held_edges"])})
+                    "realised_max": r["realised_max"], "unheld_max": r["unheld_max"],
+                    "held_edges": list(r["held_edges"])})
         if r["requested_max"] <= tol:
             notes.append(f"{what} moves no pole (largest pole displacement {r['requested_max']:.1e}): "
                          "nothing was deformed")
-        elif r["held_edges"] and r["realised_max"] < 0.5 * r["free_max"]:
+        elif r["held_edges"] and r["realised_max"] < 0.5 * r["unheld_max"]:
             held = "; ".join(f"edge {k} (faces {'-'.join(map(str, cad.shared_edges[k].faces))})"
                              for k in r["held_edges"])
             notes.append(f"{what}: holding its seams closed kept {r['realised_max']:.3g} of the "
-                         f"{r['free_max']:.3g} model units it would move the surface (poles asked to move "
+                         f"{r['unheld_max']:.3g} model units it would move the surface (poles asked to move "
                          f"{r['requested_max']:.3g}); held: {held}")
         for e in cad.shared_edges:
             f = next((f for f in e.faces if f in ids), None)

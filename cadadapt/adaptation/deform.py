@@ -559,7 +559,7 @@ def deform_cad(cad, deformations, *, hold_edges: bool = True):
         deformation, the largest pole displacement asked for
         (``requested_max``) and the largest surface displacement realised on
         its faces (``realised_max``), and what the seams held back
-        (``free_max``: the same without holding).
+        (``unheld_max``: the same without holding).
     """
     steps = _steps(cad, deformations)
     disp: dict[int, np.ndarray] = {}
@@ -579,7 +579,7 @@ def deform_cad(cad, deformations, *, hold_edges: bool = True):
         ids = sorted(step)
         requested = max((float(np.linalg.norm(x, axis=-1).max(initial=0.0)) for x in step.values()), default=0.0)
         records.append({"kind": d.kind, "faces": ids, "where": d.where, "requested_max": requested,
-                        "realised_max": _realised(cad, after, ids), "free_max": _realised(cad, free_faces, ids),
+                        "realised_max": _realised(cad, after, ids), "unheld_max": _realised(cad, free_faces, ids),
                         "held_edges": sorted({h["edge"] for h in holds if set(h["faces"]) & set(ids)})})
     return dataclasses.replace(cad, faces=faces, deformed_faces=tuple(sorted(disp)), held_sides=held,
                                seam_holds=tuple(holds), deformation_records=tuple(records))

@@ -11,10 +11,11 @@ label these components, never re-draw them.
 
 What decides, per edge (:func:`classify`):
 
-* an edge with a face of the domain's boundary (a symmetry plane: a plane on
-  a side of the model's box covering most of it; a far field: faces
-  enclosing all the rest) is an intersection (a boundary edge when both
-  faces are such);
+* an edge with a face of the domain's boundary (:func:`fixed_faces`: a
+  symmetry plane, a flat face on a side of the model's box covering most of
+  it and large beside the bodies it cuts; a far field, faces enclosing all
+  the rest and touching none of it) is an intersection (a boundary edge
+  when both faces are such);
 * the two faces continue each other smoothly across it (the largest fold
   angle along it below ``SEAM_ANGLE_DEG``): a seam;
 * it is an iso-parametric boundary of both faces' surfaces (each surface ends
@@ -41,7 +42,7 @@ from .model import SharedEdge
 
 log = logging.getLogger(__name__)
 
-__all__ = ["measure_edges", "classify", "components", "SEAM_ANGLE_DEG", "CAP_AREA_FRACTION"]
+__all__ = ["measure_edges", "fixed_faces", "classify", "components", "SEAM_ANGLE_DEG", "CAP_AREA_FRACTION"]
 
 #: Largest fold angle (degrees) between two faces along an edge that still
 #: counts as tangent continuity (a patch seam). CAD G1 seams of fitted
@@ -301,38 +302,38 @@ class _Groups:
 
 def _absorb_caps(faces, measured, kinds, groups: _Groups, movable, areas):
     """Join each small group that closes an end of another to it, in place
-    (kinds of the edges between them become seams). Smallest groups first,
-    until none joins."""
+    (kinds of the edges between them become seams): the smallest such group
+    first, one pass over the edges per join, until none joins."""
+    lengths = np.array([e["length"] for e in measured])
     while True:
         parts = groups.groups(movable)
         area = {r: sum(areas[i] for i in m) for r, m in parts.items()}
-        joined = False
-        for r in sorted(parts, key=lambda r: area[r]):
-            total, ends = 0.0, {}
-            for k, e in enumerate(measured):
-                a, b = e["faces"]
-                if kinds[k][0] != "intersection" or (groups.find(a) == r) == (groups.find(b) == r):
-                    continue
-                if a not in movable or b not in movable:
-                    continue
-                total += e["length"]
-                other, side = (b, e["sides"][1]) if groups.find(a) == r else (a, e["sides"][0])
-                if side is not None:
-                    ro = groups.find(other)
-                    ends[ro] = ends.get(ro, 0.0) + e["length"]
-            if not ends:
+        total: dict = {}
+        ends: dict = {}
+        for k, e in enumerate(measured):
+            a, b = e["faces"]
+            if kinds[k][0] != "intersection" or a not in movable or b not in movable:
                 continue
-            target = max(ends, key=ends.get)
-            if ends[target] >= 0.5 * total and area[r] <= CAP_AREA_FRACTION * area[target]:
-                for k, e in enumerate(measured):
-                    a, b = e["faces"]
-                    if {groups.find(a), groups.find(b)} == {r, target} and kinds[k][0] == "intersection":
-                        kinds[k] = ("seam", "closes the end of its component")
-                groups.join(r, target)
-                joined = True
-                break
-        if not joined:
+            ra, rb = groups.find(a), groups.find(b)
+            if ra == rb:
+                continue
+            for r, other, side in ((ra, rb, e["sides"][1]), (rb, ra, e["sides"][0])):
+                total[r] = total.get(r, 0.0) + lengths[k]
+                if side is not None:           # the other group's surface ends here
+                    ends.setdefault(r, {})
+                    ends[r][other] = ends[r].get(other, 0.0) + lengths[k]
+        joins = []
+        for r, by in ends.items():
+            target = max(by, key=by.get)
+            if by[target] >= 0.5 * total[r] and area[r] <= CAP_AREA_FRACTION * area[target]:
+                joins.append((area[r], r, target))
+        if not joins:
             return
+        _, r, target = min(joins)
+        for k, e in enumerate(measured):
+            if {groups.find(e["faces"][0]), groups.find(e["faces"][1])} == {r, target} and kinds[k][0] == "intersection":
+                kinds[k] = ("seam", "closes the end of its component")
+        groups.join(r, target)
 
 
 def components(faces, measured, bbox, areas, names: dict[int, str] | None = None):
