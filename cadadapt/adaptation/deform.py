@@ -378,15 +378,20 @@ def _support(face, uv) -> np.ndarray:
     """(nu, nv) bool: the poles whose basis functions reach the curve through
     ``uv`` ((k, 2), in order along it): holding them holds the curve.
 
-    Consecutive samples bound the curve between them by their (u, v) box
-    (the ends extended by half a step); a pole reaches a box when its
-    support overlaps it in both directions (closed intervals: a pole whose
-    support only touches the curve is held too)."""
+    Consecutive samples bound the curve between them by their (u, v) box,
+    widened by a quarter of the step (the curve bulges between them; the
+    ends are extended by half a step, where the edge's own ends are); a
+    pole reaches a box when its support overlaps it in both directions
+    (closed intervals: a pole whose support only touches the curve is held
+    too)."""
     ext = np.vstack([uv[0] - 0.5 * (uv[1] - uv[0]), uv, uv[-1] + 0.5 * (uv[-1] - uv[-2])]) if len(uv) > 1 else uv
     u0, u1, v0, v1 = face.surface_bounds
     ext = np.clip(ext, [u0, v0], [u1, v1])
-    lo = np.minimum(ext[:-1], ext[1:]) if len(ext) > 1 else ext
-    hi = np.maximum(ext[:-1], ext[1:]) if len(ext) > 1 else ext
+    if len(ext) > 1:
+        pad = 0.25 * np.linalg.norm(np.diff(ext, axis=0), axis=1, keepdims=True)
+        lo, hi = np.minimum(ext[:-1], ext[1:]) - pad, np.maximum(ext[:-1], ext[1:]) + pad
+    else:
+        lo = hi = ext
     p, q = face.degree
     mask = np.zeros(face.poles.shape[:2], dtype=bool)
     spans = []
