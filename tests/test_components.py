@@ -361,3 +361,4 @@ def test_the_command_line_warns_of_a_held_back_deformation(split, surface_mesh, 
     assert "edge 0 (faces 0-1)" in err
     data = json.loads(report.read_text())
     assert data["deformations"][0]["kind"] == "bump" and data["deformations"][0]["faces"] == [0]
+    assert data["component_source"] == "topology"

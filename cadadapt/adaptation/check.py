@@ -75,6 +75,8 @@ class Report(dict):
         largest displacement of its faces' surfaces, as deformed: holding
         seams takes some back), ``unheld_max`` (the same without holding),
         ``held_edges`` (the seams held on its faces).
+    component_source : str or None
+        Where the CAD's components came from (:attr:`CadModel.component_source`).
     """
 
     method: str
@@ -96,6 +98,7 @@ class Report(dict):
     volume: dict | None = None
     timings_s: dict = field(default_factory=dict)
     deformations: list = field(default_factory=list)
+    component_source: str | None = None
 
     def __post_init__(self):
         dict.update(self, self.to_dict())
@@ -306,6 +309,7 @@ def build_report(setup, method: str, dcad, inter_info: dict, outside, surface: S
         volume=volume,
         timings_s=dict(timings_s or {}),
         deformations=deformations,
+        component_source=setup.cad.component_source,
     )
 
 
