@@ -10,6 +10,7 @@ into the one :class:`Report`. No other module builds or changes a report.
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass, field, fields
 
 import numpy as np
@@ -20,6 +21,8 @@ from .intersection import junction_loops
 from .slots import distances, face_spread
 
 __all__ = ["Report", "SurfaceCheck", "check_surface", "build_report", "folded_faces"]
+
+log = logging.getLogger(__name__)
 
 
 def _read_only(self, *args, **kwargs):
@@ -67,6 +70,14 @@ class Report(dict):
         The volume grid's figures, when one was moved.
     timings_s : dict
         Seconds per stage.
+    deformations : list of dict
+        Per deformation of the spec: ``kind``, ``faces``, ``requested_max``
+        (the largest pole displacement it asks for), ``realised_max`` (the
+        largest displacement of its faces' surfaces, as deformed: holding
+        seams takes some back), ``unheld_max`` (the same without holding),
+        ``held_edges`` (the seams held on its faces).
+    component_source : str or None
+        Where the CAD's components came from (:attr:`CadModel.component_source`).
     """
 
     method: str
@@ -87,6 +98,8 @@ class Report(dict):
     rbf: dict | None = None
     volume: dict | None = None
     timings_s: dict = field(default_factory=dict)
+    deformations: list = field(default_factory=list)
+    component_source: str | None = None
 
     def __post_init__(self):
         dict.update(self, self.to_dict())
@@ -342,6 +355,7 @@ def build_report(setup, method: str, dcad, inter_info: dict, outside, surface: S
     """
     comp_of = setup.face_component
     reasons = list(surface.reasons) if surface is not None else []
+    deformations, told = _deformations(setup, dcad)
     if volume is not None and volume["n_inverted"]:
         reasons.append(f"{volume['n_inverted']} inverted volume cells")
     return Report(
@@ -360,8 +374,75 @@ def build_report(setup, method: str, dcad, inter_info: dict, outside, surface: S
         max_gap=surface.max_gap if surface is not None else None,
         valid=not reasons if surface is not None else None,
         reasons=reasons,
-        notes=list(surface.notes) if surface is not None else [],
+        notes=(list(surface.notes) if surface is not None else []) + told,
         rbf=rbf,
         volume=volume,
         timings_s=dict(timings_s or {}),
+        deformations=deformations,
+        component_source=setup.cad.component_source,
     )
+
+
+def _deformations(setup, dcad) -> tuple[list, list]:
+    """The report's ``deformations`` and what a user must be told about them:
+    a deformation that asks for nothing, one whose seams held back more than
+    half of what it would have moved (naming the held edges), one that moves
+    an intersection the grid has no vertices on. Each such line is also a
+    warning (on stderr from the command line).
+
+    Returns
+    -------
+    list of dict, list of str
+    """
+    cad = setup.cad
+    L = cad.size
+    tol = setup.tolerances.absolute("on_cad", L)
+    faces = setup.grid.association.faces
+    n_faces = (faces >= 0).sum(axis=1)
+    spacing = {}
+    out, notes = [], []
+    for r in dcad.deformation_records:
+        ids = r["faces"]
+        what = f"{r['where']} ({r['kind']} on face{'s' if len(ids) > 1 else ''} {', '.join(map(str, ids))})"
+        out.append({"kind": r["kind"], "faces": list(ids), "requested_max": r["requested_max"],
+                    "realised_max": r["realised_max"], "unheld_max": r["unheld_max"],
+                    "held_edges": list(r["held_edges"])})
+        if r["requested_max"] <= tol:
+            notes.append(f"{what} moves no pole (largest pole displacement {r['requested_max']:.1e}): "
+                         "nothing was deformed")
+        elif r["held_edges"] and r["realised_max"] < 0.5 * r["unheld_max"]:
+            held = "; ".join(f"edge {k} (faces {'-'.join(map(str, cad.shared_edges[k].faces))})"
+                             for k in r["held_edges"])
+            notes.append(f"{what}: holding its seams closed kept {r['realised_max']:.3g} of the "
+                         f"{r['unheld_max']:.3g} model units it would move the surface (poles asked to move "
+                         f"{r['requested_max']:.3g}); held: {held}")
+        for e in cad.shared_edges:
+            f = next((f for f in e.faces if f in ids), None)
+            if e.kind != "intersection" or f is None:
+                continue
+            s = e.side(f)
+            moved = float(np.linalg.norm(dcad.faces[f].evaluate(e.uv[s]) - cad.faces[f].evaluate(e.uv[s]),
+                                         axis=1).max())
+            # Vertices along it (on its two faces only): an edge some grid
+            # spacings long with none has no vertices to move; its ends (the
+            # model's corners, restored at set-up) do not count.
+            on_both = np.any(faces == e.faces[0], axis=1) & np.any(faces == e.faces[1], axis=1) & (n_faces == 2)
+            if f not in spacing:
+                spacing[f] = _spacing(setup.grid, faces, f)
+            if moved > tol and not on_both.any() and e.length > 3.0 * spacing[f]:
+                notes.append(f"{what} moves the intersection of faces {e.faces[0]}-{e.faces[1]} (edge "
+                             f"{e.index}) by {moved:.3g} model units, but the grid has no vertex on both "
+                             "faces to move with it (re-associate the grid with this CAD)")
+    for line in notes:
+        log.warning("%s", line)
+    return out, notes
+
+
+def _spacing(grid, faces, f) -> float:
+    """Median length of the grid's edges between vertices of face ``f``."""
+    on = np.any(faces == f, axis=1)
+    e = grid.edges
+    e = e[on[e[:, 0]] & on[e[:, 1]]]
+    if not len(e):
+        return 0.0
+    return float(np.median(np.linalg.norm(grid.points[e[:, 0]] - grid.points[e[:, 1]], axis=1)))
