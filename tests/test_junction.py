@@ -14,7 +14,6 @@ import sys
 import numpy as np
 import pytest
 
-import cadadapt as ca
 from cadadapt.adaptation.check import check_surface, folded_faces
 from cadadapt.adaptation.deform import deform_cad, parse_deformations
 from cadadapt.adaptation.nurbs import Adapter
