@@ -197,3 +197,44 @@ def test_a_junction_that_crosses_itself_is_refused():
     twisted = loop.copy()
     twisted[[5, 15]] = twisted[[15, 5]]                      # two vertices swapped along the loop
     assert _self_crossing(twisted)
+
+
+# ---------------------------------------------------------------------------
+# A wing fused into its fuselage (one solid; the wing root a hole in the
+# fuselage's closed loft, across its seam)
+# ---------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def fused(tmp_path_factory):
+    import cadquery as cq
+
+    from test_components import _naca_wire
+
+    fus = (cq.Workplane("YZ").circle(0.3).workplane(offset=2.0).circle(1.0).workplane(offset=6.0).circle(1.0)
+           .workplane(offset=2.0).circle(0.4).loft(ruled=False))
+    root = _naca_wire(cq.Workplane("XZ"), 3.0, 0.12, 3.0, -0.2)
+    wing = _naca_wire(root.workplane(offset=-5.0), 1.2, 0.10, 4.5, 0.1).loft(ruled=False)
+    path = tmp_path_factory.mktemp("fused") / "fused.step"
+    cq.exporters.export(fus.union(wing), str(path))
+    from cadadapt import load_cad
+
+    return load_cad(path)
+
+
+@pytest.mark.parametrize("method", ["nurbs", "rbf"])
+def test_root_bumps_on_a_wing_fused_into_its_fuselage(fused, surface_mesh, method):
+    cad = fused
+    m = surface_mesh(cad, 4000)
+    ad = Adapter(cad, m.grid) if method == "nurbs" else RBFAdapter(cad, m.grid)
+    assert len(ad.setup.junction.corners) == 2                  # the root's leading and trailing edge
+    # Zero deformation is the identity, across the loft's seam too.
+    wing = [f for f in range(cad.n_faces) if cad.faces[f].surface_type != "plane" and cad.faces[f].bbox[1, 1] > 4.9]
+    for face in wing:
+        for a in (0.0, 0.01, 0.03):
+            res = ad.adapt(parse_deformations({"deform": [{"kind": "bump", "faces": [face], "amplitude": a,
+                                                           "direction": [0, 0, 1], "chord_axis": [1, 0, 0],
+                                                           "profile": "sine", "taper_axis": [0, 1, 0]}]}))
+            assert res.valid, (face, a, res.report["reasons"])
+            assert independent_check(cad, res) == [], (face, a)
+            if a == 0.0:
+                assert np.abs(res.points - m.grid.points).max() <= 1e-12 * cad.size

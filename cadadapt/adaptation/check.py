@@ -160,8 +160,6 @@ def _covered(setup, dcad, uv) -> int:
     loop: the region the moved component now covers (its wing root's
     footprint on the fuselage). The loop is the whole junction on the face,
     its upper, lower and trailing-edge chains joined at the corners."""
-    from matplotlib.path import Path as MplPath
-
     faces, uv0 = setup.grid.association.faces, setup.grid.association.uv
     n_faces = (faces >= 0).sum(axis=1)
     comp_of = setup.face_component
@@ -173,16 +171,43 @@ def _covered(setup, dcad, uv) -> int:
         idx = np.flatnonzero((faces[:, 0] == f) & (n_faces == 1))
         face = dcad.faces[f]
         for loop in junction_loops(setup.junction, f, moved_faces, setup.grid.edges):
-            new_loop = face.wrap(uv_on_face(faces, uv, f, loop))
-            if _self_crossing(new_loop) and not _self_crossing(face.wrap(uv_on_face(faces, uv0, f, loop))):
+            old_loop = _unwrap_path(face.wrap(uv_on_face(faces, uv0, f, loop)), face.period)
+            new_loop = _unwrap_path(face.wrap(uv_on_face(faces, uv, f, loop)), face.period)
+            if _self_crossing(new_loop) and not _self_crossing(old_loop):
                 crossing.append(f)
             if not len(idx):
                 continue
             # Vertices outside the old loop must stay outside the new one.
-            before = MplPath(face.wrap(uv_on_face(faces, uv0, f, loop))).contains_points(face.wrap(uv0[idx, 0]))
-            after = MplPath(new_loop).contains_points(face.wrap(uv[idx, 0]))
+            before = _inside(old_loop, face.wrap(uv0[idx, 0]), face.period)
+            after = _inside(new_loop, face.wrap(uv[idx, 0]), face.period)
             covered += int(np.sum(after & ~before))
     return covered, crossing
+
+
+def _unwrap_path(uv: np.ndarray, period) -> np.ndarray:
+    """A closed path's (u, v) made continuous across a closed face's seam
+    (each vertex within half a period of the one before)."""
+    out = np.array(uv, dtype=float)
+    for k, per in enumerate(period):
+        if per:
+            d = np.diff(out[:, k])
+            out[1:, k] = out[0, k] + np.cumsum(d - per * np.round(d / per))
+    return out
+
+
+def _inside(loop: np.ndarray, uv: np.ndarray, period) -> np.ndarray:
+    """Points inside a (continuous) loop, also one period over in a
+    periodic direction."""
+    from itertools import product
+
+    from matplotlib.path import Path as MplPath
+
+    path = MplPath(loop)
+    shifts = [[0.0] if not per else [-per, 0.0, per] for per in period]
+    out = np.zeros(len(uv), dtype=bool)
+    for du, dv in product(*shifts):
+        out |= path.contains_points(uv + [du, dv])
+    return out
 
 
 def _self_crossing(loop: np.ndarray) -> bool:

@@ -19,7 +19,7 @@ import numpy as np
 
 __all__ = ["VERTEX", "LINE", "TRIANGLE", "POLYGON", "QUAD", "TETRA", "VOXEL", "HEXAHEDRON", "WEDGE",
            "PYRAMID", "LINEAR_NODES", "LINEAR_DIMENSION", "VOLUME_NODES", "type_name", "triangulate", "edges",
-           "quality", "cell_measures", "to_unstructured", "normal_signs"]
+           "quality", "cell_measures", "to_unstructured", "normal_signs", "unwrap_corners"]
 
 VERTEX, LINE, TRIANGLE, POLYGON, QUAD = 1, 3, 5, 7, 9
 TETRA, VOXEL, HEXAHEDRON, WEDGE, PYRAMID = 10, 11, 12, 13, 14
@@ -121,6 +121,28 @@ def to_unstructured(points, types, cells):
     return pv.UnstructuredGrid(flat, types, np.asarray(points, dtype=float))
 
 
+def unwrap_corners(uv: np.ndarray, period) -> np.ndarray:
+    """(M, k, 2) (u, v) of each cell's corners brought into one period around
+    the cell's first known corner, in each periodic direction: a cell across
+    a closed face's seam has corners at u near 0 and near the period, and
+    their mean would land on the far side of the surface.
+
+    Parameters
+    ----------
+    uv : (M, k, 2) float
+        NaN where a corner does not carry the face.
+    period : (float or None, float or None)
+    """
+    out = np.array(uv, dtype=float)
+    first = np.argmax(np.isfinite(out[..., 0]), axis=1)
+    ref = out[np.arange(len(out)), first][:, None, :]                    # (M, 1, 2)
+    for k, per in enumerate(period):
+        if per:
+            d = out[..., k] - ref[..., k]
+            out[..., k] = ref[..., k] + d - per * np.round(d / per)
+    return out
+
+
 def normal_signs(cad, points, triangles, faces, uv, triangle_face=None) -> np.ndarray:
     """Sign of each triangle's normal against its face's outward CAD normal.
 
@@ -166,7 +188,7 @@ def normal_signs(cad, points, triangles, faces, uv, triangle_face=None) -> np.nd
         # on three faces of which two are stored): the others place it.
         known = np.isfinite(cuv[:, 0])
         cuv[known] = face.wrap(cuv[known])
-        centre = np.nanmean(cuv.reshape(-1, 3, 2), axis=1)
+        centre = np.nanmean(unwrap_corners(cuv.reshape(-1, 3, 2), face.period), axis=1)
         ok = np.isfinite(centre[:, 0])
         sel, centre = sel[ok], centre[ok]
         s = np.sign(np.einsum("ij,ij->i", n_tri[sel], face.normal(centre)))

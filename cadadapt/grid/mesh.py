@@ -28,7 +28,7 @@ import numpy as np
 from ..errors import UserInputError
 from ..cad.pairs import solve_points
 from .carrier import SLOTS, SurfaceGrid, uv_on_face
-from .cells import normal_signs
+from .cells import normal_signs, unwrap_corners
 from ..tolerances import DEFAULT_TOLERANCES, Tolerances
 
 log = logging.getLogger(__name__)
@@ -270,7 +270,9 @@ def _split_shared_chords(cad, tris, tri_face, faces, uv):
                     continue
                 m = n0 + len(new_face)
                 new_face.append(int(f))
-                new_uv.append(cad.faces[f].wrap(np.array([uv_on(a, f), uv_on(c, f)])).mean(axis=0))
+                face = cad.faces[f]
+                ends = unwrap_corners(face.wrap(np.array([uv_on(a, f), uv_on(c, f)]))[None], face.period)[0]
+                new_uv.append(face.wrap(ends.mean(axis=0)[None])[0])
                 for t in tf:
                     k = [int(v) for v in tris[t]]
                     # Replacing one end by the mid-vertex keeps the orientation.
