@@ -30,7 +30,8 @@ from scipy.spatial import cKDTree
 
 from ..coerce import as_points
 from ..errors import NotOnCadError
-from ..cad.pairs import solve_pairs
+from ..cad.pairs import PointSolution, nearest_common_points
+from ..grid.carrier import SLOTS
 from ..cad.project import project_to_face
 from ..tolerances import DEFAULT_TOLERANCES, Tolerances
 
@@ -45,40 +46,43 @@ class Inversion:
 
     Attributes
     ----------
-    cad_face, cad_face2 : (N,) int32
-        First and second face (-1 where none).
-    cad_uv, cad_uv2 : (N, 2) float
+    faces : (N, 3) int32
+        Faces of each point, slot by slot (-1 where none): one inside a
+        face, two on an edge, three at a corner.
+    uv : (N, 3, 2) float
         Parameters on them (NaN where no face).
-    distance, distance2 : (N,) float
+    distances : (N, 3) float
         |S(u, v) - P| on each (inf where no face), model units.
     stats : dict
         Counts, worst distances, the vertices on no face, timings.
     """
 
-    cad_face: np.ndarray
-    cad_uv: np.ndarray
-    cad_face2: np.ndarray
-    cad_uv2: np.ndarray
-    distance: np.ndarray
-    distance2: np.ndarray
+    faces: np.ndarray
+    uv: np.ndarray
+    distances: np.ndarray
     stats: dict = field(default_factory=dict)
 
     @property
     def off_cad(self) -> np.ndarray:
         """Indices of the vertices on no face."""
-        return np.flatnonzero(self.cad_face < 0)
+        return np.flatnonzero(self.faces[:, 0] < 0)
+
+    # The contract's names of the slots.
+    cad_face = property(lambda self: self.faces[:, 0])
+    cad_face2 = property(lambda self: self.faces[:, 1])
+    cad_face3 = property(lambda self: self.faces[:, 2])
+    cad_uv = property(lambda self: self.uv[:, 0])
+    cad_uv2 = property(lambda self: self.uv[:, 1])
+    cad_uv3 = property(lambda self: self.uv[:, 2])
+    distance = property(lambda self: self.distances[:, 0])
+    distance2 = property(lambda self: self.distances[:, 1])
 
     @property
     def association(self):
         """The result as the pipeline's :class:`~cadadapt.grid.carrier.Association`."""
-        from ..grid.carrier import SLOTS, Association
+        from ..grid.carrier import Association
 
-        n = len(self.cad_face)
-        faces = np.full((n, SLOTS), -1, dtype=np.int32)
-        uv = np.full((n, SLOTS, 2), np.nan)
-        faces[:, 0], faces[:, 1] = self.cad_face, self.cad_face2
-        uv[:, 0], uv[:, 1] = self.cad_uv, self.cad_uv2
-        return Association.from_slots(faces, uv)
+        return Association.from_slots(self.faces, self.uv)
 
 
 # ----------------------------------------------------------------------------
@@ -194,6 +198,27 @@ def _polyhedron_seeds(cad, points, faces):
 
 
 # ----------------------------------------------------------------------------
+# The input's accuracy
+# ----------------------------------------------------------------------------
+
+def coordinate_precision(points) -> np.ndarray:
+    """(N,) how finely the grid's coordinates resolve a position: the
+    rounding of float32 where every coordinate is a float32 value (STL,
+    single-precision formats and meshers: about 6e-8 of the coordinate), of
+    float64 otherwise (model units)."""
+    points = np.asarray(points, dtype=float)
+    single = bool(len(points)) and np.array_equal(points.astype(np.float32).astype(float), points)
+    eps = 2.0 ** -24 if single else 2.0 ** -53
+    return np.sqrt(3.0) * eps * np.abs(points).max(axis=1, initial=0.0)
+
+
+def _metric(face, uv) -> np.ndarray:
+    """(m, 2) |Su|, |Sv| at each (u, v): lengths per unit of each parameter."""
+    _, su, sv = face.evaluate(uv, 1)
+    return np.c_[np.linalg.norm(su, axis=1), np.linalg.norm(sv, axis=1)]
+
+
+# ----------------------------------------------------------------------------
 # The whole inversion
 # ----------------------------------------------------------------------------
 
@@ -201,14 +226,27 @@ def invert_points(cad, points, *, tolerances: Tolerances = DEFAULT_TOLERANCES, s
                   seed_tree: SeedTree | None = None, refuse: bool = True) -> Inversion:
     """Associate points with the CAD: face(s) and (u, v) of every point.
 
+    A point is on a face when its foot point there is within the
+    association tolerance (or twice the face's edge tolerance, if larger)
+    and inside the trimmed face, the trimming measured as a length at the
+    foot point (|Su|, |Sv|) with a band of twice the association tolerance.
+    A point is on the edge of two faces (or at the corner of three) when
+    the common point of those faces nearest to it is within its *own*
+    accuracy of it: twice its distance to the faces, plus their edge's OCCT
+    tolerance, plus the grid's precision (float32 coordinates, the grid's
+    typical distance from the CAD), plus 1e-9 L; the common point lies on
+    the trimmed faces to the same band. Such a point gets all its faces,
+    with (u, v) of the common point where the faces meet (to 1e-14 L), of
+    its foot point on each where the file leaves them apart.
+
     Parameters
     ----------
     cad : CadModel
     points : (N, 3) float
     tolerances : Tolerances
-        ``association`` (relative to L): a point within it of a face lies on
-        that face; within it of two faces it gets both. ``off_cad_fraction``:
-        the largest fraction of points allowed on no face.
+        ``association`` (relative to L): how far a point may be from its
+        face. ``off_cad_fraction``: the largest fraction of points allowed
+        on no face.
     seeds : {"kdtree", "polyhedron"}
     seed_tree : SeedTree, optional
         Reuse the samples of an earlier call on the same CAD.
@@ -222,55 +260,79 @@ def invert_points(cad, points, *, tolerances: Tolerances = DEFAULT_TOLERANCES, s
     t0 = time.perf_counter()
     points = as_points(points)
     n = len(points)
-    tol = tolerances.absolute("association", cad.size)
+    L = cad.size
+    tol = tolerances.absolute("association", L)
+    floor = 1e-9 * L
+    own_tol = cad.pair_tolerance(np.arange(cad.n_faces), np.arange(cad.n_faces))
+    tol_face = np.maximum(tol, 2.0 * own_tol)                      # (F,) how far a point may be from a face
     tree = seed_tree or SeedTree.build(cad)
     t_seed = time.perf_counter()
-    pid, cf, cuv = tree.candidates(points, margin=max(tol, 1e-9 * cad.size))
+    pid, cf, cuv = tree.candidates(points, margin=max(float(tol_face.max()), floor))
     if seeds == "polyhedron":
         cuv = _polyhedron_seeds(cad, points[pid], cf)
     elif seeds != "kdtree":
         raise ValueError(f"seeds must be 'kdtree' or 'polyhedron', got {seeds!r}")
     t_newton = time.perf_counter()
+    prec = coordinate_precision(points)
     uv = np.empty_like(cuv)
     dist = np.empty(len(pid))
-    inside = np.empty(len(pid), dtype=bool)
+    metric = np.empty((len(pid), 2))
     for f in np.unique(cf):
         sel = np.flatnonzero(cf == f)
         face = cad.faces[f]
         uv[sel], dist[sel] = project_to_face(face, points[pid[sel]], cuv[sel], max_iter=tolerances.newton_max_iter,
-                                             tol_dist=1e-15 * cad.size)
-        # A foot point may leave the trimmed face by about the vertex's own
-        # distance from it (noise, the mesher's edge tolerance), in (u, v).
-        u0, u1, v0, v1 = face.uv_bounds
-        uv_per_length = max(u1 - u0, v1 - v0) / max(np.linalg.norm(face.bbox[1] - face.bbox[0]), 1e-300)
-        inside[sel] = face.contains(uv[sel], tol=2.0 * tol * uv_per_length)
-    valid = inside & (dist <= tol)
+                                             tol_dist=1e-15 * L)
+        metric[sel] = _metric(face, uv[sel])
+    near = dist <= tol_face[cf]
+    valid = np.zeros(len(pid), dtype=bool)
+    # On the trimmed face to twice the association tolerance, at the foot
+    # point's own scale (a face's (u, v) per length varies across it).
+    for f in np.unique(cf[near]):
+        sel = np.flatnonzero(near & (cf == f))
+        band = 2.0 * tol + own_tol[f] + 2.0 * prec[pid[sel]]
+        valid[sel] = cad.faces[f].contains(uv[sel], tol=band, metric=metric[sel])
+    # The grid's own accuracy: its coordinates' precision, or its typical
+    # distance from the CAD where that is larger (a mesher's float32
+    # arithmetic, a coarse export): three times the median nearest distance.
+    nearest = np.full(n, np.inf)
+    np.minimum.at(nearest, pid[valid], dist[valid])
+    typical = 3.0 * float(np.median(nearest[np.isfinite(nearest)])) if np.isfinite(nearest).any() else 0.0
+    accuracy = np.maximum(prec, min(typical, tol))
+    # Prefer a face whose trimming holds the foot point to the point's own
+    # accuracy: near an edge the foot on the neighbour may be inside the loose
+    # band yet a little closer (a tangent seam, a noisy vertex).
+    tight = np.zeros(len(pid), dtype=bool)
+    for f in np.unique(cf[valid]):
+        sel = np.flatnonzero(valid & (cf == f))
+        band = 2.0 * dist[sel] + own_tol[f] + 2.0 * accuracy[pid[sel]] + floor
+        tight[sel] = cad.faces[f].contains(uv[sel], tol=band, metric=metric[sel])
     t_pick = time.perf_counter()
-    result = _pick_two(n, pid[valid], cf[valid], uv[valid], dist[valid])
-    # A second face only where the vertex is about as close to it as to the
-    # first: on a seam both distances are round-off (or both the noise of
-    # the grid); a vertex merely near an edge is much closer to its own face.
-    near_only = result.distance2 > 10.0 * result.distance + 1e-9 * cad.size
-    result.cad_face2[near_only], result.cad_uv2[near_only], result.distance2[near_only] = -1, np.nan, np.inf
-    # Fallback: OCCT's projector on the candidate faces of the points no
-    # candidate explained (rare: a seed far off on a strongly curved face).
-    missing = np.flatnonzero(result.cad_face < 0)
+    result = _pick(n, pid[valid], cf[valid], uv[valid], dist[valid], tight[valid])
     n_fallback = 0
+    missing = np.flatnonzero(result.faces[:, 0] < 0)
     if len(missing):
-        n_fallback = _occt_fallback(cad, points, missing, pid, cf, tol, result)
-    _pair_edges(cad, points, result, tolerances)
+        # OCCT's projector on the candidate faces of the points no candidate
+        # explained (rare: a seed far off on a strongly curved face).
+        n_fallback = _occt_fallback(cad, points, missing, pid, cf, tol_face, 2.0 * tol + own_tol, prec, result)
+    counts = _join_faces(cad, points, result, accuracy, tolerances)
     off = result.off_cad
+    off_nearest = _nearest_untrimmed(n, off, pid, dist, tree, points)
+    first = result.faces[:, 0] >= 0
     result.stats = {
         "n_vertices": n,
-        "n_on_two_faces": int((result.cad_face2 >= 0).sum()),
+        "n_on_two_faces": int(((result.faces >= 0).sum(axis=1) >= 2).sum()),
+        "n_on_three_faces": int(((result.faces >= 0).sum(axis=1) == 3).sum()),
         "n_off_cad": int(len(off)),
         "off_cad_vertices": off[:100].tolist(),
-        "max_distance": float(result.distance[result.cad_face >= 0].max(initial=0.0)),
-        "max_distance_over_L": float(result.distance[result.cad_face >= 0].max(initial=0.0)) / cad.size,
-        "off_cad_nearest_distance_over_L": float(tree.nearest_distance(points[off]).min()) / cad.size if len(off) else 0.0,
+        "max_distance": float(result.distance[first].max(initial=0.0)),
+        "max_distance_over_L": float(result.distance[first].max(initial=0.0)) / L,
+        "off_cad_nearest_distance_over_L": off_nearest / L,
+        "grid_accuracy_over_L": float(np.median(accuracy)) / L if n else 0.0,
+        "grid_precision": "float32" if n and prec.max() > 2.0 ** -30 * np.abs(points).max() else "float64",
         "n_occt_fallback": n_fallback,
         "n_candidates": int(len(pid)),
         "tolerance": tol,
+        **counts,
         "timings_s": {"seed_tree": t_seed - t0, "seed": t_newton - t_seed, "newton": t_pick - t_newton,
                       "total": time.perf_counter() - t0},
     }
@@ -285,27 +347,39 @@ def invert_points(cad, points, *, tolerances: Tolerances = DEFAULT_TOLERANCES, s
     return result
 
 
-def _pick_two(n, pid, face, uv, dist) -> Inversion:
-    """The nearest valid face of each point, and the nearest other one."""
-    cad_face = np.full(n, -1, dtype=np.int32)
-    cad_face2 = np.full(n, -1, dtype=np.int32)
-    cad_uv = np.full((n, 2), np.nan)
-    cad_uv2 = np.full((n, 2), np.nan)
-    d1 = np.full(n, np.inf)
-    d2 = np.full(n, np.inf)
-    order = np.lexsort((dist, pid))
+def _nearest_untrimmed(n, off, pid, dist, tree, points) -> float:
+    """The smallest distance of the vertices on no face to any candidate
+    face's surface (trimming ignored), else to the nearest sample."""
+    if not len(off):
+        return 0.0
+    best = np.full(n, np.inf)
+    np.minimum.at(best, pid, dist)
+    d = best[off]
+    d = np.where(np.isfinite(d), d, tree.nearest_distance(points[off]))
+    return float(d.min())
+
+
+def _pick(n, pid, face, uv, dist, tight) -> Inversion:
+    """Per point, its valid candidate faces ordered: those whose trimming
+    holds the foot to the point's accuracy first, then by distance; the
+    first one fills slot 0, the next ones (candidates for an edge or a
+    corner) slots 1 and 2 (checked by :func:`_join_faces`)."""
+    faces = np.full((n, SLOTS), -1, dtype=np.int32)
+    uvs = np.full((n, SLOTS, 2), np.nan)
+    d = np.full((n, SLOTS), np.inf)
+    order = np.lexsort((dist, ~tight, pid))
     pid, face, uv, dist = pid[order], face[order], uv[order], dist[order]
-    first = np.r_[True, pid[1:] != pid[:-1]] if len(pid) else np.zeros(0, bool)
-    cad_face[pid[first]], cad_uv[pid[first]], d1[pid[first]] = face[first], uv[first], dist[first]
-    rest = ~first
-    r_pid = pid[rest]
-    once = np.r_[True, r_pid[1:] != r_pid[:-1]] if len(r_pid) else np.zeros(0, bool)
-    sel = np.flatnonzero(rest)[once]
-    cad_face2[pid[sel]], cad_uv2[pid[sel]], d2[pid[sel]] = face[sel], uv[sel], dist[sel]
-    return Inversion(cad_face, cad_uv, cad_face2, cad_uv2, d1, d2)
+    if len(pid):
+        start = np.r_[True, pid[1:] != pid[:-1]]
+        rank = np.arange(len(pid)) - np.maximum.accumulate(np.where(start, np.arange(len(pid)), 0))
+        keep = rank < SLOTS
+        faces[pid[keep], rank[keep]] = face[keep]
+        uvs[pid[keep], rank[keep]] = uv[keep]
+        d[pid[keep], rank[keep]] = dist[keep]
+    return Inversion(faces, uvs, d)
 
 
-def _occt_fallback(cad, points, missing, pid, cf, tol, result) -> int:
+def _occt_fallback(cad, points, missing, pid, cf, tol_face, band, prec, result) -> int:
     found = 0
     cand = {}
     for p, f in zip(pid.tolist(), cf.tolist()):
@@ -313,35 +387,119 @@ def _occt_fallback(cad, points, missing, pid, cf, tol, result) -> int:
     for p in missing.tolist():
         best = []
         for f in cand.get(p, []):
-            d, uv = cad.faces[f].project_occt(points[p:p + 1])
-            if d[0] <= tol and cad.faces[f].contains(uv)[0]:
+            face = cad.faces[f]
+            d, uv = face.project_occt(points[p:p + 1])
+            if d[0] <= tol_face[f] and face.contains(uv, tol=band[f] + 2.0 * prec[p], metric=_metric(face, uv))[0]:
                 best.append((d[0], f, uv[0]))
         best.sort(key=lambda t: t[0])
         if best:
             found += 1
-            result.distance[p], result.cad_face[p], result.cad_uv[p] = best[0]
-            if len(best) > 1:
-                result.distance2[p], result.cad_face2[p], result.cad_uv2[p] = best[1]
+            result.distances[p, 0], result.faces[p, 0], result.uv[p, 0] = best[0]
     return found
 
 
-def _pair_edges(cad, points, result, tolerances):
-    """Vertices on two faces: make both parameter pairs give one point.
+def _join_faces(cad, points, result, accuracy, tolerances) -> dict:
+    """Keep the second and third candidate faces of a point only where it is
+    on their edge (or corner) with its first face, and give it the common
+    point's parameters there.
 
-    Each foot point is within the association tolerance of the vertex; for
-    the later stages the two must agree to the intersection tolerance, so
-    they are re-solved together, starting from the two projections."""
-    two = np.flatnonzero(result.cad_face2 >= 0)
-    if not len(two):
-        return
-    sol = solve_pairs(cad, result.cad_face[two], result.cad_uv[two], result.cad_face2[two], result.cad_uv2[two],
-                      tol=1e-4 * tolerances.absolute("intersection", cad.size), max_iter=tolerances.newton_max_iter)
-    # Keep the re-solved pair only where it stays at the vertex (a true seam
-    # or intersection point); elsewhere the vertex is merely near both.
-    moved = np.linalg.norm(sol.points - points[two], axis=1)
-    keep = sol.converged & (moved <= 10.0 * np.maximum(result.distance[two], result.distance2[two]) + 1e-9 * cad.size)
-    k = two[keep]
-    result.cad_uv[k], result.cad_uv2[k] = sol.uv_a[keep], sol.uv_b[keep]
-    result.distance[k] = result.distance2[k] = moved[keep]
-    # Elsewhere (the CAD's own gap along that edge is wider than the target)
-    # each face keeps the vertex's foot point on it.
+    The common point Q of the faces nearest to the point P is found from the
+    foot points (:func:`~cadadapt.cad.pairs.nearest_common_points`, k = 2 or 3). P is
+    on the edge when Q is within P's own accuracy of it: twice P's distance
+    to those faces, plus the edge's OCCT tolerance, plus the grid's accuracy,
+    plus 1e-9 L; the faces meet at Q to twice the edge's tolerance (a file
+    whose faces are apart at the edge: Q is then the mid-point of their
+    nearest points); and Q is on every trimmed face to the same band. A
+    point merely near another face (a tangent seam's neighbour beyond the
+    seam, the other side of a thin trailing edge) has no common point near
+    it and keeps its one face.
+
+    Where the faces meet (to 1e-14 L) the point gets Q's parameters on each;
+    where the file leaves them apart, its foot point on each (each slot's
+    point as close to the vertex as that face allows).
+
+    Returns
+    -------
+    dict
+        ``n_edge_candidates``, ``n_edges_joined``, ``n_corners_joined``,
+        ``n_joined_apart`` (edges or corners whose faces the file leaves apart).
+    """
+    faces, uv, d = result.faces, result.uv, result.distances
+    L = cad.size
+    floor = 1e-9 * L
+    target = 1e-4 * tolerances.absolute("intersection", L)
+
+    def test(idx, slots):
+        """Solve vertices ``idx`` on the faces of ``slots``; which are on them."""
+        fs = faces[idx][:, slots]
+        e = np.zeros(len(idx))
+        for a in range(len(slots)):
+            for b in range(a + 1, len(slots)):
+                e = np.maximum(e, cad.pair_tolerance(fs[:, a], fs[:, b]))
+        acc = 2.0 * accuracy[idx] + floor
+        band = 2.0 * d[idx][:, slots].max(axis=1) + e + acc
+        sol = nearest_common_points(cad, fs, uv[idx][:, slots], points[idx], tol=target, radius=band)
+        ok = (np.linalg.norm(sol.points - points[idx], axis=1) <= band) & (sol.residual <= 2.0 * e + acc)
+        for j in range(len(slots)):
+            for f in np.unique(fs[ok, j]):
+                sel = np.flatnonzero(ok & (fs[:, j] == f))
+                face = cad.faces[f]
+                ok[sel] = face.contains(sol.uv[sel, j], tol=e[sel] + acc[sel], metric=_metric(face, sol.uv[sel, j]))
+        return ok, sol
+
+    has1 = np.flatnonzero(faces[:, 1] >= 0)
+    has2 = np.flatnonzero(faces[:, 2] >= 0)
+    ok1 = np.zeros(len(faces), dtype=bool)
+    ok2 = np.zeros(len(faces), dtype=bool)
+    sols = {}
+    if len(has1):
+        ok, sols[1] = test(has1, [0, 1])
+        ok1[has1] = ok
+    if len(has2):
+        ok, sols[2] = test(has2, [0, 2])
+        ok2[has2] = ok
+    new_faces = np.full_like(faces, -1)
+    new_uv = np.full_like(uv, np.nan)
+    new_faces[:, 0], new_uv[:, 0] = faces[:, 0], uv[:, 0]
+
+    def put(idx, slots, sol):
+        """Vertices ``idx`` on the faces of ``slots``: Q's parameters where
+        the faces meet, the foot points where they stay apart."""
+        met = sol.converged
+        for j, s in enumerate(slots):
+            new_faces[idx, j] = faces[idx, s]
+            new_uv[idx, j] = np.where(met[:, None], sol.uv[:, j], uv[idx, s])
+        return int((~met).sum())
+
+    corner = np.flatnonzero(ok1 & ok2)
+    corner_ok = np.zeros(0, dtype=bool)
+    apart = 0
+    if len(corner):
+        corner_ok, sol3 = test(corner, [0, 1, 2])
+        c = corner[corner_ok]
+        apart += put(c, [0, 1, 2], PointSolution(sol3.uv[corner_ok], sol3.points[corner_ok],
+                                                 sol3.residual[corner_ok], sol3.iterations[corner_ok], [], target))
+        # A point near a corner, on two of its edges' bands but not at the
+        # corner: keep the edge whose common point is nearer.
+        rest = corner[~corner_ok]
+        q1 = np.linalg.norm(sols[1].points[np.searchsorted(has1, rest)] - points[rest], axis=1)
+        q2 = np.linalg.norm(sols[2].points[np.searchsorted(has2, rest)] - points[rest], axis=1)
+        ok1[rest[q2 < q1]] = False
+        ok2[rest[q2 >= q1]] = False
+    ok1[corner[corner_ok]] = ok2[corner[corner_ok]] = False
+    for k, ok, has in ((1, ok1, has1), (2, ok2, has2)):
+        idx = np.flatnonzero(ok)
+        if len(idx):
+            pos = np.searchsorted(has, idx)
+            s = sols[k]
+            apart += put(idx, [0, k], PointSolution(s.uv[pos], s.points[pos], s.residual[pos], s.iterations[pos],
+                                                    [], target))
+    # Distances of each slot's point from the vertex (what the slot holds).
+    new_d = np.full(faces.shape, np.inf)
+    for slot in range(faces.shape[1]):
+        for f in np.unique(new_faces[:, slot][new_faces[:, slot] >= 0]):
+            sel = np.flatnonzero(new_faces[:, slot] == f)
+            new_d[sel, slot] = np.linalg.norm(cad.faces[f].evaluate(new_uv[sel, slot]) - points[sel], axis=1)
+    result.faces, result.uv, result.distances = new_faces, new_uv, new_d
+    return {"n_edge_candidates": int(len(has1)), "n_edges_joined": int(ok1.sum() + ok2.sum()),
+            "n_corners_joined": int(corner_ok.sum()), "n_joined_apart": apart}

@@ -200,59 +200,82 @@ class Face:
         """
         return wrap_periodic(as_uv(uv), self.uv_bounds[0::2], self.period)
 
-    def contains(self, uv, tol: float | None = None, exact: bool = True) -> np.ndarray:
+    def contains(self, uv, tol=None, exact: bool = True, metric=None) -> np.ndarray:
         """Vectorised point-in-face test in (u, v), trimming included.
 
         Points clearly inside or outside are decided by the even-odd rule on
         the trimming loops sampled as polygons; those within the polygons'
-        chord error of a loop go to OCCT's exact classifier
+        chord error of the band's edge go to OCCT's exact classifier
         (``BRepTopAdaptor_FClass2d``), so the answer is exact everywhere.
 
         Parameters
         ----------
         uv : (M, 2) float
-        tol : float, optional
-            Points this close to a loop (in (u, v) units) count as inside;
-            defaults to ``tolerances.trim_boundary`` times the face's (u, v)
-            extent.
+        tol : float or (M,) float, optional
+            Points this close to a loop count as inside: in (u, v) units
+            without ``metric`` (default ``tolerances.trim_boundary`` times the
+            face's (u, v) extent), a length with it.
         exact : bool
-            Refine the points near a loop with OCCT's classifier (one call
-            per such point); without it the polygon's answer stands, which
-            is right up to the polygon's chord error (enough for seeding).
+            Refine the undecided points with OCCT's classifier (one call per
+            such point); without it they count as inside, which is right up
+            to the polygon's chord error (enough for seeding).
+        metric : (M, 2) float, optional
+            |Su| and |Sv| at each point: distances to the loops are then
+            measured as lengths on the surface, ``|(du |Su|, dv |Sv|)|``, at
+            each point's own scale (a face's parametrisation may be ten
+            times denser in one corner than in another, or in u than in v).
 
         Returns
         -------
         (M,) bool
         """
         uv = self.wrap(uv)
+        m = len(uv)
         umin, umax, vmin, vmax = self.uv_bounds
         extent = max(umax - umin, vmax - vmin)
         if tol is None:
             tol = self.tolerances.trim_boundary * extent
-        inside = ((uv[:, 0] >= umin - tol) & (uv[:, 0] <= umax + tol)
-                  & (uv[:, 1] >= vmin - tol) & (uv[:, 1] <= vmax + tol))
+        tol = np.broadcast_to(np.asarray(tol, dtype=float), (m,))
+        scale = np.ones((m, 2)) if metric is None else np.maximum(np.asarray(metric, dtype=float), 1e-300)
+        with np.errstate(over="ignore"):
+            tu, tv = tol / scale[:, 0], tol / scale[:, 1]
+        inside = ((uv[:, 0] >= umin - tu) & (uv[:, 0] <= umax + tu)
+                  & (uv[:, 1] >= vmin - tv) & (uv[:, 1] <= vmax + tv))
         loops, sag = self._trim_loops()
         if not loops or not inside.any():
             return inside
         cand = np.flatnonzero(inside)
-        odd, near = _even_odd(uv[cand], loops, band=2.0 * sag + tol)
-        result = np.zeros(len(uv), dtype=bool)
-        result[cand] = odd | (near & ~exact)
-        if exact and near.any():
-            idx = cand[near]
-            result[idx] = kernel.classify_exact(self._occ_face, uv[idx], max(tol, 1e-12 * extent))
+        # The polygon is off the true loop by up to its sag (in (u, v)): at
+        # the point's scale, a length of sag times the larger metric.
+        sag_len = 2.0 * sag * scale[cand].max(axis=1)
+        odd, dist = _even_odd(uv[cand], loops, scale[cand], band=tol[cand] + sag_len)
+        signed = np.where(odd, dist, -dist)                 # > 0 inside (inf far inside)
+        accept = signed - sag_len >= -tol[cand]
+        undecided = ~accept & (signed + sag_len >= -tol[cand])
+        result = np.zeros(m, dtype=bool)
+        result[cand] = accept | (undecided & ~exact)
+        if exact and undecided.any():
+            idx = cand[undecided]
+            # OCCT's classifier takes one (u, v) tolerance per classifier:
+            # the points' own, rounded down to a power of two (few classifiers).
+            tol_uv = np.clip(tol[idx] / scale[idx].min(axis=1), 1e-12 * extent, extent)
+            level = np.floor(np.log2(tol_uv))
+            for lv in np.unique(level):
+                sel = idx[level == lv]
+                result[sel] = kernel.classify_exact(self._occ_face, uv[sel], float(2.0 ** lv))
         return result
 
 
-def _even_odd(uv: np.ndarray, loops: list[np.ndarray], band: float):
-    """Even-odd rule over all loops, and which points lie within ``band`` of
-    a loop (those the polygon cannot decide).
+def _even_odd(uv: np.ndarray, loops: list[np.ndarray], scale: np.ndarray, band: np.ndarray):
+    """Even-odd rule over all loops, and each point's distance to the loops
+    where it is within its ``band`` of one (inf elsewhere).
 
-    The crossing test is matplotlib's ``Path.contains_points`` (compiled);
-    nearness is screened with a KD-tree over the loops' vertices (a point
-    farther than ``band`` plus half the longest segment from every vertex is
-    farther than ``band`` from every segment) and only the rest are measured
-    against the segments.
+    Distances are measured with the (u, v) axes scaled by the point's
+    ``scale`` (M, 2). The crossing test is matplotlib's
+    ``Path.contains_points`` (compiled); nearness is screened with a KD-tree
+    over the loops' vertices (a point farther than its band plus half the
+    longest segment from every vertex is farther than its band from every
+    segment) and only the rest are measured against the segments.
     """
     from matplotlib.path import Path as MplPath
 
@@ -262,18 +285,22 @@ def _even_odd(uv: np.ndarray, loops: list[np.ndarray], band: float):
     a = np.vstack(loops)
     b = np.vstack([np.roll(loop, -1, axis=0) for loop in loops])
     half = 0.5 * float(np.linalg.norm(b - a, axis=1).max())
-    d_vertex, _ = cKDTree(a).query(uv, distance_upper_bound=band + half)
-    maybe = np.flatnonzero(np.isfinite(d_vertex))
-    near = np.zeros(len(uv), dtype=bool)
-    for s in range(0, len(maybe), 4096):
-        idx = maybe[s:s + 4096]
-        p = uv[idx, None, :]
-        ab = (b - a)[None]
-        t = np.clip(np.einsum("mkj,mkj->mk", p - a[None], ab)
-                    / np.maximum(np.einsum("mkj,mkj->mk", ab, ab), 1e-300), 0.0, 1.0)
-        d = np.linalg.norm(p - (a[None] + t[..., None] * ab), axis=2).min(axis=1)
-        near[idx] = d <= band
-    return odd, near
+    d_vertex, _ = cKDTree(a).query(uv)
+    with np.errstate(over="ignore"):
+        reach = band / scale.min(axis=1) + half
+    maybe = np.flatnonzero(d_vertex <= reach)
+    dist = np.full(len(uv), np.inf)
+    ab = (b - a)[None]
+    for s in range(0, len(maybe), 2048):
+        idx = maybe[s:s + 2048]
+        w = scale[idx, None, :]
+        pa = (uv[idx, None, :] - a[None]) * w
+        abw = ab * w
+        t = np.clip(np.einsum("mkj,mkj->mk", pa, abw) / np.maximum(np.einsum("mkj,mkj->mk", abw, abw), 1e-300),
+                    0.0, 1.0)
+        d = np.linalg.norm(pa - t[..., None] * abw, axis=2).min(axis=1)
+        dist[idx] = np.where(d <= band[idx], d, np.inf)
+    return odd, dist
 
 
 @dataclass(eq=False)
@@ -333,6 +360,7 @@ class CadModel:
     _shape: object = field(default=None, repr=False)
     _topo: tuple = field(default=None, repr=False)
     _edge_uv: dict | None = field(default=None, repr=False)
+    _edge_tol: np.ndarray | None = field(default=None, repr=False)
 
     @property
     def size(self) -> float:
@@ -365,6 +393,19 @@ class CadModel:
                 if np.all(np.abs(uv[:, d] - hi) <= tol):
                     sides.add((d, 1))
         return sorted(sides)
+
+    def pair_tolerance(self, face_a, face_b) -> np.ndarray:
+        """How far apart faces ``face_a`` and ``face_b`` may be where they
+        meet (model units, element-wise): the largest OCCT tolerance of the
+        edges they share; of each face's own edges where ``face_a ==
+        face_b``; the larger of the two faces' own where they share no edge.
+        :attr:`edge_tolerance` where the model has no topology."""
+        if self._edge_tol is None:
+            if self._topo is None:
+                self._edge_tol = np.full((self.n_faces, self.n_faces), float(self.edge_tolerance))
+            else:
+                self._edge_tol = topology.edge_tolerances(*self._topo)
+        return self._edge_tol[np.asarray(face_a, dtype=np.int64), np.asarray(face_b, dtype=np.int64)]
 
     def component_of(self, face: int) -> str | None:
         return self.faces[face].component

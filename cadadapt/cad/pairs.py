@@ -25,7 +25,7 @@ from ..coerce import as_face_ids, as_uv
 
 log = logging.getLogger(__name__)
 
-__all__ = ["PairSolution", "PointSolution", "solve_pairs", "solve_points", "alternating_newton", "parameter_bounds", "surface_range", "beyond", "spread"]
+__all__ = ["PairSolution", "PointSolution", "solve_pairs", "solve_points", "nearest_common_points", "alternating_newton", "parameter_bounds", "surface_range", "beyond", "spread"]
 
 
 @dataclass
@@ -365,3 +365,117 @@ def _projection_step(r, su, sv):
     d = a11 * a22 - a12 * a12
     d = np.where(np.abs(d) > 1e-300, d, 1e-300)
     return -np.c_[(g1 * a22 - g2 * a12) / d, (g2 * a11 - g1 * a12) / d]
+
+
+def nearest_common_points(cad, faces, uv, targets, *, tol: float, radius=None, max_iter: int = 12,
+                          weights=(1e2, 1e4, 1e6, 1e8)) -> PointSolution:
+    """The point common to k faces (an edge, a corner) nearest to each target.
+
+    Minimises ``W^2 sum_j |S_1 - S_j|^2 + sum_j |S_j - T|^2`` over the k
+    parameter pairs for growing weights W (a penalty continuation): the
+    terms pulling every surface point towards the target T keep the
+    Gauss-Newton system regular where :func:`solve_points` alone is not (a
+    tangent seam, whose two surfaces' difference has no normal component to
+    first order, lets minimum-norm steps drift along the seam; an edge
+    whose faces the file leaves a constant gap apart lets them slide along
+    it), and with W large the points meet at the common point nearest T (at
+    a gap, the faces' nearest pair of points nearest T). Steps are kept
+    inside the surfaces' parameter ranges and halved until the objective
+    falls, as in :func:`solve_points`. A row stops at the first weight at
+    which its points meet (``tol``), or at the last one that keeps them
+    within ``radius`` of the target (faces the file leaves apart: a larger W
+    would slide them along the edge to where the gap is smaller).
+
+    Parameters
+    ----------
+    cad : CadModel
+    faces : (n, k) int
+    uv : (n, k, 2) float
+        Initial parameters (the targets' foot points on each face).
+    targets : (n, 3) float
+    tol : float
+        Target spread of the k points (model units): ``converged``.
+    radius : (n,) float, optional
+        How far from its target a row's mean point may go (default: no limit).
+    max_iter : int
+        Iterations per weight.
+    weights : sequence of float
+
+    Returns
+    -------
+    PointSolution
+        ``points``: the mean of the k surface points; ``residual``: their spread.
+    """
+    faces = np.asarray(faces, dtype=np.int64)
+    targets = np.asarray(targets, dtype=float)
+    n, k = faces.shape
+    radius = np.full(n, np.inf) if radius is None else np.broadcast_to(np.asarray(radius, dtype=float), (n,))
+    x_all = np.array(uv, dtype=float).reshape(n, 2 * k)
+    res = np.zeros(n)
+    pts = np.empty((n, 3))
+    iters = np.zeros(n, dtype=int)
+    keys, inverse = np.unique(faces, axis=0, return_inverse=True) if n else (np.zeros((0, k), int), np.zeros(0, int))
+    for g, key in enumerate(keys):
+        idx = np.flatnonzero(inverse.ravel() == g)
+        surfaces = [cad.faces[int(f)] for f in key]
+        bounds = [parameter_bounds(s) for s in surfaces]
+        lo = np.concatenate([b[0] for b in bounds])
+        hi = np.concatenate([b[1] for b in bounds])
+        span = np.where(np.isfinite(hi - lo), hi - lo, 1.0)
+        x = np.clip(x_all[idx], lo, hi)
+        t = targets[idx]
+        kept = x.copy()
+        going = np.ones(len(idx), dtype=bool)
+        for w in weights:
+            def residual(x, t, w=w):
+                evals = [s.evaluate(x[:, 2 * j:2 * j + 2], 1) for j, s in enumerate(surfaces)]
+                p = np.stack([e[0] for e in evals], axis=1)
+                m = len(x)
+                r = np.concatenate([w * (p[:, 0] - p[:, j]) for j in range(1, k)]
+                                   + [p[:, j] - t for j in range(k)], axis=1)
+                J = np.zeros((m, 3 * (2 * k - 1), 2 * k))
+                for j in range(1, k):
+                    rows = slice(3 * (j - 1), 3 * j)
+                    J[:, rows, 0], J[:, rows, 1] = w * evals[0][1], w * evals[0][2]
+                    J[:, rows, 2 * j], J[:, rows, 2 * j + 1] = -w * evals[j][1], -w * evals[j][2]
+                for j in range(k):
+                    rows = slice(3 * (k - 1) + 3 * j, 3 * (k - 1) + 3 * j + 3)
+                    J[:, rows, 2 * j], J[:, rows, 2 * j + 1] = evals[j][1], evals[j][2]
+                return r, J, p
+
+            r, J, p = residual(x, t)
+            norm = np.linalg.norm(r, axis=1)
+            active = going.copy()
+            for _ in range(max_iter):
+                a = np.flatnonzero(active)
+                if not len(a):
+                    break
+                Ja, ra, xa = J[a], r[a], x[a]
+                step = -np.einsum("mij,mj->mi", np.linalg.pinv(Ja, rcond=1e-13), ra)
+                blocked = ((xa <= lo) & (step < 0)) | ((xa >= hi) & (step > 0))
+                if blocked.any():
+                    Jb = np.where(blocked[:, None, :], 0.0, Ja)
+                    step = -np.einsum("mij,mj->mi", np.linalg.pinv(Jb, rcond=1e-13), ra)
+                xt, rt, Jt, pt, nt, better = _line_search(lambda y, ta=t[a]: residual(y, ta), xa, step, lo, hi,
+                                                          norm[a])
+                ok = a[better]
+                moved = np.abs(xt[better] - x[ok]) / span
+                x[ok], r[ok], J[ok], p[ok], norm[ok] = xt[better], rt[better], Jt[better], pt[better], nt[better]
+                iters[idx[ok]] += 1
+                still = np.zeros(len(a), dtype=bool)
+                still[better] = moved.max(axis=1) > 1e-15
+                active[a] = still
+            g = np.flatnonzero(going)
+            near = np.linalg.norm(p[g].mean(axis=1) - t[g], axis=1) <= radius[idx[g]]
+            kept[g[near]] = x[g[near]]
+            x[g[~near]] = kept[g[~near]]
+            going[g] = near & (spread(p[g]) > tol)
+            if not going.any():
+                break
+        x = kept
+        evals = [s.evaluate(x[:, 2 * j:2 * j + 2]) for j, s in enumerate(surfaces)]
+        p = np.stack(evals, axis=1)
+        x_all[idx] = x
+        res[idx] = spread(p)
+        pts[idx] = p.mean(axis=1)
+    return PointSolution(x_all.reshape(n, k, 2), pts, res, iters, [], float(tol))

@@ -18,7 +18,7 @@ from OCP.TopExp import TopExp, TopExp_Explorer
 from OCP.TopoDS import TopoDS
 from OCP.TopTools import TopTools_IndexedDataMapOfShapeListOfShape, TopTools_IndexedMapOfShape
 
-__all__ = ["sew", "shared_edge_pairs", "shared_edge_uv", "connected_groups", "corner_points"]
+__all__ = ["sew", "shared_edge_pairs", "shared_edge_uv", "connected_groups", "corner_points", "edge_tolerances"]
 
 
 def sew(faces: list, tolerance: float):
@@ -153,3 +153,38 @@ def corner_points(shape, faces: list, min_faces: int = 3) -> tuple[np.ndarray, l
             points.append((p.X(), p.Y(), p.Z()))
             owners.append(idx)
     return np.asarray(points, dtype=float).reshape(-1, 3), owners
+
+
+def edge_tolerances(shape, faces: list) -> np.ndarray:
+    """How far apart faces may be where they meet, by OCCT's tolerances.
+
+    Returns
+    -------
+    (F, F) float
+        Entry (i, j), i != j: the largest tolerance of the edges (and their
+        vertices) that faces i and j share; entry (i, i): the largest of
+        face i's own edges and vertices; faces sharing no edge get the
+        larger of their own (they may meet at a vertex). Model units.
+    """
+    n = len(faces)
+    fmap = _index_map(faces)
+    pair = np.zeros((n, n))
+    own = np.zeros(n)
+    anc = _edge_owners(shape)
+    for e in range(1, anc.Extent() + 1):
+        edge = TopoDS.Edge_s(anc.FindKey(e))
+        tol = float(BRep_Tool.Tolerance_s(edge))
+        vexp = TopExp_Explorer(edge, TopAbs_VERTEX)
+        while vexp.More():
+            tol = max(tol, float(BRep_Tool.Tolerance_s(TopoDS.Vertex_s(vexp.Current()))))
+            vexp.Next()
+        idx = sorted({fmap.FindIndex(f) - 1 for f in anc.FindFromIndex(e)} - {-1})
+        for a in idx:
+            own[a] = max(own[a], tol)
+            for b in idx:
+                if a != b:
+                    pair[a, b] = max(pair[a, b], tol)
+    shares = pair > 0
+    out = np.where(shares, pair, np.maximum(own[:, None], own[None, :]))
+    out[np.arange(n), np.arange(n)] = own
+    return out
