@@ -307,14 +307,14 @@ def invert_points(cad, points, *, tolerances: Tolerances = DEFAULT_TOLERANCES, s
         band = 2.0 * dist[sel] + own_tol[f] + 2.0 * accuracy[pid[sel]] + floor
         tight[sel] = cad.faces[f].contains(uv[sel], tol=band, metric=metric[sel])
     t_pick = time.perf_counter()
-    result = _pick(n, pid[valid], cf[valid], uv[valid], dist[valid], tight[valid])
+    result, others = _pick(n, pid[valid], cf[valid], uv[valid], dist[valid], tight[valid])
     n_fallback = 0
     missing = np.flatnonzero(result.faces[:, 0] < 0)
     if len(missing):
         # OCCT's projector on the candidate faces of the points no candidate
         # explained (rare: a seed far off on a strongly curved face).
         n_fallback = _occt_fallback(cad, points, missing, pid, cf, tol_face, 2.0 * tol + own_tol, prec, result)
-    counts = _join_faces(cad, points, result, accuracy, tolerances)
+    counts = _join_faces(cad, points, result, others, accuracy, tolerances)
     off = result.off_cad
     off_nearest = _nearest_untrimmed(n, off, pid, dist, tree, points)
     first = result.faces[:, 0] >= 0
@@ -359,24 +359,28 @@ def _nearest_untrimmed(n, off, pid, dist, tree, points) -> float:
     return float(d.min())
 
 
-def _pick(n, pid, face, uv, dist, tight) -> Inversion:
+def _pick(n, pid, face, uv, dist, tight):
     """Per point, its valid candidate faces ordered: those whose trimming
-    holds the foot to the point's accuracy first, then by distance; the
-    first one fills slot 0, the next ones (candidates for an edge or a
-    corner) slots 1 and 2 (checked by :func:`_join_faces`)."""
+    holds the foot to the point's accuracy first, then by distance. The
+    first fills slot 0; the others are the candidates for an edge or a
+    corner (checked by :func:`_join_faces`).
+
+    Returns
+    -------
+    Inversion
+        Slot 0 only.
+    others : tuple of arrays
+        (point, face, uv, distance) of the other candidates.
+    """
     faces = np.full((n, SLOTS), -1, dtype=np.int32)
     uvs = np.full((n, SLOTS, 2), np.nan)
     d = np.full((n, SLOTS), np.inf)
     order = np.lexsort((dist, ~tight, pid))
     pid, face, uv, dist = pid[order], face[order], uv[order], dist[order]
-    if len(pid):
-        start = np.r_[True, pid[1:] != pid[:-1]]
-        rank = np.arange(len(pid)) - np.maximum.accumulate(np.where(start, np.arange(len(pid)), 0))
-        keep = rank < SLOTS
-        faces[pid[keep], rank[keep]] = face[keep]
-        uvs[pid[keep], rank[keep]] = uv[keep]
-        d[pid[keep], rank[keep]] = dist[keep]
-    return Inversion(faces, uvs, d)
+    first = np.r_[True, pid[1:] != pid[:-1]] if len(pid) else np.zeros(0, dtype=bool)
+    faces[pid[first], 0], uvs[pid[first], 0], d[pid[first], 0] = face[first], uv[first], dist[first]
+    rest = ~first
+    return Inversion(faces, uvs, d), (pid[rest], face[rest], uv[rest], dist[rest])
 
 
 def _occt_fallback(cad, points, missing, pid, cf, tol_face, band, prec, result) -> int:
@@ -398,21 +402,23 @@ def _occt_fallback(cad, points, missing, pid, cf, tol_face, band, prec, result) 
     return found
 
 
-def _join_faces(cad, points, result, accuracy, tolerances) -> dict:
-    """Keep the second and third candidate faces of a point only where it is
-    on their edge (or corner) with its first face, and give it the common
-    point's parameters there.
+def _join_faces(cad, points, result, others, accuracy, tolerances) -> dict:
+    """Give a point its other candidate faces only where it is on their edge
+    (or corner) with its first face, with the common point's parameters.
 
     The common point Q of the faces nearest to the point P is found from the
-    foot points (:func:`~cadadapt.cad.pairs.nearest_common_points`, k = 2 or 3). P is
-    on the edge when Q is within P's own accuracy of it: twice P's distance
-    to those faces, plus the edge's OCCT tolerance, plus the grid's accuracy,
-    plus 1e-9 L; the faces meet at Q to twice the edge's tolerance (a file
+    foot points (:func:`~cadadapt.cad.pairs.nearest_common_points`, k = 2
+    or 3). P is on the edge when Q is within P's own accuracy of it: twice
+    P's distance to the nearest of them, plus twice the edge's OCCT tolerance (each
+    face's boundary is within it of the edge), plus twice the grid's
+    accuracy, plus 1e-9 L; the faces meet at Q to the same band (a file
     whose faces are apart at the edge: Q is then the mid-point of their
-    nearest points); and Q is on every trimmed face to the same band. A
-    point merely near another face (a tangent seam's neighbour beyond the
-    seam, the other side of a thin trailing edge) has no common point near
-    it and keeps its one face.
+    nearest points); and Q is on every trimmed face to that band. A point
+    merely near another face (a tangent seam's neighbour beyond the seam,
+    the other side of a thin trailing edge) has no common point near it and
+    keeps its one face. Of several edges, the two whose Q is nearest make a
+    corner if the three faces have a common point within the band (else the
+    nearer edge stays).
 
     Where the faces meet (to 1e-14 L) the point gets Q's parameters on each;
     where the file leaves them apart, its foot point on each (each slot's
@@ -424,82 +430,99 @@ def _join_faces(cad, points, result, accuracy, tolerances) -> dict:
         ``n_edge_candidates``, ``n_edges_joined``, ``n_corners_joined``,
         ``n_joined_apart`` (edges or corners whose faces the file leaves apart).
     """
-    faces, uv, d = result.faces, result.uv, result.distances
     L = cad.size
     floor = 1e-9 * L
     target = 1e-4 * tolerances.absolute("intersection", L)
+    opid, oface, ouv, odist = others
 
-    def test(idx, slots):
-        """Solve vertices ``idx`` on the faces of ``slots``; which are on them."""
-        fs = faces[idx][:, slots]
+    def test(idx, fs, uvs, ds):
+        """Points ``idx`` on faces ``fs`` (m, k) from feet ``uvs``: which are on them."""
+        k = fs.shape[1]
         e = np.zeros(len(idx))
-        for a in range(len(slots)):
-            for b in range(a + 1, len(slots)):
+        for a in range(k):
+            for b in range(a + 1, k):
                 e = np.maximum(e, cad.pair_tolerance(fs[:, a], fs[:, b]))
+        e = 2.0 * e
         acc = 2.0 * accuracy[idx] + floor
-        band = 2.0 * d[idx][:, slots].max(axis=1) + e + acc
-        sol = nearest_common_points(cad, fs, uv[idx][:, slots], points[idx], tol=target, radius=band)
-        ok = (np.linalg.norm(sol.points - points[idx], axis=1) <= band) & (sol.residual <= 2.0 * e + acc)
-        for j in range(len(slots)):
+        # The point's own distance: to its nearest face (a far candidate must
+        # not widen the band it is tested with).
+        band = 2.0 * ds.min(axis=1) + e + acc
+        sol = nearest_common_points(cad, fs, uvs, points[idx], tol=target, radius=band)
+        q = np.linalg.norm(sol.points - points[idx], axis=1)
+        ok = (q <= band) & (sol.residual <= e + acc)
+        for j in range(k):
             for f in np.unique(fs[ok, j]):
                 sel = np.flatnonzero(ok & (fs[:, j] == f))
                 face = cad.faces[f]
-                ok[sel] = face.contains(sol.uv[sel, j], tol=e[sel] + acc[sel], metric=_metric(face, sol.uv[sel, j]))
-        return ok, sol
+                # Undecided within the polygon's chord error counts as on the
+                # face: Q is then at the face's boundary, as an edge point is
+                # (OCCT's classifier samples the loops too, no finer).
+                ok[sel] = face.contains(sol.uv[sel, j], tol=e[sel] + acc[sel], metric=_metric(face, sol.uv[sel, j]),
+                                        exact=False)
+        return ok, q, sol
 
-    has1 = np.flatnonzero(faces[:, 1] >= 0)
-    has2 = np.flatnonzero(faces[:, 2] >= 0)
-    ok1 = np.zeros(len(faces), dtype=bool)
-    ok2 = np.zeros(len(faces), dtype=bool)
-    sols = {}
-    if len(has1):
-        ok, sols[1] = test(has1, [0, 1])
-        ok1[has1] = ok
-    if len(has2):
-        ok, sols[2] = test(has2, [0, 2])
-        ok2[has2] = ok
+    faces, uv, d = result.faces, result.uv, result.distances
+    keep = faces[opid, 0] >= 0
+    opid, oface, ouv, odist = opid[keep], oface[keep], ouv[keep], odist[keep]
+    ok, q, sol2 = test(opid, np.c_[faces[opid, 0], oface], np.stack([uv[opid, 0], ouv], axis=1),
+                       np.c_[d[opid, 0], odist])
+    # The accepted edges of each point, nearest common point first.
+    acc_idx = np.flatnonzero(ok)
+    acc_idx = acc_idx[np.lexsort((q[acc_idx], opid[acc_idx]))]
+    pts_of = opid[acc_idx]
+    start = np.r_[True, pts_of[1:] != pts_of[:-1]] if len(pts_of) else np.zeros(0, dtype=bool)
+    rank = np.arange(len(pts_of)) - np.maximum.accumulate(np.where(start, np.arange(len(pts_of)), 0))
+    best = acc_idx[rank == 0]                          # one per point with an edge
+    second = acc_idx[rank == 1]                        # a second edge: maybe a corner
     new_faces = np.full_like(faces, -1)
     new_uv = np.full_like(uv, np.nan)
-    new_faces[:, 0], new_uv[:, 0] = faces[:, 0], uv[:, 0]
+    new_d = np.full_like(d, np.inf)
+    new_faces[:, 0], new_uv[:, 0], new_d[:, 0] = faces[:, 0], uv[:, 0], d[:, 0]
 
-    def put(idx, slots, sol):
-        """Vertices ``idx`` on the faces of ``slots``: Q's parameters where
-        the faces meet, the foot points where they stay apart."""
+    def put(idx, fs, sol, feet, feet_d):
+        """Points ``idx`` on faces ``fs``: Q's parameters where the faces
+        meet, the foot points (again from Q's, the first projection may
+        have stopped in another local minimum) where they stay apart."""
         met = sol.converged
-        for j, s in enumerate(slots):
-            new_faces[idx, j] = faces[idx, s]
-            new_uv[idx, j] = np.where(met[:, None], sol.uv[:, j], uv[idx, s])
+        for j in range(fs.shape[1]):
+            new_faces[idx, j] = fs[:, j]
+            new_uv[idx, j] = np.where(met[:, None], sol.uv[:, j], feet[:, j])
+            for f in np.unique(fs[~met, j]):
+                sel = np.flatnonzero(~met & (fs[:, j] == f))
+                fuv, fd = project_to_face(cad.faces[f], points[idx[sel]], sol.uv[sel, j], tol_dist=1e-15 * L)
+                better = fd < feet_d[sel, j]
+                new_uv[idx[sel[better]], j] = fuv[better]
         return int((~met).sum())
 
-    corner = np.flatnonzero(ok1 & ok2)
-    corner_ok = np.zeros(0, dtype=bool)
+    n_corners = 0
     apart = 0
-    if len(corner):
-        corner_ok, sol3 = test(corner, [0, 1, 2])
-        c = corner[corner_ok]
-        apart += put(c, [0, 1, 2], PointSolution(sol3.uv[corner_ok], sol3.points[corner_ok],
-                                                 sol3.residual[corner_ok], sol3.iterations[corner_ok], [], target))
-        # A point near a corner, on two of its edges' bands but not at the
-        # corner: keep the edge whose common point is nearer.
-        rest = corner[~corner_ok]
-        q1 = np.linalg.norm(sols[1].points[np.searchsorted(has1, rest)] - points[rest], axis=1)
-        q2 = np.linalg.norm(sols[2].points[np.searchsorted(has2, rest)] - points[rest], axis=1)
-        ok1[rest[q2 < q1]] = False
-        ok2[rest[q2 >= q1]] = False
-    ok1[corner[corner_ok]] = ok2[corner[corner_ok]] = False
-    for k, ok, has in ((1, ok1, has1), (2, ok2, has2)):
-        idx = np.flatnonzero(ok)
-        if len(idx):
-            pos = np.searchsorted(has, idx)
-            s = sols[k]
-            apart += put(idx, [0, k], PointSolution(s.uv[pos], s.points[pos], s.residual[pos], s.iterations[pos],
-                                                    [], target))
+    corner_pts = np.zeros(0, dtype=int)
+    if len(second):
+        # Pair each point's two nearest edges (both lists are in point order).
+        first_of = best[np.isin(opid[best], opid[second])]
+        cp = opid[second]
+        fs3 = np.c_[faces[cp, 0], oface[first_of], oface[second]]
+        uv3 = np.stack([uv[cp, 0], ouv[first_of], ouv[second]], axis=1)
+        d3 = np.c_[d[cp, 0], odist[first_of], odist[second]]
+        ok3, _, sol3 = test(cp, fs3, uv3, d3)
+        corner_pts = cp[ok3]
+        n_corners = int(ok3.sum())
+        apart += put(corner_pts, fs3[ok3], PointSolution(sol3.uv[ok3], sol3.points[ok3], sol3.residual[ok3],
+                                                          sol3.iterations[ok3], [], target), uv3[ok3], d3[ok3])
+    edge = best[~np.isin(opid[best], corner_pts)]
+    ep = opid[edge]
+    sol_e = PointSolution(sol2.uv[edge], sol2.points[edge], sol2.residual[edge], sol2.iterations[edge], [], target)
+    apart += put(ep, np.c_[faces[ep, 0], oface[edge]], sol_e, np.stack([uv[ep, 0], ouv[edge]], axis=1),
+                 np.c_[d[ep, 0], odist[edge]])
     # Distances of each slot's point from the vertex (what the slot holds).
-    new_d = np.full(faces.shape, np.inf)
-    for slot in range(faces.shape[1]):
+    for slot in range(1, faces.shape[1]):
         for f in np.unique(new_faces[:, slot][new_faces[:, slot] >= 0]):
             sel = np.flatnonzero(new_faces[:, slot] == f)
             new_d[sel, slot] = np.linalg.norm(cad.faces[f].evaluate(new_uv[sel, slot]) - points[sel], axis=1)
+    joined = np.flatnonzero(new_faces[:, 1] >= 0)
+    for f in np.unique(new_faces[joined, 0]):
+        sel = joined[new_faces[joined, 0] == f]
+        new_d[sel, 0] = np.linalg.norm(cad.faces[f].evaluate(new_uv[sel, 0]) - points[sel], axis=1)
     result.faces, result.uv, result.distances = new_faces, new_uv, new_d
-    return {"n_edge_candidates": int(len(has1)), "n_edges_joined": int(ok1.sum() + ok2.sum()),
-            "n_corners_joined": int(corner_ok.sum()), "n_joined_apart": apart}
+    return {"n_edge_candidates": int(len(np.unique(opid))), "n_edges_joined": int(len(edge)),
+            "n_corners_joined": n_corners, "n_joined_apart": apart}
