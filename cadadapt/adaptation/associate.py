@@ -37,7 +37,7 @@ from ..tolerances import DEFAULT_TOLERANCES, Tolerances
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Inversion", "invert_points", "project_to_face"]
+__all__ = ["Inversion", "invert_points", "project_to_face", "SeedTree", "component_distances", "coordinate_precision"]
 
 
 @dataclass
@@ -107,6 +107,15 @@ def _raster(face, per_span: int, min_per_dir: int) -> np.ndarray:
     return np.c_[uu.ravel(), vv.ravel()]
 
 
+def _face_samples(face, grid_uv, n_u, keep):
+    """KD-tree over a face's raster samples ``grid_uv`` (kept ones), and the
+    samples' covering radius (half the largest cell diagonal)."""
+    xyz = face.evaluate(grid_uv).reshape(n_u, -1, 3)
+    step_u = np.linalg.norm(np.diff(xyz, axis=0), axis=2).max(initial=0.0)
+    step_v = np.linalg.norm(np.diff(xyz, axis=1), axis=2).max(initial=0.0)
+    return cKDTree(xyz.reshape(-1, 3)[keep]), 0.5 * float(np.hypot(step_u, step_v))
+
+
 @dataclass
 class SeedTree:
     """KD-trees over samples of every face (built once per CAD, reusable).
@@ -122,54 +131,82 @@ class SeedTree:
     radius : (F,) float
         Covering radius of each face's samples: every point of the surface
         is within about this distance of a sample.
+    rasters : list of ((k_f, 2) float, int, (k_f,) bool)
+        Each face's whole raster, its count in u and which samples are kept
+        (inside the trimmed face): what :meth:`deformed` re-evaluates.
     """
 
     trees: list
     uv: list
     boxes: np.ndarray
     radius: np.ndarray
+    rasters: list
 
     @classmethod
     def build(cls, cad, per_span: int = 4, min_per_dir: int = 48, spacing: float = 5e-3) -> "SeedTree":
-        trees, uvs, radius = [], [], []
+        trees, uvs, radius, rasters = [], [], [], []
         for f in cad.faces:
             # Samples at most ``spacing * L`` apart (a large plane next to a
             # finely sampled fuselage must still seed its own vertices).
             extent = np.linalg.norm(f.bbox[1] - f.bbox[0])
             grid_uv = _raster(f, per_span, max(min_per_dir, int(np.ceil(extent / (spacing * cad.size)))))
             n_u = len(np.unique(grid_uv[:, 0]))
-            xyz = f.evaluate(grid_uv).reshape(n_u, -1, 3)
-            step_u = np.linalg.norm(np.diff(xyz, axis=0), axis=2).max(initial=0.0)
-            step_v = np.linalg.norm(np.diff(xyz, axis=1), axis=2).max(initial=0.0)
-            radius.append(0.5 * np.hypot(step_u, step_v))
             inside = f.contains(grid_uv, tol=1e-3 * max(f.uv_bounds[1] - f.uv_bounds[0], f.uv_bounds[3] - f.uv_bounds[2]),
                                 exact=False)
             keep = inside if inside.any() else np.ones(len(grid_uv), dtype=bool)
-            trees.append(cKDTree(xyz.reshape(-1, 3)[keep]))
+            tree, r = _face_samples(f, grid_uv, n_u, keep)
+            trees.append(tree)
+            radius.append(r)
             uvs.append(grid_uv[keep])
-        return cls(trees, uvs, np.stack([f.bbox for f in cad.faces]), np.asarray(radius))
+            rasters.append((grid_uv, n_u, keep))
+        return cls(trees, uvs, np.stack([f.bbox for f in cad.faces]), np.asarray(radius), rasters)
 
-    def candidates(self, points, margin):
+    def deformed(self, dcad) -> "SeedTree":
+        """The samples of ``dcad``, the CAD these were built on with some
+        faces' poles moved (``dcad.deformed_faces``): only those faces are
+        evaluated again, at the same (u, v)."""
+        trees, radius = list(self.trees), self.radius.copy()
+        for f in dcad.deformed_faces:
+            grid_uv, n_u, keep = self.rasters[f]
+            trees[f], radius[f] = _face_samples(dcad.faces[f], grid_uv, n_u, keep)
+        return SeedTree(trees, self.uv, np.stack([f.bbox for f in dcad.faces]), radius, self.rasters)
+
+    def candidates(self, points, margin, faces=None, return_distance: bool = False):
         """(point index, face, seed uv) for every face that may hold the point.
 
         A face is a candidate where its box (grown by ``margin``) holds the
         point and its nearest sample is within twice the samples' covering
         radius plus ``margin`` (farther, the surface cannot come within
         ``margin`` of the point); the seed is that nearest sample.
+
+        Parameters
+        ----------
+        points : (N, 3) float
+        margin : float or (F,) float
+            Per face where an array.
+        faces : iterable of int, optional
+            Only these faces (default: all).
+        return_distance : bool
+            Also return each candidate's distance to its nearest sample.
         """
-        pid, face, uv = [], [], []
-        for f, (tree, fuv) in enumerate(zip(self.trees, self.uv)):
-            lo, hi = self.boxes[f, 0] - margin, self.boxes[f, 1] + margin
+        margin = np.broadcast_to(np.asarray(margin, dtype=float), (len(self.trees),))
+        pid, face, uv, dist = [], [], [], []
+        for f in (range(len(self.trees)) if faces is None else faces):
+            tree, fuv = self.trees[f], self.uv[f]
+            lo, hi = self.boxes[f, 0] - margin[f], self.boxes[f, 1] + margin[f]
             sel = np.flatnonzero(np.all((points >= lo) & (points <= hi), axis=1))
             if len(sel):
-                d, k = tree.query(points[sel], distance_upper_bound=2.0 * self.radius[f] + margin)
+                d, k = tree.query(points[sel], distance_upper_bound=2.0 * self.radius[f] + margin[f])
                 ok = np.isfinite(d)
                 pid.append(sel[ok])
                 face.append(np.full(int(ok.sum()), f, dtype=np.int32))
                 uv.append(fuv[k[ok]])
+                dist.append(d[ok])
         if not pid:
-            return np.zeros(0, int), np.zeros(0, np.int32), np.zeros((0, 2))
-        return np.concatenate(pid), np.concatenate(face), np.vstack(uv)
+            out = np.zeros(0, int), np.zeros(0, np.int32), np.zeros((0, 2))
+            return out + (np.zeros(0),) if return_distance else out
+        out = np.concatenate(pid), np.concatenate(face), np.vstack(uv)
+        return out + (np.concatenate(dist),) if return_distance else out
 
     def nearest_distance(self, points) -> np.ndarray:
         """Distance of each point to the nearest sample of any face."""
@@ -526,3 +563,143 @@ def _join_faces(cad, points, result, others, accuracy, tolerances) -> dict:
     result.faces, result.uv, result.distances = new_faces, new_uv, new_d
     return {"n_edge_candidates": int(len(np.unique(opid))), "n_edges_joined": int(len(edge)),
             "n_corners_joined": n_corners, "n_joined_apart": apart}
+
+
+def component_distances(cad, points, tree: SeedTree, components, member, band, *, seeds=None, witness=None,
+                        accept=None, tolerances: Tolerances = DEFAULT_TOLERANCES):
+    """Fresh distance of each point to each of its components: the nearest
+    trimmed face of the component, found without any (u, v) the point carries.
+
+    For each component, the faces whose samples come near a member point
+    (:meth:`SeedTree.candidates`) are projected onto from their nearest
+    sample (:func:`project_to_face`); a foot counts where the trimmed face
+    holds it to ``band`` (a length at the foot point's metric; polygon test,
+    the undecided counting as inside); the smallest distance wins. This is
+    the measure the validity check trusts: a vertex that an association left
+    on one side of a junction is still measured against the other.
+
+    Parameters
+    ----------
+    cad : CadModel
+        The CAD to measure against (deformed or not; ``tree`` its samples).
+    points : (N, 3) float
+    tree : SeedTree
+    components : sequence of list of int
+        The faces of each component.
+    member : (N, C) bool
+        Which components each point is measured against.
+    band : (F,) float
+        Per face, how far outside its trimming a foot may be (model units):
+        wider on faces whose trimming a deformation made stale (the moving
+        junction's).
+    seeds : (face, uv), optional
+        (N, C) int and (N, C, 2) float: an earlier call's nearest faces and
+        foot points (the input's, on the undeformed CAD), which seed the
+        projection onto those faces instead of the nearest sample (fewer
+        iterations; the faces measured are still every candidate's).
+    witness : (faces, uv), optional
+        (N, K) int and (N, K, 2) float: points the caller holds on some
+        faces (an association's slots). Where a slot's face is of the
+        component and its (u, v) inside that trimmed face (to ``band``),
+        |P - S(u, v)| bounds the distance from above: it is taken without a
+        projection where it is at most ``accept``; elsewhere the fresh
+        measure runs and the smaller stands. A witness can only show a point
+        on its component, never hide that it is off: a component the slots
+        do not name, or name with a point too far, is measured afresh.
+    accept : (N, C) float, optional
+        Default: every valid witness is taken.
+
+    Returns
+    -------
+    distance : (N, C) float
+        NaN where not a member; inf where no face of the component holds a
+        foot point.
+    face : (N, C) int
+        The nearest face (-1 where none).
+    uv : (N, C, 2) float
+        The foot point on it (NaN where none).
+    """
+    points = as_points(points)
+    n, c = member.shape
+    L = cad.size
+    dist = np.full((n, c), np.nan)
+    nearest = np.full((n, c), -1, dtype=np.int64)
+    foot = np.full((n, c, 2), np.nan)
+    band = np.asarray(band, dtype=float)
+    for k, comp_faces in enumerate(components):
+        idx = np.flatnonzero(member[:, k])
+        if not len(idx):
+            continue
+        w_d, w_face, w_uv = _witness(cad, points, idx, comp_faces, witness, band)
+        if witness is not None:
+            ok = np.isfinite(w_d) & (w_d <= (np.inf if accept is None else accept[idx, k]))
+            dist[idx[ok], k], nearest[idx[ok], k], foot[idx[ok], k] = w_d[ok], w_face[ok], w_uv[ok]
+            idx, w_d, w_face, w_uv = idx[~ok], w_d[~ok], w_face[~ok], w_uv[~ok]
+            if not len(idx):
+                continue
+        pid, cf, cuv, dsample = tree.candidates(points[idx], margin=band, faces=comp_faces, return_distance=True)
+        # First the most likely face of each point (the earlier call's, else
+        # the one with the nearest sample); then only the faces that can be
+        # nearer: the surface is within twice the samples' covering radius
+        # of its nearest sample, so a face whose nearest sample is farther
+        # than that beyond the distance found cannot hold a nearer point.
+        likely = np.zeros(len(pid), dtype=bool)
+        if seeds is not None:
+            again = seeds[0][idx[pid], k] == cf
+            cuv[again] = seeds[1][idx[pid[again]], k]
+            likely = again.copy()
+        order = np.lexsort((dsample, ~likely, pid))
+        head = order[np.r_[True, pid[order][1:] != pid[order][:-1]]] if len(pid) else order
+        d = np.full(len(pid), np.inf)
+        fuv = np.full((len(pid), 2), np.nan)
+        done = np.zeros(len(pid), dtype=bool)
+
+        def measure(which):
+            for f in np.unique(cf[which]):
+                sel = which[cf[which] == f]
+                face = cad.faces[f]
+                fuv[sel], fd = project_to_face(face, points[idx[pid[sel]]], cuv[sel],
+                                               max_iter=tolerances.newton_max_iter, tol_dist=1e-15 * L)
+                inside = face.contains(fuv[sel], tol=band[f], metric=_metric(face, fuv[sel]), exact=False)
+                d[sel] = np.where(inside, fd, np.inf)
+            done[which] = True
+
+        measure(head)
+        found = np.full(len(idx), np.inf)
+        found[pid[head]] = d[head]
+        rest = np.flatnonzero(~done & (dsample - 2.0 * tree.radius[cf] <= found[pid] + band[cf]))
+        measure(rest)
+        order = np.lexsort((d, pid))
+        first = order[np.r_[True, pid[order][1:] != pid[order][:-1]]] if len(pid) else order
+        first = first[np.isfinite(d[first])]
+        dist[idx, k], nearest[idx, k], foot[idx, k] = w_d, w_face, w_uv
+        better = d[first] < w_d[pid[first]]
+        first = first[better]
+        dist[idx[pid[first]], k] = d[first]
+        nearest[idx[pid[first]], k] = cf[first]
+        foot[idx[pid[first]], k] = fuv[first]
+    return dist, nearest, foot
+
+
+def _witness(cad, points, idx, comp_faces, witness, band):
+    """Per point of ``idx``: the smallest |P - S(u, v)| over its witness
+    slots on faces of the component whose (u, v) the trimmed face holds
+    (inf where none), with that face and (u, v)."""
+    n = len(idx)
+    w_d = np.full(n, np.inf)
+    w_face = np.full(n, -1, dtype=np.int64)
+    w_uv = np.full((n, 2), np.nan)
+    if witness is None:
+        return w_d, w_face, w_uv
+    faces, uv = witness
+    for slot in range(faces.shape[1]):
+        fs = faces[idx, slot]
+        for f in np.unique(fs[np.isin(fs, comp_faces)]):
+            sel = np.flatnonzero(fs == f)
+            face = cad.faces[f]
+            u = uv[idx[sel], slot]
+            d = np.linalg.norm(face.evaluate(u) - points[idx[sel]], axis=1)
+            d = np.where(face.contains(u, tol=band[f], metric=_metric(face, u), exact=False), d, np.inf)
+            better = d < w_d[sel]
+            w_d[sel[better]], w_face[sel[better]], w_uv[sel[better]] = d[better], f, u[better]
+    return w_d, w_face, w_uv

@@ -1,8 +1,9 @@
 """The checks of an adapted grid and the report that says whether it is valid.
 
 Both methods end here. :func:`check_surface` measures the adapted surface
-grid independently of the (u, v) that placed its vertices where it can
-(distance to the deformed faces by projection), plus the intersection
+grid independently of the association that placed its vertices (the fresh
+distance of every vertex to each component it lies on, :func:`cad_distances`),
+plus the intersection
 residual, inverted and covered cells, gaps along seams and cell quality;
 :func:`build_report` turns that, the method's own figures and the volume's
 into the one :class:`Report`. No other module builds or changes a report.
@@ -16,9 +17,11 @@ import numpy as np
 
 from ..grid.carrier import uv_on_face
 from ..grid.cells import normal_signs
-from .slots import distances, face_spread
+from .associate import component_distances
+from .setup import trim_band
+from .slots import face_spread
 
-__all__ = ["Report", "SurfaceCheck", "check_surface", "build_report"]
+__all__ = ["Report", "SurfaceCheck", "check_surface", "build_report", "cad_distances"]
 
 
 def _read_only(self, *args, **kwargs):
@@ -108,7 +111,8 @@ class SurfaceCheck:
     Attributes
     ----------
     cad_distance : (N,) float
-        Distance of every vertex to its deformed face(s), by projection.
+        Distance of every vertex to its deformed components (the farthest of
+        them), by a fresh projection (:func:`cad_distances`).
     cad_deviation : dict
     n_inverted, n_covered : int
     max_gap : float
@@ -165,6 +169,49 @@ def _covered(setup, dcad, uv) -> int:
     return covered
 
 
+def cad_distances(setup, dcad, points, uv=None):
+    """Fresh distance of every vertex to each of its components' deformed
+    faces, independent of the association the adaptation moved it with.
+
+    Each vertex is measured against the components it lies on in the input
+    (:attr:`Setup.member`, found afresh, so an intersection vertex against
+    both sides even where its association names one): the nearest trimmed
+    face of each, by projection from the deformed faces' samples
+    (:func:`~cadadapt.adaptation.associate.component_distances`). Trimming
+    loops are those of the CAD as read, stale where the deformation moved
+    the intersection: on deformed faces and on the faces that share an edge
+    with a deformed face of another component, the band grows by the
+    largest pole move.
+
+    Returns
+    -------
+    distance : (N, C) float
+        NaN where not a member.
+    face : (N, C) int
+        The nearest face of each component (-1 where none holds a foot point).
+    """
+    cad = setup.cad
+    band = trim_band(dcad, setup.tolerances)
+    deformed = list(dcad.deformed_faces)
+    if deformed:
+        move = max(float(np.linalg.norm(dcad.faces[f].poles - cad.faces[f].poles, axis=-1).max()) for f in deformed)
+        stale = set(deformed)
+        for a, b in cad.shared_edges:
+            for x, y in ((a, b), (b, a)):
+                if x in deformed and setup.face_component[x] != setup.face_component[y]:
+                    stale.add(y)
+        band[list(stale)] += move
+    tree = setup.seed_tree.deformed(dcad)
+    # The adapted (u, v) are witnesses only: a point of a trimmed deformed
+    # face within the input's distance (plus half the limit) of the vertex
+    # shows it on that component; any other vertex is projected afresh.
+    accept = setup.input_cad_distance + 0.5 * setup.tolerances.absolute("on_cad", dcad.size)
+    dist, face, _ = component_distances(dcad, points, tree, setup.component_faces, setup.member, band,
+                                        seeds=setup.input_foot, witness=None if uv is None else (setup.grid.association.faces, uv),
+                                        accept=accept, tolerances=setup.tolerances)
+    return dist, face
+
+
 def check_surface(setup, dcad, points, uv, inter_info: dict, outside, moving, *, exempt=()) -> SurfaceCheck:
     """Measure an adapted surface grid.
 
@@ -191,20 +238,30 @@ def check_surface(setup, dcad, points, uv, inter_info: dict, outside, moving, *,
     """
     L = dcad.size
     faces = setup.grid.association.faces
-    by_slot = distances(dcad, faces, uv, points)
-    dist = np.nanmax(np.where(faces >= 0, by_slot, -np.inf), axis=1).clip(0.0)
-    comp_of = setup.face_component
-    slot_comp = np.where(faces >= 0, comp_of[np.maximum(faces, 0)], None)
-    moved_comps = {comp_of[int(f)] for f in dcad.deformed_faces}
+    comps = setup.components
+    moved_comps = {setup.face_component[int(f)] for f in dcad.deformed_faces}
+    fresh, nearest = cad_distances(setup, dcad, points, uv)
+    dist = np.nanmax(np.where(setup.member, fresh, -np.inf), axis=1).clip(0.0)
     per_face, per_component = {}, {}
-    for f in np.unique(faces[faces >= 0]):
-        per_face[int(f)] = float(by_slot[faces == f].max())
-        c = comp_of[int(f)]
-        per_component[c] = max(per_component.get(c, 0.0), per_face[int(f)])
+    for k, c in enumerate(comps):
+        idx = np.flatnonzero(setup.member[:, k])
+        if not len(idx):
+            continue
+        per_component[c] = float(fresh[idx, k].max())
+        f = nearest[idx, k]
+        # A vertex no face of its component holds counts on the face its
+        # association gives it there (or the component's first face).
+        own = np.where(np.isin(faces[idx], setup.component_faces[k]), faces[idx], -1).max(axis=1)
+        f = np.where(f >= 0, f, np.where(own >= 0, own, setup.component_faces[k][0]))
+        for face in np.unique(f):
+            per_face[int(face)] = max(per_face.get(int(face), 0.0), float(fresh[idx[f == face], k].max()))
     # Off is what the adaptation added to the input's own distance from its
     # CAD (a file's gaps at seams, a mesher's edge tolerance, float32 grids),
-    # face by face; faces of exempt components are reported, not counted.
-    excess = np.where((faces >= 0) & ~np.isin(slot_comp, list(exempt)), by_slot - setup.input_distance, -np.inf)
+    # component by component; exempt components are reported, not counted.
+    counted = setup.member & ~np.isin(np.asarray(comps, dtype=object), list(exempt))[None, :]
+    with np.errstate(invalid="ignore"):
+        excess = np.where(counted, fresh - setup.input_cad_distance, -np.inf)
+    excess = np.where(np.isnan(excess), -np.inf, excess)
     worst_i, worst_k = np.unravel_index(int(np.argmax(excess)), excess.shape) if excess.size else (0, 0)
     worst = float(max(excess[worst_i, worst_k], 0.0)) if excess.size else 0.0
     gap = _gap(setup, dcad, uv, moving)
@@ -220,8 +277,10 @@ def check_surface(setup, dcad, points, uv, inter_info: dict, outside, moving, *,
             notes.append(f"component {c} is {per_component[c] / L:.1e} L off its CAD "
                          "(not re-projected, as asked)")
     if worst > tol_cad:
-        reasons.append(f"vertex {worst_i} is {by_slot[worst_i, worst_k] / L:.1e} L off its deformed face "
-                       f"{faces[worst_i, worst_k]}, {worst / L:.1e} L farther than the input was (limit "
+        where = (f"face {nearest[worst_i, worst_k]}" if nearest[worst_i, worst_k] >= 0
+                 else "no face of it holds its foot point")
+        reasons.append(f"vertex {worst_i} is {fresh[worst_i, worst_k] / L:.1e} L off the deformed component "
+                       f"{comps[worst_k]} (nearest {where}), {worst / L:.1e} L farther than the input was (limit "
                        f"{tol_cad / L:.0e} L)")
     if inter_info.get("exempt"):
         notes.append(f"intersection vertices {inter_info['max_residual'] / L:.1e} L off the fixed "
@@ -241,7 +300,7 @@ def check_surface(setup, dcad, points, uv, inter_info: dict, outside, moving, *,
     if gap > tol_cad:
         reasons.append(f"an edge between two faces of one component opened by {gap / L:.1e} L")
     deviation = {"max": max(per_face.values(), default=0.0),
-                 "limit": tol_cad, "input_max": float(np.nanmax(setup.input_distance, initial=0.0)),
+                 "limit": tol_cad, "input_max": float(np.nanmax(setup.input_cad_distance, initial=0.0)),
                  "max_over_L": max(per_face.values(), default=0.0) / L,
                  "per_face": per_face, "per_component": per_component,
                  # The fixed components' own line (the paper's RBF moves them off).

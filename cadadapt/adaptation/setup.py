@@ -19,6 +19,7 @@ import numpy as np
 from ..grid.carrier import Association, SurfaceGrid
 from ..grid.cells import normal_signs
 from ..tolerances import DEFAULT_TOLERANCES, Tolerances
+from .associate import SeedTree
 from .intersection import Junction
 from .slots import distances
 
@@ -115,6 +116,51 @@ def complete_corners(cad, grid: SurfaceGrid, tolerances: Tolerances = DEFAULT_TO
     return grid.with_points(points, Association.from_slots(faces, uv)), len(done)
 
 
+def trim_band(cad, tolerances: Tolerances = DEFAULT_TOLERANCES) -> np.ndarray:
+    """(F,) how far outside its trimming a foot point may be and still count
+    on the face, in the fresh distance measure: twice the association
+    tolerance plus twice the face's own edge tolerance (model units)."""
+    own = cad.pair_tolerance(np.arange(cad.n_faces), np.arange(cad.n_faces))
+    return 2.0 * tolerances.absolute("association", cad.size) + 2.0 * own
+
+
+def _components_of_vertices(cad, grid, tree, components, component_faces, face_component, input_distance,
+                            tolerances):
+    """Which components each vertex lies on, and its fresh distance to them,
+    on the undeformed CAD (see :attr:`Setup.member`)."""
+    from .associate import component_distances, coordinate_precision
+
+    n, c = grid.n_vertices, len(components)
+    L = cad.size
+    every = np.ones((n, c), dtype=bool)
+    assoc = grid.association
+    d0, face0, uv0 = component_distances(cad, grid.points, tree, component_faces, every,
+                                         trim_band(cad, tolerances), witness=(assoc.faces, assoc.uv),
+                                         tolerances=tolerances)
+    nearest = np.min(np.where(np.isfinite(d0), d0, np.inf), axis=1)
+    seen = np.isfinite(nearest)
+    typical = 3.0 * float(np.median(nearest[seen])) if seen.any() else 0.0
+    accuracy = np.maximum(coordinate_precision(grid.points), min(typical, tolerances.absolute("association", L)))
+    # On a component: as close to it as to the nearest one, to the vertex's
+    # own accuracy (the file's edge tolerance, the grid's precision).
+    member = np.isfinite(d0) & (d0 <= nearest[:, None] + 2.0 * cad.edge_tolerance + 2.0 * accuracy[:, None]
+                                + 1e-9 * L)
+    faces = grid.association.faces
+    comp_index = {name: k for k, name in enumerate(components)}
+    for slot in range(faces.shape[1]):
+        has = np.flatnonzero(faces[:, slot] >= 0)
+        cols = np.array([comp_index[name] for name in face_component[faces[has, slot]]], dtype=int)
+        fresh = member[has, cols]
+        member[has, cols] = True
+        # A component the association names but the fresh measure did not
+        # find a face of: the association's own distance stands for it.
+        assoc_d = input_distance[has, slot]
+        d0[has[~fresh], cols[~fresh]] = np.where(np.isfinite(d0[has[~fresh], cols[~fresh]]),
+                                                 np.fmax(d0[has[~fresh], cols[~fresh]], assoc_d[~fresh]),
+                                                 assoc_d[~fresh])
+    return member, np.where(member, d0, np.nan), (face0, uv0)
+
+
 @dataclass(frozen=True, eq=False)
 class Setup:
     """The set-up of one associated grid, shared by the NURBS and RBF methods.
@@ -136,8 +182,28 @@ class Setup:
         Cell quality of the undeformed grid (:func:`cadadapt.grid.cells.quality`).
     input_distance : (N, 3) float
         How far each vertex already is from each of its faces on the
-        undeformed CAD (by projection; NaN in empty slots): the input's own
-        accuracy, which the checks discount.
+        undeformed CAD (by projection from its (u, v); NaN in empty slots).
+    seed_tree : SeedTree
+        Samples of the undeformed CAD's faces (the check re-evaluates the
+        deformed ones at the same (u, v)).
+    components : tuple of str
+        The CAD's components, in the order of the columns below.
+    component_faces : tuple of (k,) int
+        The faces of each component.
+    member : (N, C) bool
+        The components each vertex lies on, measured afresh on the
+        undeformed CAD (:func:`~cadadapt.adaptation.associate.component_distances`),
+        not read from the association (a junction vertex the association
+        gave one face only is still on both components), joined with the
+        association's own.
+    input_cad_distance : (N, C) float
+        That fresh distance of each vertex to each of its components on the
+        undeformed CAD (NaN where not a member): the input's own accuracy,
+        which the validity check discounts.
+    input_foot : ((N, C) int, (N, C, 2) float)
+        The nearest face of each component and the foot point on it, from
+        that measure: the check's seeds on the deformed CAD (fewer
+        iterations than from the samples; never the association's (u, v)).
     n_corners_completed : int
         Vertices at the model's corners that got faces their association
         lacked (:func:`complete_corners`).
@@ -153,6 +219,12 @@ class Setup:
     orientation: np.ndarray
     quality: dict
     input_distance: np.ndarray
+    seed_tree: object
+    components: tuple
+    component_faces: tuple
+    member: np.ndarray
+    input_cad_distance: np.ndarray
+    input_foot: tuple
     n_corners_completed: int
     timings_s: dict
 
@@ -176,7 +248,13 @@ class Setup:
         orientation = normal_signs(cad, carrier.points, carrier.triangles, assoc.faces, assoc.uv)
         quality = carrier.quality()
         input_distance = distances(cad, assoc.faces, assoc.uv, carrier.points)
+        tree = SeedTree.build(cad)
+        components = tuple(dict.fromkeys(face_component.tolist()))
+        component_faces = tuple(np.flatnonzero(face_component == c) for c in components)
+        member, input_cad, input_foot = _components_of_vertices(cad, carrier, tree, components, component_faces,
+                                                    face_component, input_distance, tolerances)
         return cls(cad, carrier, tolerances, face_component, junction, orientation, quality, input_distance,
+                   tree, components, component_faces, member, input_cad, input_foot,
                    n_completed, {"associate": t_assoc, "setup": time.perf_counter() - t0})
 
     @property

@@ -248,7 +248,9 @@ class Face:
         # The polygon is off the true loop by up to its sag (in (u, v)): at
         # the point's scale, a length of sag times the larger metric.
         sag_len = 2.0 * sag * scale[cand].max(axis=1)
-        odd, dist = _even_odd(uv[cand], loops, scale[cand], band=tol[cand] + sag_len)
+        # Without the exact refinement, a point inside the polygon is inside
+        # (its distance to the loop decides nothing): measure only the others.
+        odd, dist = _even_odd(uv[cand], loops, scale[cand], band=tol[cand] + sag_len, inside_too=exact)
         signed = np.where(odd, dist, -dist)                 # > 0 inside (inf far inside)
         accept = signed - sag_len >= -tol[cand]
         undecided = ~accept & (signed + sag_len >= -tol[cand])
@@ -266,9 +268,10 @@ class Face:
         return result
 
 
-def _even_odd(uv: np.ndarray, loops: list[np.ndarray], scale: np.ndarray, band: np.ndarray):
+def _even_odd(uv: np.ndarray, loops: list[np.ndarray], scale: np.ndarray, band: np.ndarray, inside_too: bool = True):
     """Even-odd rule over all loops, and each point's distance to the loops
-    where it is within its ``band`` of one (inf elsewhere).
+    where it is within its ``band`` of one (inf elsewhere; and for points
+    inside the polygon unless ``inside_too``).
 
     Distances are measured with the (u, v) axes scaled by the point's
     ``scale`` (M, 2). The crossing test is matplotlib's
@@ -285,11 +288,14 @@ def _even_odd(uv: np.ndarray, loops: list[np.ndarray], scale: np.ndarray, band: 
     a = np.vstack(loops)
     b = np.vstack([np.roll(loop, -1, axis=0) for loop in loops])
     half = 0.5 * float(np.linalg.norm(b - a, axis=1).max())
-    d_vertex, _ = cKDTree(a).query(uv)
     with np.errstate(over="ignore"):
         reach = band / scale.min(axis=1) + half
-    maybe = np.flatnonzero(d_vertex <= reach)
+    need = np.flatnonzero(np.ones(len(uv), dtype=bool) if inside_too else ~odd)
     dist = np.full(len(uv), np.inf)
+    if not len(need):
+        return odd, dist
+    d_vertex, _ = cKDTree(a).query(uv[need], distance_upper_bound=float(reach[need].max()))
+    maybe = need[d_vertex <= reach[need]]
     ab = (b - a)[None]
     for s in range(0, len(maybe), 2048):
         idx = maybe[s:s + 2048]
