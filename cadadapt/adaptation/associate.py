@@ -37,7 +37,8 @@ from ..tolerances import DEFAULT_TOLERANCES, Tolerances
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Inversion", "invert_points", "project_to_face", "SeedTree", "component_distances", "coordinate_precision"]
+__all__ = ["Inversion", "invert_points", "project_to_face", "SeedTree", "component_distances", "coordinate_precision",
+           "grid_accuracy"]
 
 
 @dataclass
@@ -249,6 +250,38 @@ def coordinate_precision(points) -> np.ndarray:
     return np.sqrt(3.0) * eps * np.abs(points).max(axis=1, initial=0.0)
 
 
+def grid_accuracy(points, nearest, cap: float) -> np.ndarray:
+    """(N,) how far each vertex may be from the point of the CAD it stands
+    for, as the grid itself shows (model units).
+
+    The coordinates' precision (:func:`coordinate_precision`); where the
+    vertices sit off the CAD at the level of float32 rounding although the
+    file holds doubles (a mesher computing in float32, a unit conversion
+    after it), a few float32 steps of each vertex's coordinates (that noise
+    goes along the surface as much as across it, and with each coordinate's
+    size, so the distance across alone would under-state it); and at least
+    three times the grid's median distance from the CAD. Never above ``cap``.
+
+    Parameters
+    ----------
+    points : (N, 3) float
+    nearest : (N,) float
+        Each vertex's distance to its nearest face (inf where none).
+    cap : float
+    """
+    points = np.asarray(points, dtype=float)
+    prec = coordinate_precision(points)
+    seen = np.isfinite(nearest)
+    if not seen.any():
+        return np.minimum(prec, cap)
+    size = np.abs(points).max(axis=1, initial=0.0)
+    step = 2.0 ** -24 * np.maximum(size, 1e-300)
+    if float(np.median(nearest[seen] / step[seen])) >= 0.05:
+        prec = np.maximum(prec, np.sqrt(3.0) * 2.0 ** -21 * size)
+    typical = 3.0 * float(np.median(nearest[seen]))
+    return np.minimum(np.maximum(prec, typical), cap)
+
+
 def _metric(face, uv) -> np.ndarray:
     """(m, 2) |Su|, |Sv| at each (u, v): lengths per unit of each parameter."""
     _, su, sv = face.evaluate(uv, 1)
@@ -328,13 +361,11 @@ def invert_points(cad, points, *, tolerances: Tolerances = DEFAULT_TOLERANCES, s
         sel = np.flatnonzero(near & (cf == f))
         band = 2.0 * tol + own_tol[f] + 2.0 * prec[pid[sel]]
         valid[sel] = cad.faces[f].contains(uv[sel], tol=band, metric=metric[sel])
-    # The grid's own accuracy: its coordinates' precision, or its typical
-    # distance from the CAD where that is larger (a mesher's float32
-    # arithmetic, a coarse export): three times the median nearest distance.
+    # The grid's own accuracy: its coordinates' precision, float32 noise,
+    # its typical distance from the CAD.
     nearest = np.full(n, np.inf)
     np.minimum.at(nearest, pid[valid], dist[valid])
-    typical = 3.0 * float(np.median(nearest[np.isfinite(nearest)])) if np.isfinite(nearest).any() else 0.0
-    accuracy = np.maximum(prec, min(typical, tol))
+    accuracy = grid_accuracy(points, nearest, tol)
     # Prefer a face whose trimming holds the foot point to the point's own
     # accuracy: near an edge the foot on the neighbour may be inside the loose
     # band yet a little closer (a tangent seam, a noisy vertex).

@@ -128,7 +128,7 @@ def _components_of_vertices(cad, grid, tree, components, component_faces, face_c
                             tolerances):
     """Which components each vertex lies on, and its fresh distance to them,
     on the undeformed CAD (see :attr:`Setup.member`)."""
-    from .associate import component_distances, coordinate_precision
+    from .associate import component_distances, grid_accuracy
 
     n, c = grid.n_vertices, len(components)
     L = cad.size
@@ -138,9 +138,7 @@ def _components_of_vertices(cad, grid, tree, components, component_faces, face_c
                                          trim_band(cad, tolerances), witness=(assoc.faces, assoc.uv),
                                          tolerances=tolerances)
     nearest = np.min(np.where(np.isfinite(d0), d0, np.inf), axis=1)
-    seen = np.isfinite(nearest)
-    typical = 3.0 * float(np.median(nearest[seen])) if seen.any() else 0.0
-    accuracy = np.maximum(coordinate_precision(grid.points), min(typical, tolerances.absolute("association", L)))
+    accuracy = grid_accuracy(grid.points, nearest, tolerances.absolute("association", L))
     # On a component: as close to it as to the nearest one, to the vertex's
     # own accuracy (the file's edge tolerance, the grid's precision).
     member = np.isfinite(d0) & (d0 <= nearest[:, None] + 2.0 * cad.edge_tolerance + 2.0 * accuracy[:, None]
