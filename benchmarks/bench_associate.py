@@ -5,14 +5,21 @@
 The grid is meshed with gmsh and stripped of its association; then the
 whole association (seeding included) is timed against a per-vertex loop of
 OCCT's GeomAPI_ProjectPointOnSurf onto the *correct* face, in the same run
-(issue: >= 10x faster, goal 25x; peak memory <= 2 GB). With
-``--baseline-sample N`` the OCCT loop runs on N vertices and is scaled.
+(issue 15: >= 25x less time; peak memory <= 2 GB). Every timing is printed
+with its ratio to that loop. The same grid as STL (float32 coordinates) is
+associated too, and the figures of both against gmsh's own association are
+printed: right face, all faces on edges and corners, and the largest
+distance of a slot's point from its vertex beyond the vertex's own distance
+(its float32 rounding). With ``--baseline-sample N`` the OCCT loop runs on N
+vertices and is scaled.
 """
 
 from __future__ import annotations
 
 import argparse
 import resource
+import sys
+import tempfile
 import time
 import tracemalloc
 from pathlib import Path
@@ -20,10 +27,12 @@ from pathlib import Path
 import numpy as np
 
 import cadadapt as ca
-from cadadapt.adaptation.associate import invert_points
+from cadadapt.adaptation.associate import SeedTree, invert_points
 from cadadapt.grid.mesh import mesh_surface
 
 REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / "tests"))
+from foreign import figures, foreign_points  # noqa: E402  (the tests' own figures)
 
 
 def main(argv=None):
@@ -38,18 +47,7 @@ def main(argv=None):
     pts, truth = mesh.grid.points, mesh.grid.association.cad_face
     n = len(pts)
 
-    times = []
-    for _ in range(2):
-        t0 = time.perf_counter()
-        inv = invert_points(cad, pts)
-        times.append(time.perf_counter() - t0)
-    t_ours = min(times)
-    # Memory in a separate call: tracemalloc slows numpy down.
-    tracemalloc.start()
-    invert_points(cad, pts)
-    _, peak = tracemalloc.get_traced_memory()
-    tracemalloc.stop()
-
+    # The baseline first: OCCT's projector onto the right face, per vertex.
     idx = np.arange(n)
     if args.baseline_sample and args.baseline_sample < n:
         idx = np.random.default_rng(0).choice(n, args.baseline_sample, replace=False)
@@ -59,19 +57,48 @@ def main(argv=None):
         cad.faces[f].project_occt(pts[sel])
     t_occt = (time.perf_counter() - t0) * n / len(idx)
 
-    right = (inv.cad_face == mesh.grid.association.cad_face) | (inv.cad_face == mesh.grid.association.cad_face2) | (
-        (inv.cad_face2 >= 0) & ((inv.cad_face2 == mesh.grid.association.cad_face) | (inv.cad_face2 == mesh.grid.association.cad_face2)))
-    print(f"grid            {n:,} vertices of {args.cad.name}")
-    print(f"cadadapt        {t_ours:.2f} s for the whole association, best of 2 "
-          f"(seed tree {inv.stats['timings_s']['seed_tree']:.2f} s, Newton {inv.stats['timings_s']['newton']:.2f} s)")
-    print(f"OCCT loop       {t_occt:.2f} s (GeomAPI_ProjectPointOnSurf onto the correct face"
-          + (f", {len(idx):,} vertices scaled" if len(idx) < n else "") + ")")
-    print(f"ratio           {t_occt / t_ours:.1f}x faster (issue: >= 10x, goal 25x)")
-    print(f"peak memory     {peak / 2**20:.0f} MiB in the association (numpy, tracemalloc); "
+    times = []
+    for _ in range(2):
+        t0 = time.perf_counter()
+        inv = invert_points(cad, pts)
+        times.append(time.perf_counter() - t0)
+    t_ours = min(times)
+    tree = SeedTree.build(cad)
+    t0 = time.perf_counter()
+    invert_points(cad, pts, seed_tree=tree)
+    t_reuse = time.perf_counter() - t0
+    # Memory in a separate call: tracemalloc slows numpy down.
+    tracemalloc.start()
+    invert_points(cad, pts)
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    with tempfile.TemporaryDirectory() as tmp:
+        stl_points, _, _ = foreign_points(mesh, "stl", Path(tmp))
+    t0 = time.perf_counter()
+    inv_stl = invert_points(cad, stl_points)
+    t_stl = time.perf_counter() - t0
+
+    def ratio(t):
+        return f"{t:6.2f} s   {t_occt / t:5.1f}x less than the OCCT loop"
+
+    tm = inv.stats["timings_s"]
+    print(f"grid              {n:,} vertices of {args.cad.name}")
+    print(f"OCCT loop         {t_occt:6.2f} s   (GeomAPI_ProjectPointOnSurf onto the right face"
+          + (f", {len(idx):,} vertices scaled)" if len(idx) < n else ")"))
+    print(f"association       {ratio(t_ours)} (whole, best of 2; issue 15: >= 25x)")
+    print(f"  seed tree       {ratio(tm['seed_tree'])}")
+    print(f"  projections     {ratio(tm['newton'])}")
+    print(f"  edges, corners  {ratio(tm['total'] - tm['seed_tree'] - tm['seed'] - tm['newton'])}")
+    print(f"  seed tree kept  {ratio(t_reuse)} (a second grid of the same CAD)")
+    print(f"the grid as STL   {ratio(t_stl)} (float32 coordinates)")
+    print(f"peak memory       {peak / 2**20:.0f} MiB in the association (numpy, tracemalloc); "
           f"process max RSS {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**10:.0f} MiB (issue: <= 2 GB)")
-    print(f"candidates      {inv.stats['n_candidates']:,} (vertex, face) pairs")
-    print(f"right face      {100 * right.mean():.3f} %, off CAD {inv.stats['n_off_cad']}, "
-          f"max distance {inv.stats['max_distance_over_L']:.1e} L")
+    print(f"candidates        {inv.stats['n_candidates']:,} (vertex, face) pairs")
+    for name, p, result in (("gmsh grid", pts, inv), ("as STL", stl_points, inv_stl)):
+        fig = figures(cad, mesh, p, result.faces, result.uv)
+        print(f"{name:17s} right face {100 * fig.right_face:.3f} % (>= 99.9), all faces on {fig.n_edge} edge and "
+              f"corner vertices {100 * fig.both_faces:.2f} % (>= 99.5), S(u, v) beyond the vertex's own distance "
+              f"{fig.excess:.1e} L (<= 1e-10), off CAD {fig.n_off}")
 
 
 if __name__ == "__main__":

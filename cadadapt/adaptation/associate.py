@@ -250,7 +250,7 @@ def coordinate_precision(points) -> np.ndarray:
     return np.sqrt(3.0) * eps * np.abs(points).max(axis=1, initial=0.0)
 
 
-def grid_accuracy(points, nearest, cap: float) -> np.ndarray:
+def grid_accuracy(points, nearest, cap: float, normals=None) -> np.ndarray:
     """(N,) how far each vertex may be from the point of the CAD it stands
     for, as the grid itself shows (model units).
 
@@ -268,6 +268,11 @@ def grid_accuracy(points, nearest, cap: float) -> np.ndarray:
     nearest : (N,) float
         Each vertex's distance to its nearest face (inf where none).
     cap : float
+    normals : (N, 3) float, optional
+        The unit normal at each vertex's foot point: float32 noise across
+        the surface is then compared with what rounding each coordinate
+        gives across it (a wing's normal is mostly along its thinnest
+        coordinate); without them, with the largest coordinate.
     """
     points = np.asarray(points, dtype=float)
     prec = coordinate_precision(points)
@@ -275,17 +280,23 @@ def grid_accuracy(points, nearest, cap: float) -> np.ndarray:
     if not seen.any():
         return np.minimum(prec, cap)
     size = np.abs(points).max(axis=1, initial=0.0)
-    step = 2.0 ** -24 * np.maximum(size, 1e-300)
+    across = size if normals is None else np.linalg.norm(np.nan_to_num(normals) * points, axis=1)
+    step = 2.0 ** -24 * np.maximum(across, 1e-300)
     if float(np.median(nearest[seen] / step[seen])) >= 0.05:
         prec = np.maximum(prec, np.sqrt(3.0) * 2.0 ** -21 * size)
     typical = 3.0 * float(np.median(nearest[seen]))
     return np.minimum(np.maximum(prec, typical), cap)
 
 
-def _metric(face, uv) -> np.ndarray:
-    """(m, 2) |Su|, |Sv| at each (u, v): lengths per unit of each parameter."""
+def _metric(face, uv, normal: bool = False):
+    """(m, 2) |Su|, |Sv| at each (u, v): lengths per unit of each parameter
+    (and the (m, 3) unit normals with ``normal``)."""
     _, su, sv = face.evaluate(uv, 1)
-    return np.c_[np.linalg.norm(su, axis=1), np.linalg.norm(sv, axis=1)]
+    metric = np.c_[np.linalg.norm(su, axis=1), np.linalg.norm(sv, axis=1)]
+    if not normal:
+        return metric
+    n = np.cross(su, sv)
+    return metric, n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
 
 
 # ----------------------------------------------------------------------------
@@ -347,12 +358,13 @@ def invert_points(cad, points, *, tolerances: Tolerances = DEFAULT_TOLERANCES, s
     uv = np.empty_like(cuv)
     dist = np.empty(len(pid))
     metric = np.empty((len(pid), 2))
+    normal = np.empty((len(pid), 3))
     for f in np.unique(cf):
         sel = np.flatnonzero(cf == f)
         face = cad.faces[f]
         uv[sel], dist[sel] = project_to_face(face, points[pid[sel]], cuv[sel], max_iter=tolerances.newton_max_iter,
                                              tol_dist=1e-15 * L)
-        metric[sel] = _metric(face, uv[sel])
+        metric[sel], normal[sel] = _metric(face, uv[sel], normal=True)
     near = dist <= tol_face[cf]
     valid = np.zeros(len(pid), dtype=bool)
     # On the trimmed face to twice the association tolerance, at the foot
@@ -363,9 +375,13 @@ def invert_points(cad, points, *, tolerances: Tolerances = DEFAULT_TOLERANCES, s
         valid[sel] = cad.faces[f].contains(uv[sel], tol=band, metric=metric[sel])
     # The grid's own accuracy: its coordinates' precision, float32 noise,
     # its typical distance from the CAD.
+    order = np.flatnonzero(valid)[np.lexsort((dist[valid], pid[valid]))]
+    head = order[np.r_[True, pid[order][1:] != pid[order][:-1]]] if len(order) else order
     nearest = np.full(n, np.inf)
-    np.minimum.at(nearest, pid[valid], dist[valid])
-    accuracy = grid_accuracy(points, nearest, tol)
+    nearest[pid[head]] = dist[head]
+    foot_normal = np.full((n, 3), np.nan)
+    foot_normal[pid[head]] = normal[head]
+    accuracy = grid_accuracy(points, nearest, tol, foot_normal)
     # Prefer a face whose trimming holds the foot point to the point's own
     # accuracy: near an edge the foot on the neighbour may be inside the loose
     # band yet a little closer (a tangent seam, a noisy vertex).
@@ -488,9 +504,11 @@ def _join_faces(cad, points, result, others, accuracy, tolerances) -> dict:
     corner if the three faces have a common point within the band (else the
     nearer edge stays).
 
-    Where the faces meet (to 1e-14 L) the point gets Q's parameters on each;
-    where the file leaves them apart, its foot point on each (each slot's
-    point as close to the vertex as that face allows).
+    Where the faces meet (to 1e-14 L) and the file's tolerance of their edge
+    is within the vertex's own accuracy (1e-9 L at least), the point gets
+    Q's parameters on each; elsewhere (the file leaves the faces apart by
+    more), its foot point on each (each slot's point as close to the vertex
+    as that face allows).
 
     Returns
     -------
@@ -551,7 +569,15 @@ def _join_faces(cad, points, result, others, accuracy, tolerances) -> dict:
         """Points ``idx`` on faces ``fs``: Q's parameters where the faces
         meet, the foot points (again from Q's, the first projection may
         have stopped in another local minimum) where they stay apart."""
-        met = sol.converged
+        # Q where the faces meet there and the file says they do to the
+        # vertex's own accuracy; where the file allows them a wider gap the
+        # point where the untrimmed surfaces happen to cross is no nearer the
+        # vertex's true place than its foot point on each face.
+        e = np.zeros(len(idx))
+        for a in range(fs.shape[1]):
+            for b in range(a + 1, fs.shape[1]):
+                e = np.maximum(e, cad.pair_tolerance(fs[:, a], fs[:, b]))
+        met = sol.converged & (e <= np.maximum(accuracy[idx], floor))
         for j in range(fs.shape[1]):
             new_faces[idx, j] = fs[:, j]
             new_uv[idx, j] = np.where(met[:, None], sol.uv[:, j], feet[:, j])
@@ -566,17 +592,32 @@ def _join_faces(cad, points, result, others, accuracy, tolerances) -> dict:
     apart = 0
     corner_pts = np.zeros(0, dtype=int)
     if len(second):
-        # Pair each point's two nearest edges (both lists are in point order).
-        first_of = best[np.isin(opid[best], opid[second])]
-        cp = opid[second]
-        fs3 = np.c_[faces[cp, 0], oface[first_of], oface[second]]
-        uv3 = np.stack([uv[cp, 0], ouv[first_of], ouv[second]], axis=1)
-        d3 = np.c_[d[cp, 0], odist[first_of], odist[second]]
-        ok3, _, sol3 = test(cp, fs3, uv3, d3)
-        corner_pts = cp[ok3]
-        n_corners = int(ok3.sum())
-        apart += put(corner_pts, fs3[ok3], PointSolution(sol3.uv[ok3], sol3.points[ok3], sol3.residual[ok3],
-                                                          sol3.iterations[ok3], [], target), uv3[ok3], d3[ok3])
+        # Corners: of the point's first face and the faces of its accepted
+        # edges (the four nearest), every three; the three whose common
+        # point is nearest the point win (at a corner of more than three
+        # faces, a degenerate trailing-edge tip, the model's vertices of
+        # different triples may lie apart by the edge tolerance).
+        from itertools import combinations
+
+        rows, trip = [], []
+        for p in np.unique(opid[second]).tolist():
+            mine = acc_idx[pts_of == p][:3]
+            cands = [(int(faces[p, 0]), uv[p, 0], d[p, 0])] + [(int(oface[c]), ouv[c], odist[c]) for c in mine]
+            for combo in combinations(range(len(cands)), 3):
+                rows.append(p)
+                trip.append([cands[c] for c in combo])
+        cp = np.asarray(rows)
+        fs3 = np.array([[t[0] for t in tr] for tr in trip], dtype=np.int64)
+        uv3 = np.array([[t[1] for t in tr] for tr in trip], dtype=float)
+        d3 = np.array([[t[2] for t in tr] for tr in trip], dtype=float)
+        ok3, q3, sol3 = test(cp, fs3, uv3, d3)
+        sel = np.flatnonzero(ok3)
+        sel = sel[np.lexsort((q3[sel], cp[sel]))]
+        sel = sel[np.r_[True, cp[sel][1:] != cp[sel][:-1]]] if len(sel) else sel
+        corner_pts = cp[sel]
+        n_corners = int(len(sel))
+        apart += put(corner_pts, fs3[sel], PointSolution(sol3.uv[sel], sol3.points[sel], sol3.residual[sel],
+                                                          sol3.iterations[sel], [], target), uv3[sel], d3[sel])
     edge = best[~np.isin(opid[best], corner_pts)]
     ep = opid[edge]
     sol_e = PointSolution(sol2.uv[edge], sol2.points[edge], sol2.residual[edge], sol2.iterations[edge], [], target)

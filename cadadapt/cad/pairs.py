@@ -426,6 +426,10 @@ def nearest_common_points(cad, faces, uv, targets, *, tol: float, radius=None, m
         t = targets[idx]
         kept = x.copy()
         going = np.ones(len(idx), dtype=bool)
+        # A start farther than the radius (a foot point stuck where the
+        # parametrisation degenerates) may still come nearer.
+        start = np.stack([s.evaluate(x[:, 2 * j:2 * j + 2]) for j, s in enumerate(surfaces)], axis=1).mean(axis=1)
+        limit = np.maximum(radius[idx], np.linalg.norm(start - t, axis=1))
         for w in weights:
             def residual(x, t, w=w):
                 evals = [s.evaluate(x[:, 2 * j:2 * j + 2], 1) for j, s in enumerate(surfaces)]
@@ -466,7 +470,7 @@ def nearest_common_points(cad, faces, uv, targets, *, tol: float, radius=None, m
                 still[better] = moved.max(axis=1) > 1e-15
                 active[a] = still
             g = np.flatnonzero(going)
-            near = np.linalg.norm(p[g].mean(axis=1) - t[g], axis=1) <= radius[idx[g]]
+            near = np.linalg.norm(p[g].mean(axis=1) - t[g], axis=1) <= limit[g]
             kept[g[near]] = x[g[near]]
             x[g[~near]] = kept[g[~near]]
             going[g] = near & (spread(p[g]) > tol)
