@@ -363,7 +363,7 @@ def invert_points(cad, points, *, tolerances: Tolerances = DEFAULT_TOLERANCES, s
         sel = np.flatnonzero(cf == f)
         face = cad.faces[f]
         uv[sel], dist[sel] = project_to_face(face, points[pid[sel]], cuv[sel], max_iter=tolerances.newton_max_iter,
-                                             tol_dist=1e-15 * L)
+                                             tol_dist=1e-15 * L, retry_within=tol_face[f])
         metric[sel], normal[sel] = _metric(face, uv[sel], normal=True)
     near = dist <= tol_face[cf]
     valid = np.zeros(len(pid), dtype=bool)
@@ -389,7 +389,7 @@ def invert_points(cad, points, *, tolerances: Tolerances = DEFAULT_TOLERANCES, s
     for f in np.unique(cf[valid]):
         sel = np.flatnonzero(valid & (cf == f))
         band = 2.0 * dist[sel] + own_tol[f] + 2.0 * accuracy[pid[sel]] + floor
-        tight[sel] = cad.faces[f].contains(uv[sel], tol=band, metric=metric[sel])
+        tight[sel] = cad.faces[f].contains(uv[sel], tol=band, metric=metric[sel], exact=False)
     t_pick = time.perf_counter()
     result, others = _pick(n, pid[valid], cf[valid], uv[valid], dist[valid], tight[valid])
     n_fallback = 0
@@ -731,7 +731,8 @@ def component_distances(cad, points, tree: SeedTree, components, member, band, *
                 sel = which[cf[which] == f]
                 face = cad.faces[f]
                 fuv[sel], fd = project_to_face(face, points[idx[pid[sel]]], cuv[sel],
-                                               max_iter=tolerances.newton_max_iter, tol_dist=1e-15 * L)
+                                               max_iter=tolerances.newton_max_iter, tol_dist=1e-15 * L,
+                                               retry_within=band[f])
                 inside = face.contains(fuv[sel], tol=band[f], metric=_metric(face, fuv[sel]), exact=False)
                 d[sel] = np.where(inside, fd, np.inf)
             done[which] = True

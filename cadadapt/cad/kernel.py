@@ -200,11 +200,22 @@ def face_loops(face, samples_per_edge: int) -> tuple[list[np.ndarray], float]:
             if BRep_Tool.CurveOnSurface_s(edge, face, 0.0, 0.0) is not None:
                 adaptor = BRepAdaptor_Curve2d(edge, face)
                 first, last = adaptor.FirstParameter(), adaptor.LastParameter()
-                t = np.linspace(first, last, samples_per_edge + 1)
-                xy = np.array([[adaptor.Value(s).X(), adaptor.Value(s).Y()] for s in t])
-                tm = 0.5 * (t[1:] + t[:-1])
-                mid = np.array([[adaptor.Value(s).X(), adaptor.Value(s).Y()] for s in tm])
-                sag = max(sag, float(np.max(_segment_distance(mid, xy[:-1], xy[1:]))))
+                # Twice as many samples until the chords' sag is 1e-6 of the
+                # edge's (u, v) size (at most 4 times the base count): the
+                # polygon then decides nearly every point without OCCT's
+                # classifier.
+                n_s = samples_per_edge
+                while True:
+                    t = np.linspace(first, last, n_s + 1)
+                    xy = np.array([[adaptor.Value(s).X(), adaptor.Value(s).Y()] for s in t])
+                    tm = 0.5 * (t[1:] + t[:-1])
+                    mid = np.array([[adaptor.Value(s).X(), adaptor.Value(s).Y()] for s in tm])
+                    edge_sag = float(np.max(_segment_distance(mid, xy[:-1], xy[1:])))
+                    size = float(np.ptp(xy, axis=0).max())
+                    if edge_sag <= 1e-6 * size or n_s >= 4 * samples_per_edge:
+                        break
+                    n_s *= 2
+                sag = max(sag, edge_sag)
                 if edges.Orientation() == TopAbs_REVERSED:
                     xy = xy[::-1]
                 pts.append(xy[:-1])

@@ -187,7 +187,7 @@ class Face:
     def _trim_loops(self):
         if self._loops is None:
             loops, sag = kernel.face_loops(self._occ_face, self.tolerances.trim_samples)
-            self._loops = (loops, sag)
+            self._loops = (_LoopPolygons.of(loops) if loops else None, sag)
         return self._loops
 
     def wrap(self, uv) -> np.ndarray:
@@ -242,7 +242,7 @@ class Face:
         inside = ((uv[:, 0] >= umin - tu) & (uv[:, 0] <= umax + tu)
                   & (uv[:, 1] >= vmin - tv) & (uv[:, 1] <= vmax + tv))
         loops, sag = self._trim_loops()
-        if not loops or not inside.any():
+        if loops is None or not inside.any():
             return inside
         cand = np.flatnonzero(inside)
         # The polygon is off the true loop by up to its sag (in (u, v)): at
@@ -268,7 +268,38 @@ class Face:
         return result
 
 
-def _even_odd(uv: np.ndarray, loops: list[np.ndarray], scale: np.ndarray, band: np.ndarray, inside_too: bool = True):
+@dataclass(eq=False)
+class _LoopPolygons:
+    """A face's trimming loops as polygons in (u, v), with what the
+    point-in-face test reuses: matplotlib paths, the segments (a -> b), the
+    segment ending at each vertex, half the longest segment and a KD-tree
+    over the vertices."""
+
+    paths: list
+    a: np.ndarray
+    b: np.ndarray
+    prev: np.ndarray
+    half: float
+    tree: cKDTree
+
+    def __len__(self) -> int:
+        return len(self.paths)
+
+    @classmethod
+    def of(cls, loops: list[np.ndarray]) -> "_LoopPolygons":
+        from matplotlib.path import Path as MplPath
+
+        a = np.vstack(loops)
+        b = np.vstack([np.roll(loop, -1, axis=0) for loop in loops])
+        sizes = np.array([len(loop) for loop in loops])
+        starts = np.r_[0, np.cumsum(sizes)[:-1]]
+        prev = np.arange(len(a)) - 1
+        prev[starts] = starts + sizes - 1
+        return cls([MplPath(loop, closed=False) for loop in loops], a, b, prev,
+                   0.5 * float(np.linalg.norm(b - a, axis=1).max()), cKDTree(a))
+
+
+def _even_odd(uv: np.ndarray, loops: _LoopPolygons, scale: np.ndarray, band: np.ndarray, inside_too: bool = True):
     """Even-odd rule over all loops, and each point's distance to the loops
     where it is within its ``band`` of one (inf elsewhere; and for points
     inside the polygon unless ``inside_too``).
@@ -278,34 +309,36 @@ def _even_odd(uv: np.ndarray, loops: list[np.ndarray], scale: np.ndarray, band: 
     ``Path.contains_points`` (compiled); nearness is screened with a KD-tree
     over the loops' vertices (a point farther than its band plus half the
     longest segment from every vertex is farther than its band from every
-    segment) and only the rest are measured against the segments.
+    segment) and only the rest are measured, against the segments at their
+    nearest vertices.
     """
-    from matplotlib.path import Path as MplPath
-
     odd = np.zeros(len(uv), dtype=bool)
-    for loop in loops:
-        odd ^= MplPath(loop, closed=False).contains_points(uv)
-    a = np.vstack(loops)
-    b = np.vstack([np.roll(loop, -1, axis=0) for loop in loops])
-    half = 0.5 * float(np.linalg.norm(b - a, axis=1).max())
+    for path in loops.paths:
+        odd ^= path.contains_points(uv)
+    a, b, prev = loops.a, loops.b, loops.prev
     with np.errstate(over="ignore"):
-        reach = band / scale.min(axis=1) + half
+        reach = band / scale.min(axis=1) + loops.half
     need = np.flatnonzero(np.ones(len(uv), dtype=bool) if inside_too else ~odd)
     dist = np.full(len(uv), np.inf)
     if not len(need):
         return odd, dist
-    d_vertex, _ = cKDTree(a).query(uv[need], distance_upper_bound=float(reach[need].max()))
+    d_vertex, _ = loops.tree.query(uv[need], distance_upper_bound=float(reach[need].max()))
     maybe = need[d_vertex <= reach[need]]
-    ab = (b - a)[None]
-    for s in range(0, len(maybe), 2048):
-        idx = maybe[s:s + 2048]
-        w = scale[idx, None, :]
-        pa = (uv[idx, None, :] - a[None]) * w
-        abw = ab * w
-        t = np.clip(np.einsum("mkj,mkj->mk", pa, abw) / np.maximum(np.einsum("mkj,mkj->mk", abw, abw), 1e-300),
-                    0.0, 1.0)
-        d = np.linalg.norm(pa - t[..., None] * abw, axis=2).min(axis=1)
-        dist[idx] = np.where(d <= band[idx], d, np.inf)
+    if not len(maybe):
+        return odd, dist
+    # The nearest point of the polygon is on a segment at one of the
+    # nearest vertices (the polygon is dense: its sag is small): the
+    # segments on both sides of the k nearest, measured at each point's scale.
+    k = min(16, len(a))
+    _, near_v = loops.tree.query(uv[maybe], k=k)
+    near_v = near_v.reshape(len(maybe), k)
+    seg = np.concatenate([near_v, prev[near_v]], axis=1)                    # (m, 2k)
+    w = scale[maybe, None, :]
+    pa = (uv[maybe, None, :] - a[seg]) * w
+    abw = (b[seg] - a[seg]) * w
+    t = np.clip(np.einsum("mkj,mkj->mk", pa, abw) / np.maximum(np.einsum("mkj,mkj->mk", abw, abw), 1e-300), 0.0, 1.0)
+    d = np.linalg.norm(pa - t[..., None] * abw, axis=2).min(axis=1)
+    dist[maybe] = np.where(d <= band[maybe], d, np.inf)
     return odd, dist
 
 

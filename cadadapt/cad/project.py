@@ -14,7 +14,8 @@ from .pairs import parameter_bounds
 __all__ = ["project_to_face"]
 
 
-def project_to_face(face, points, uv0, *, max_iter: int = 30, tol_uv: float = 1e-14, tol_dist: float = 0.0):
+def project_to_face(face, points, uv0, *, max_iter: int = 30, tol_uv: float = 1e-14, tol_dist: float = 0.0,
+                    retry_within: float = np.inf):
     """Foot points of ``points`` on ``face``'s surface, from seeds ``uv0``.
 
     Levenberg-Marquardt on ``|S(u, v) - P|^2`` (Gauss-Newton where the
@@ -30,6 +31,10 @@ def project_to_face(face, points, uv0, *, max_iter: int = 30, tol_uv: float = 1e
         Stop when a step is below this fraction of the parameter range.
     tol_dist : float
         Stop when the point is this close to the surface (model units).
+    retry_within : float
+        Start again from inside only the points that stopped on a bound or a
+        degenerate edge within this distance (farther ones are on no face of
+        interest to the caller).
 
     Returns
     -------
@@ -52,7 +57,7 @@ def project_to_face(face, points, uv0, *, max_iter: int = 30, tol_uv: float = 1e
     span = np.where(np.isfinite(hi - lo), hi - lo, np.where(np.isfinite(scale), scale, 1.0))
     at_bound = (uv <= lo + 1e-12 * span) | (uv >= hi - 1e-12 * span)
     degenerate = np.c_[nu < 1e-6 * nv, nv < 1e-6 * nu]
-    stuck = np.flatnonzero((err > tol_dist ** 2) & (at_bound | degenerate).any(axis=1))
+    stuck = np.flatnonzero((err > tol_dist ** 2) & (err <= retry_within ** 2) & (at_bound | degenerate).any(axis=1))
     if len(stuck):
         mid = np.where(np.isfinite(lo + hi), 0.5 * (lo + hi), uv[stuck])
         which = (at_bound | degenerate)[stuck]
