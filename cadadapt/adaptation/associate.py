@@ -14,9 +14,16 @@ collapsed poles, so seeding comes first:
 Then a vectorised Gauss-Newton / Levenberg-Marquardt on all (vertex,
 candidate face) pairs of one face at once, bounded to the surface's
 parameter range; candidates are kept only where the point-in-face test of
-the CAD layer says the foot point is on the trimmed face. A vertex within
-tolerance of two faces (a seam or an intersection) gets both. OCCT's
-projector is the fallback for the few vertices no candidate explains.
+the CAD layer says the foot point is on the trimmed face, the trimming
+measured as a length at the foot point (|Su|, |Sv|). A vertex on an edge or
+at a corner gets all its faces (up to three): where the common point of the
+faces nearest to it lies within its own accuracy (its distance, the edge's
+OCCT tolerance, the grid's precision; :func:`_join_faces`). OCCT's projector
+is the fallback for the few vertices no candidate explains.
+
+:func:`component_distances` is the same machinery turned into a measure:
+the fresh distance of points to the nearest trimmed face of each component,
+which the validity check uses (:mod:`cadadapt.adaptation.check`).
 """
 
 from __future__ import annotations

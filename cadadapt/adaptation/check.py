@@ -183,6 +183,20 @@ def cad_distances(setup, dcad, points, uv=None):
     with a deformed face of another component, the band grows by the
     largest pole move.
 
+    Parameters
+    ----------
+    setup : Setup
+    dcad : CadModel
+        The deformed CAD.
+    points : (N, 3) float
+        Adapted vertices.
+    uv : (N, 3, 2) float, optional
+        Their parameters in the association's slots: witnesses only, taken
+        where a slot's point is on its trimmed deformed face within the
+        input's distance (plus half the limit) of the vertex; every other
+        (vertex, component) is projected afresh
+        (:func:`~cadadapt.adaptation.associate.component_distances`).
+
     Returns
     -------
     distance : (N, C) float
