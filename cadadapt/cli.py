@@ -205,7 +205,7 @@ def _cmd_associate(args) -> int:
         sys.stdout.write(json.dumps(rep, indent=2, default=json_default) + "\n")
     else:
         sys.stdout.write(f"{args.output}: {rep['n_vertices']:,} vertices associated, {rep['n_on_two_faces']:,} on two "
-                         f"faces, {rep['n_off_cad']} on no face, max distance {rep['max_distance_over_L']:.1e} L, "
+                         f"faces, {rep['n_on_three_faces']:,} on three, {rep['n_off_cad']} on no face, max distance {rep['max_distance_over_L']:.1e} L, "
                          f"{rep['timings_s']['total']:.2f} s\n")
     return EXIT_OK
 

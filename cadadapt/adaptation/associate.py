@@ -411,7 +411,7 @@ def invert_points(cad, points, *, tolerances: Tolerances = DEFAULT_TOLERANCES, s
     first = result.faces[:, 0] >= 0
     result.stats = {
         "n_vertices": n,
-        "n_on_two_faces": int(((result.faces >= 0).sum(axis=1) >= 2).sum()),
+        "n_on_two_faces": int(((result.faces >= 0).sum(axis=1) == 2).sum()),
         "n_on_three_faces": int(((result.faces >= 0).sum(axis=1) == 3).sum()),
         "n_off_cad": int(len(off)),
         "off_cad_vertices": off[:100].tolist(),
