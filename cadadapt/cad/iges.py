@@ -120,7 +120,8 @@ class _Line:
 
     section: str
     seq: int
-    data: str          # columns 1-72 (padded to 72)
+    data: str          # columns 1-72 (padded to 72; a P record not in
+                       # fixed columns may run longer, see _read_records)
     file_line: int     # 1-based line number in the file
 
 
@@ -315,11 +316,16 @@ def _read_records(path: str, issues: list, cosmetic: list) -> list:
             short += 1
             letter, seq, data = m.group(1), int(m.group(2)), line[:m.start()]
             if letter.upper() == "P" and len(data) < 72:
-                # The DE back-pointer is the last number before the letter.
+                # The DE back-pointer is the last number before the letter;
+                # the data before it may fill column 65 (research codes
+                # write five 13-character fields): kept whole, the pointer
+                # after it (see _param_record).
                 mp = re.match(r"^(.*?)\s+(\d+)\s*$", data)
                 if mp is not None:
-                    data = f"{mp.group(1):<64}{int(mp.group(2)):8d}"
-            data = f"{data[:72]:<72}"
+                    body = f"{mp.group(1):<64}"
+                    data = body + f"{int(mp.group(2)):>{max(72 - len(body), 2)}d}"
+            if letter.upper() != "P" or len(data) <= 72:
+                data = f"{data[:72]:<72}"
         if letter.islower():
             lower += 1
             letter = letter.upper()
@@ -338,6 +344,25 @@ def _read_records(path: str, issues: list, cosmetic: list) -> list:
     if blank:
         cosmetic.append(f"{blank} blank lines")
     return records
+
+
+_POINTER = re.compile(r"(\d+)\s*$")
+
+
+def _param_record(data: str):
+    """(parameter text, DE back-pointer or None) of one P record.
+
+    The standard puts the data in columns 1-64 and the back-pointer in
+    65-72. Research codes (pySpline among them) write five ``%12d,`` fields,
+    65 characters, so column 65 holds the last delimiter: the back-pointer
+    is the number right-justified before column 73, and what precedes it
+    after column 64 is data.
+    """
+    tail = data[64:]
+    m = _POINTER.search(tail)
+    if m is None:
+        return data[:64], None
+    return data[:64] + tail[:m.start()].rstrip(), int(m.group(1))
 
 
 def _to_int(tok: str) -> int:
@@ -674,23 +699,31 @@ def parse_iges(path) -> IgesFile:
 
     # --- parameter data, joined by DE back-pointer -------------------------
     plines = sec["P"]
+    records = [_param_record(r.data) for r in plines]
     groups: dict = {}
-    for pos, r in enumerate(plines, start=1):
+    for pos, (r, (_, bp)) in enumerate(zip(plines, records), start=1):
         if r.seq != pos:
             cosmetic.append(f"parameter line {r.file_line} has sequence "
                             f"number {r.seq}, expected {pos}")
-        bp = r.data[64:72].strip()
-        groups.setdefault(int(bp) if bp.isdigit() else None, []).append(r)
+        groups.setdefault(bp, []).append(pos - 1)
     if None in groups:
         issues.append(f"{len(groups[None])} parameter lines have no DE "
-                      f"back-pointer in columns 65-72")
-    blocks = []
+                      f"back-pointer before column 73")
+    blocks, spans = [], []
     for e in entities:
-        lines = groups.get(e.de)
-        if not lines and 1 <= e.param_pointer <= len(plines):
-            # No back-pointers: fall back to the directory's pointer/count.
-            lines = plines[e.param_pointer - 1:
-                           e.param_pointer - 1 + max(e.param_line_count, 1)]
+        lines = groups.get(e.de, [])
+        lo = e.param_pointer - 1
+        if len(lines) < max(e.param_line_count, 1) and 0 <= lo < len(plines):
+            # The back-pointers give fewer lines than the directory (none
+            # at all, or some unreadable): the directory's pointer and
+            # count, up to a line that points to another entity.
+            span = []
+            for k in range(lo, min(lo + max(e.param_line_count, 1), len(plines))):
+                if records[k][1] not in (None, e.de):
+                    break
+                span.append(k)
+            if len(span) > len(lines):
+                lines = span
         if not lines:
             if e.param_pointer > len(plines):
                 raise CadReadError(
@@ -701,22 +734,26 @@ def parse_iges(path) -> IgesFile:
                 path, f"{e.describe()}: no parameter lines point back to it",
                 entity_type=e.entity_type, directory_line=e.de,
                 line=e.file_line)
-        if len(lines) < e.param_line_count:
+        if len(lines) < e.param_line_count and lo + e.param_line_count > len(plines):
+            # Lines really missing: the file ends before the directory's
+            # count (a count merely too large mid-file is cosmetic; a cut
+            # inside the data shows as data not ended by the delimiter).
             raise CadReadError(
                 path, f"truncated IGES file: {e.describe()} has "
                       f"{len(lines)} parameter lines, its directory entry "
-                      f"says {e.param_line_count}")
-        if len(lines) != e.param_line_count or lines[0].seq != e.param_pointer:
+                      f"says {e.param_line_count} (the file ends after "
+                      f"parameter line {len(plines)})")
+        first = plines[lines[0]]
+        if len(lines) != e.param_line_count or first.seq != e.param_pointer:
             cosmetic.append(f"{e.describe()}: directory says parameter lines "
                           f"{e.param_pointer}+{e.param_line_count}, found "
-                          f"{lines[0].seq}+{len(lines)}")
-        e._plines = lines
-        blocks.append((e.entity_type, "".join(r.data[:64] for r in lines)))
+                          f"{first.seq}+{len(lines)}")
+        texts = [records[k][0] for k in lines]
+        spans.append(([plines[k] for k in lines], np.cumsum([0] + [len(t) for t in texts[:-1]])))
+        blocks.append((e.entity_type, "".join(texts)))
 
     pd, rd = _pick_delimiters(blocks, (pd, rd), issues)
-    for e, (_, text) in zip(entities, blocks):
-        lines = e._plines
-        del e._plines
+    for e, (_, text), (lines, offsets) in zip(entities, blocks, spans):
         fields, starts, terminated = _split_params(
             text, pd, rd, issues, f"{e.describe()}: ")
         if not terminated:
@@ -738,8 +775,9 @@ def parse_iges(path) -> IgesFile:
                 entity_type=e.entity_type, directory_line=e.de,
                 line=lines[0].file_line)
         e.params = fields
-        e.param_file_lines = [lines[s // 64].file_line for s in starts]
-        e.param_seqs = [lines[s // 64].seq for s in starts]
+        at = np.searchsorted(offsets, starts, side="right") - 1
+        e.param_file_lines = [lines[k].file_line for k in at]
+        e.param_seqs = [lines[k].seq for k in at]
 
     units_flag = _recover_units(gparams, issues)
     scale = _global_value(gparams, 13, _to_float)
