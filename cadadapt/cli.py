@@ -40,6 +40,21 @@ def _add_component_option(p):
                         "(repeatable; overrides the file's names for those faces)")
 
 
+def _units(text):
+    from .cad.units import canonical_unit
+
+    try:
+        return canonical_unit(text)
+    except UserInputError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
+
+
+def _add_units_option(p):
+    p.add_argument("--units", type=_units, metavar="UNIT",
+                   help="length unit of the model: mm, m, inch, cm, ft, ... (default: the CAD file's own; "
+                        "a grid must be in the same units)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="cadadapt", description="Adapt CFD grids to CAD deformations at "
                      "moving component intersections (NURBS and RBF methods).")
@@ -53,6 +68,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("cad", metavar="CAD", help="IGES or STEP file")
     p.add_argument("--json", action="store_true", help="print JSON instead of a table")
     _add_component_option(p)
+    _add_units_option(p)
     p.set_defaults(run=_cmd_inspect)
 
     p = sub.add_parser("mesh", help="surface grid with gmsh, association included")
@@ -63,6 +79,7 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--vertices", type=_positive_int, metavar="N", help="target number of vertices")
     p.add_argument("--json", action="store_true", help="print the meshing statistics as JSON")
     _add_component_option(p)
+    _add_units_option(p)
     p.set_defaults(run=_cmd_mesh)
 
     p = sub.add_parser("associate", help="point inversion: writes the association arrays")
@@ -74,6 +91,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--report", metavar="REPORT.json", help="write the association report")
     p.add_argument("--json", action="store_true", help="print the association report as JSON")
     _add_component_option(p)
+    _add_units_option(p)
     p.set_defaults(run=_cmd_associate)
 
     p = sub.add_parser("adapt", help="adapt a grid to a deformation of the CAD")
@@ -97,6 +115,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "tets, pyramids, prisms, hexes, Plot3D blocks")
     p.add_argument("--volume-out", metavar="VOL_OUT", help="moved volume grid to write (with --volume)")
     _add_component_option(p)
+    _add_units_option(p)
     p.set_defaults(run=_cmd_adapt)
 
     p = sub.add_parser("demo", help="the main job on the bundled wing-body (no arguments needed)")
@@ -119,7 +138,7 @@ def _components(specs):
 def _cmd_inspect(args) -> int:
     from .cad import load_cad
 
-    cad = load_cad(args.cad, components=_components(args.component))
+    cad = load_cad(args.cad, components=_components(args.component), units=args.units)
     summary = cad.summary()
     if args.json:
         sys.stdout.write(json.dumps(summary, indent=2) + "\n")
@@ -174,7 +193,7 @@ def _cmd_mesh(args) -> int:
 
     with Outputs([args.cad]) as out:
         target = out.stage(args.output, check=_grid_suffix)
-        cad = load_cad(args.cad, components=_components(args.component))
+        cad = load_cad(args.cad, components=_components(args.component), units=args.units)
         grid, stats = mesh(cad, size=args.size, vertices=args.vertices, return_report=True)
         save_grid(grid, target)
         out.commit()
@@ -194,7 +213,7 @@ def _cmd_associate(args) -> int:
     with Outputs([args.cad, args.grid]) as outputs:
         target = outputs.stage(args.output, check=_grid_suffix)
         report = outputs.stage(args.report) if args.report else None
-        cad = load_cad(args.cad, components=_components(args.component))
+        cad = load_cad(args.cad, components=_components(args.component), units=args.units)
         grid = load_grid(args.grid)
         out, rep = associate(grid, cad, seeds=args.seeds, return_report=True)
         save_grid(out, target)
@@ -232,7 +251,7 @@ def _cmd_adapt(args) -> int:
         paths = {k: outputs.stage(v, check=check) for k, v, check in (
             ("grid", args.output, _grid_suffix), ("report", args.report, None),
             ("volume", args.volume_out, _grid_suffix), ("cad", args.cad_out, _step_suffix)) if v}
-        cad = load_cad(args.cad, components=_components(args.component))
+        cad = load_cad(args.cad, components=_components(args.component), units=args.units)
         grid = load_grid(args.grid)
         volume = load_grid(args.volume) if args.volume else None
         deformations = read_deformations(args.deform)
@@ -284,8 +303,12 @@ def _cmd_demo(args) -> int:
 def format_summary(s: dict) -> str:
     """A readable table of :meth:`CadModel.summary`."""
     lo, hi = s["bbox"]
+    own = "the file's" if s["units"] == s["file_units"] else f"converted from the file's {s['file_units']}"
+    res = f"{s['resolution']:.3g}" if s["resolution"] is not None else "none stated"
     lines = [
-        f"{s['path']}  ({s['format'].upper()}, {s['n_faces']} faces, model size L = {s['model_size']:.6g})",
+        f"{s['path']}  ({s['format'].upper()}, {s['n_faces']} faces, model size L = {s['model_size']:.6g} "
+        f"{s['units']})",
+        f"units {s['units']} ({own}); edge tolerance {s['edge_tolerance']:.3g}, file resolution {res}",
         f"bounding box  min ({lo[0]:.6g}, {lo[1]:.6g}, {lo[2]:.6g})  max ({hi[0]:.6g}, {hi[1]:.6g}, {hi[2]:.6g})",
         "",
         f"{'face':>4}  {'type':<10} {'deg':<5} {'poles':<7} {'rat':<3} {'per':<3} "

@@ -66,6 +66,8 @@ class Report(dict):
         The volume grid's figures, when one was moved.
     timings_s : dict
         Seconds per stage.
+    units : str
+        The model's length unit, which every distance here is in.
     """
 
     method: str
@@ -86,6 +88,7 @@ class Report(dict):
     rbf: dict | None = None
     volume: dict | None = None
     timings_s: dict = field(default_factory=dict)
+    units: str = "mm"
 
     def __post_init__(self):
         dict.update(self, self.to_dict())
@@ -294,4 +297,5 @@ def build_report(setup, method: str, dcad, inter_info: dict, outside, surface: S
         rbf=rbf,
         volume=volume,
         timings_s=dict(timings_s or {}),
+        units=dcad.units,
     )

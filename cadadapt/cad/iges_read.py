@@ -9,6 +9,7 @@ chains the steps; the CAD loader calls it with the parse it has already made.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import tempfile
@@ -27,7 +28,8 @@ from OCP.TopoDS import TopoDS_Compound
 from OCP.UnitsMethods import UnitsMethods
 
 from . import iges as _iges
-from .kernel import load_fails, map_faces, silence_messages
+from .kernel import length_unit, load_fails, map_faces, silence_messages
+from .units import OCCT_UNIT
 
 log = logging.getLogger(__name__)
 
@@ -159,7 +161,7 @@ def _compound(faces):
     return comp
 
 
-def read_iges_tolerant(path, iges=None, surfaces=None):
+def read_iges_tolerant(path, iges=None, surfaces=None, units=None):
     """Read an IGES file into an OCCT shape with every surface, or fail.
 
     The recipe (the functions named without a module are those of
@@ -191,6 +193,9 @@ def read_iges_tolerant(path, iges=None, surfaces=None):
         ``parse_iges(path)``, when the caller has it already.
     surfaces : list of dict, optional
         ``bspline_surfaces(iges)``, likewise (only with ``iges``).
+    units : str, optional
+        Canonical length unit (:data:`cadadapt.cad.units.UNIT_MM`) the shape
+        is wanted in; OCCT's current one (mm unless set) by default.
 
     Returns
     -------
@@ -219,6 +224,14 @@ def read_iges_tolerant(path, iges=None, surfaces=None):
         raise _iges.CadReadError(path, "the IGES file contains no surface "
                                  "(no 128/143/144/510 or other surface "
                                  "entity that would become a face)")
+    with contextlib.ExitStack() as stack:
+        if units is not None:
+            stack.enter_context(length_unit(OCCT_UNIT[units]))
+        return _read(path, iges, surfs, wanted, expected, report)
+
+
+def _read(path, iges, surfs, wanted, expected, report):
+    """The steps of :func:`read_iges_tolerant` (in the unit set by it)."""
     with tempfile.TemporaryDirectory(prefix="cadadapt-iges-") as tmp:
         norm_path = os.path.join(tmp, "normalised.igs")
 

@@ -29,9 +29,10 @@ from .kernel import OcctReadFailed
 
 __all__ = ["read_isolated", "OcctCrashed", "ChildInputError", "OcctReadFailed"]
 
-#: What a read returns: the shape (None when nothing was transferred) and the
-#: named face groups ({name: [face index, ...]}, JSON-able).
-Read = Callable[[], "tuple[TopoDS_Shape | None, dict[str, list[int]]]"]
+#: What a read returns: the shape (None when nothing was transferred) and
+#: what else it learnt of the file (a JSON-able dict: named face groups,
+#: units, warnings...).
+Read = Callable[[], "tuple[TopoDS_Shape | None, dict]"]
 
 
 class OcctCrashed(Exception):
@@ -42,7 +43,7 @@ class ChildInputError(Exception):
     """A user-input error raised in the reading child; its message is final."""
 
 
-def read_isolated(read: Read) -> tuple[TopoDS_Shape | None, dict[str, list[int]]]:
+def read_isolated(read: Read) -> tuple[TopoDS_Shape | None, dict]:
     """Run ``read()`` in a forked child process and bring its shape back.
 
     Where ``fork`` is unavailable (or ``CADADAPT_NO_FORK=1``) ``read`` runs
@@ -51,13 +52,13 @@ def read_isolated(read: Read) -> tuple[TopoDS_Shape | None, dict[str, list[int]]
     Parameters
     ----------
     read : callable
-        Takes no argument and returns ``(shape, groups)``: a
-        ``TopoDS_Shape`` or None, and the named face groups.
+        Takes no argument and returns ``(shape, info)``: a
+        ``TopoDS_Shape`` or None, and a JSON-able dict.
 
     Returns
     -------
     shape : TopoDS_Shape or None
-    groups : dict of str to list of int
+    info : dict
 
     Raises
     ------
@@ -100,7 +101,7 @@ def read_isolated(read: Read) -> tuple[TopoDS_Shape | None, dict[str, list[int]]
         if msg["shape"]:
             shape = TopoDS_Shape()
             BinTools.Read_s(shape, tmp)
-        return shape, {k: list(v) for k, v in msg["groups"].items()}
+        return shape, msg["info"]
     finally:
         with contextlib.suppress(OSError):
             os.unlink(tmp)
@@ -109,10 +110,10 @@ def read_isolated(read: Read) -> tuple[TopoDS_Shape | None, dict[str, list[int]]
 def _child(read: Read, tmp: str, wfd: int):  # pragma: no cover - runs in the child
     """Run the read, write the shape to ``tmp`` and the report to ``wfd``; never return."""
     try:
-        shape, groups = read()
+        shape, info = read()
         if shape is not None:
             BinTools.Write_s(shape, tmp)
-        msg = {"ok": True, "shape": shape is not None, "groups": groups}
+        msg = {"ok": True, "shape": shape is not None, "info": info}
     except OcctReadFailed as err:
         msg = {"ok": False, "error": str(err)}
     except CadReadError as err:  # names file, entity and line already

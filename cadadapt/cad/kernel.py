@@ -22,6 +22,7 @@ first read, so that ``--json`` output stays JSON.
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass
 
 import numpy as np
@@ -37,6 +38,9 @@ from OCP.BRepTopAdaptor import BRepTopAdaptor_FClass2d
 from OCP.Geom import Geom_BSplineSurface, Geom_RectangularTrimmedSurface
 from OCP.GeomAbs import GeomAbs_SurfaceType
 from OCP.GeomAPI import GeomAPI_IntSS, GeomAPI_ProjectPointOnSurf
+from OCP.IGESControl import IGESControl_Controller
+from OCP.Interface import Interface_Static
+from OCP.STEPControl import STEPControl_Controller
 from OCP.gp import gp_Pnt, gp_Pnt2d, gp_Vec
 from OCP.Message import Message
 from OCP.TopAbs import TopAbs_EDGE, TopAbs_FACE, TopAbs_IN, TopAbs_ON, TopAbs_REVERSED, TopAbs_VERTEX, TopAbs_WIRE
@@ -49,7 +53,7 @@ from OCP.TopTools import TopTools_IndexedMapOfShape
 __all__ = ["SURFACE_TYPE_NAMES", "silence_messages", "map_faces", "is_reversed", "NurbsData",
            "face_nurbs", "face_loops", "classify_exact", "bounding_box", "nurbs_shape", "write_brep",
            "is_valid", "bspline_surface", "surface_intersection", "OcctReadFailed", "load_fails",
-           "describe_fails", "occt_evaluate", "occt_project", "project_on_surface"]
+           "describe_fails", "length_unit", "occt_evaluate", "occt_project", "project_on_surface"]
 
 _SILENCED = False
 
@@ -359,6 +363,30 @@ def surface_intersection(face_a, face_b, tol: float, samples: int = 400) -> list
 # --------------------------------------------------------------------------
 # The translators' load check (shared by the STEP and IGES reads)
 # --------------------------------------------------------------------------
+
+@contextlib.contextmanager
+def length_unit(occt_name: str):
+    """Read (and write) in the length unit ``occt_name`` (OCCT's name of it,
+    ``"MM"``, ``"INCH"``, ``"M"``...; :data:`cadadapt.cad.units.OCCT_UNIT`).
+
+    OCCT's translators convert what they read into the "cascade" unit
+    (``xstep.cascade.unit``, mm by default) and write STEP in
+    ``write.step.unit``; both are process-wide settings, so they are set for
+    the block and put back after it (a read in a forked child changes only
+    the child's).
+    """
+    IGESControl_Controller.Init_s()     # the statics exist once a controller did
+    STEPControl_Controller.Init_s()
+    saved = {k: Interface_Static.CVal_s(k) for k in ("xstep.cascade.unit", "write.step.unit")}
+    try:
+        for key in saved:
+            if not Interface_Static.SetCVal_s(key, occt_name):
+                raise ValueError(f"OCCT has no length unit {occt_name!r}")
+        yield
+    finally:
+        for key, value in saved.items():
+            Interface_Static.SetCVal_s(key, value)
+
 
 class OcctReadFailed(Exception):
     """OCCT's reader returned a failure status (translated by the caller)."""

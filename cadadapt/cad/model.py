@@ -301,6 +301,18 @@ class CadModel:
         The largest OCCT tolerance of the model's edges and vertices (model
         units): how far apart its faces may be where they meet. A vertex on
         an edge is on both faces only to this accuracy.
+    units : str
+        The model's length unit (``"mm"``, ``"inch"``, ``"m"``...): the
+        file's own unless ``load_cad(..., units=)`` asked for another.
+    file_units : str
+        The file's own length unit.
+    resolution : float or None
+        The accuracy the file states (model units): STEP's
+        UNCERTAINTY_MEASURE_WITH_UNIT, IGES's minimum resolution (global
+        parameter 19); None when it states none.
+    warnings : list of str
+        What the read tolerated (a metadata entity OCCT's check flagged,
+        units the file does not give), one line each.
     corner_points : (V, 3) float
         The model's vertices where three or more faces meet.
     corner_faces : list of tuple of int
@@ -324,6 +336,10 @@ class CadModel:
     shared_edges: list[tuple[int, int]]
     bbox: np.ndarray
     edge_tolerance: float = 0.0
+    units: str = "mm"
+    file_units: str = "mm"
+    resolution: float | None = None
+    warnings: list = field(default_factory=list)
     corner_points: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)), repr=False)
     corner_faces: list = field(default_factory=list, repr=False)
     tolerances: Tolerances = DEFAULT_TOLERANCES
@@ -342,6 +358,14 @@ class CadModel:
     @property
     def n_faces(self) -> int:
         return len(self.faces)
+
+    @property
+    def edge_accuracy(self) -> float:
+        """How far apart two faces may be where they meet, as the file
+        leaves them (model units): the largest of OCCT's edge and vertex
+        tolerances and the resolution the file states. What "on an edge"
+        means for a vertex of this model."""
+        return max(self.edge_tolerance, self.resolution or 0.0)
 
     def iso_sides(self, face: int, neighbours) -> list[tuple[int, int]]:
         """Iso-parametric boundaries of ``face`` along which it shares an edge
@@ -392,7 +416,8 @@ class CadModel:
         so the faces' boundaries follow their deformed surfaces, but the
         intersection edges between components are not re-computed (the
         adapted grid's intersection vertices are the new intersection).
-        Component names are written as XCAF face names.
+        Component names are written as XCAF face names, and the numbers in
+        the model's units (labelled with them).
         """
         from ..files import atomic_path, refuse_inputs
         from .read import STEP_SUFFIXES
@@ -406,7 +431,7 @@ class CadModel:
         surfaces = {i: kernel.bspline_surface(self.faces[i]) for i in self.deformed_faces}
         with atomic_path(target, error=GridWriteError) as tmp:
             write_step_with_surfaces(self._shape, surfaces, self.components, str(tmp),
-                                     self.tolerances.absolute("on_cad", self.size))
+                                     self.tolerances.absolute("on_cad", self.size), units=self.units)
 
     def write_brep(self, path, *, tolerances: Tolerances | None = None) -> None:
         """Write the model as read, in the form gmsh should mesh, as OCCT BRep.
@@ -445,8 +470,12 @@ class CadModel:
             "path": self.path,
             "format": self.format,
             "n_faces": self.n_faces,
+            "units": self.units,
+            "file_units": self.file_units,
             "model_size": self.size,
             "edge_tolerance": self.edge_tolerance,
+            "resolution": self.resolution,
+            "warnings": list(self.warnings),
             "bbox": self.bbox.tolist(),
             "components": {k: list(v) for k, v in self.components.items()},
             "component_source": self.component_source,

@@ -18,6 +18,7 @@ import numpy as np
 from . import iges as _iges
 from . import isolate, kernel, step, topology
 from .iges_read import read_iges_tolerant
+from .units import IGES_FLAG_UNIT, UNIT_MM, canonical_unit
 from ..files import check_input_file
 from ..errors import CadReadError, ComponentError
 from ..tolerances import DEFAULT_TOLERANCES, Tolerances
@@ -91,14 +92,17 @@ def _looks_like_iges(text: str) -> bool:
     return bool(lines) and all(len(ln) >= 73 and ln[72].upper() in "SGDPTC" for ln in lines)
 
 
-def _read_shape(path: Path, kind: str):
+def _read_shape(path: Path, kind: str, units: str | None):
     """OCCT read of the file, isolated in a child process.
 
     Returns
     -------
     shape : TopoDS_Shape
-    groups : dict of str to list of int
-        Named face groups (STEP XCAF names; empty for IGES).
+    info : dict
+        ``groups`` (named face groups: STEP XCAF names; empty for IGES),
+        ``warnings``, ``file_units``, ``units`` (the shape's),
+        ``resolution`` (the file's stated accuracy in the shape's units, or
+        None): see :func:`~cadadapt.cad.step.read_step`.
     faces : list of TopoDS_Face
         In the contract's numbering.
     parsed : (IgesFile, list of dict) or None
@@ -114,11 +118,11 @@ def _read_shape(path: Path, kind: str):
         # come from it too.
         iges = _iges.parse_iges(path)
         parsed = (iges, _iges.bspline_surfaces(iges))
-        read = functools.partial(_read_iges, str(path), *parsed)
+        read = functools.partial(_read_iges, str(path), *parsed, units)
     else:
-        read = functools.partial(step.read_step, str(path))
+        read = functools.partial(step.read_step, str(path), units)
     try:
-        shape, groups = isolate.read_isolated(read)
+        shape, info = isolate.read_isolated(read)
     except isolate.ChildInputError as err:
         raise CadReadError(path, str(err).removeprefix(f"{path}: ")) from None
     except isolate.OcctCrashed as err:
@@ -131,19 +135,31 @@ def _read_shape(path: Path, kind: str):
     if not faces:
         raise CadReadError(path, f"OCCT found no faces in this {kind.upper()} file (only curves or "
                            "points?); export surfaces or solids")
-    return shape, groups, faces, parsed
+    return shape, info, faces, parsed
 
 
-def _read_iges(path: str, iges, surfaces):
-    """The tolerant OCCT read of a parsed IGES file (runs in the child)."""
-    shape, report = read_iges_tolerant(path, iges, surfaces)
+def _read_iges(path: str, iges, surfaces, units):
+    """The tolerant OCCT read of a parsed IGES file (runs in the child), in
+    ``units`` or the file's own."""
+    warnings = []
+    file_units = IGES_FLAG_UNIT.get(iges.units_flag)
+    if file_units is None:
+        # The normalised copy OCCT reads then says MM (see normalise_iges).
+        warnings.append("the global section gives no units: the coordinates are taken as written, in mm")
+        file_units = "mm"
+    target = units or file_units
+    shape, report = read_iges_tolerant(path, iges, surfaces, units=target)
     if report["route"] != "occt":
         log.info("%s: read through the tolerant IGES route %r (%s)", path, report["route"],
                  "; ".join(report["issues"]) or "OCCT dropped faces")
-    return shape, {}
+    scale = UNIT_MM[file_units] / UNIT_MM[target]
+    resolution = iges.resolution * scale if iges.resolution and iges.resolution > 0 else None
+    return shape, {"groups": {}, "warnings": warnings, "file_units": file_units, "units": target,
+                   "resolution": resolution}
 
 
-def load_cad(path, components: dict | None = None, *, tolerances: Tolerances = DEFAULT_TOLERANCES) -> CadModel:
+def load_cad(path, components: dict | None = None, *, units: str | None = None,
+             tolerances: Tolerances = DEFAULT_TOLERANCES) -> CadModel:
     """Load an IGES or STEP file through OCCT.
 
     Parameters
@@ -153,6 +169,10 @@ def load_cad(path, components: dict | None = None, *, tolerances: Tolerances = D
     components : dict of str to (list of int or str), optional
         User-defined components, e.g. ``{"wing": [4, 5, 6]}`` or
         ``{"wing": "4-6"}``; they override the file's names for those faces.
+    units : {None, "mm", "m", "inch", "cm", "ft", ...}
+        Length unit of the model. None (default): the file's own (an IGES
+        in INCH stays in inches; grids made for the file by other tools are
+        in its units); otherwise OCCT converts the file into this unit.
     tolerances : Tolerances
 
     Returns
@@ -162,11 +182,17 @@ def load_cad(path, components: dict | None = None, *, tolerances: Tolerances = D
     Raises
     ------
     InputFileNotFound, CadReadError, ComponentError
+    UserInputError
+        ``units`` is not a length unit.
     """
     t0 = time.perf_counter()
+    units = None if units is None else canonical_unit(units)
     path = Path(path)
     kind = _check_file(path)
-    shape, file_groups, occ_faces, parsed = _read_shape(path, kind)
+    shape, info, occ_faces, parsed = _read_shape(path, kind, units)
+    file_groups = {k: list(v) for k, v in info["groups"].items()}
+    for msg in info["warnings"]:
+        log.warning("%s: %s", path, msg)
     t_read = time.perf_counter() - t0
 
     bbox = kernel.bounding_box(shape)
@@ -188,7 +214,7 @@ def load_cad(path, components: dict | None = None, *, tolerances: Tolerances = D
             raise CadReadError(path, f"face {i}: OCCT could not give its NURBS form ({err}); "
                                "re-export the surface as a B-spline") from err
     if parsed is not None:
-        file_groups = _iges_groups(*parsed, nurbs)
+        file_groups = _iges_groups(*parsed, nurbs, info["units"])
     comps, source = _components(path, kind, file_groups, topo_shape, topo_faces, components, len(occ_faces))
     owner = {f: name for name, ids in comps.items() for f in ids}
 
@@ -204,15 +230,18 @@ def load_cad(path, components: dict | None = None, *, tolerances: Tolerances = D
     corners = topology.corner_points(topo_shape, topo_faces)
     model = CadModel(path=str(path), format=kind, faces=faces, components=comps,
                      component_source=source, shared_edges=shared, bbox=bbox,
-                     edge_tolerance=kernel.largest_tolerance(topo_shape),
+                     edge_tolerance=kernel.largest_tolerance(topo_shape), units=info["units"],
+                     file_units=info["file_units"], resolution=info["resolution"],
+                     warnings=list(info["warnings"]),
                      corner_points=corners[0], corner_faces=corners[1],
                      tolerances=tolerances, _shape=shape, _topo=(topo_shape, topo_faces))
     model.timings_s = {"read": t_read, "total": time.perf_counter() - t0}
-    log.info("loaded %s: %d faces, %d components, L = %.6g", path, len(faces), len(comps), size)
+    log.info("loaded %s: %d faces, %d components, in %s, L = %.6g", path, len(faces), len(comps), model.units,
+             size)
     return model
 
 
-def _iges_groups(iges, surfaces, nurbs) -> dict[str, list[int]]:
+def _iges_groups(iges, surfaces, nurbs, units: str) -> dict[str, list[int]]:
     """Components from the entity labels of an IGES file's trimmed surfaces.
 
     Each face is matched to the 128 surface it was made from by its poles
@@ -229,11 +258,13 @@ def _iges_groups(iges, surfaces, nurbs) -> dict[str, list[int]]:
         ``bspline_surfaces(iges)``.
     nurbs : list of NurbsData
         The faces as read, in the contract's numbering.
+    units : str
+        The model's unit (the faces' poles are in it).
     """
     label_of = {e.de: e.label for e in iges.entities if e.entity_type in (143, 144) and e.label}
     if not label_of:
         return {}
-    scale = iges.unit_mm or 1.0
+    scale = (iges.unit_mm or 1.0) / UNIT_MM[units]     # file unit -> model unit
     names: dict[int, str] = {}
     used = set()
     for i, nd in enumerate(nurbs):

@@ -8,6 +8,7 @@ the shape read.
 from __future__ import annotations
 
 import logging
+import re
 
 from OCP.BRep import BRep_Builder, BRep_Tool
 from OCP.BRepBuilderAPI import BRepBuilderAPI_Copy
@@ -15,6 +16,16 @@ from OCP.BRepLib import BRepLib
 from OCP.IFSelect import IFSelect_RetDone
 from OCP.Interface import Interface_Static
 from OCP.STEPCAFControl import STEPCAFControl_Reader, STEPCAFControl_Writer
+from OCP.STEPConstruct import STEPConstruct_UnitContext
+from OCP.StepBasic import StepBasic_DimensionalExponents, StepBasic_MeasureWithUnit, StepBasic_NamedUnit
+from OCP.StepGeom import (StepGeom_GeometricRepresentationContextAndGlobalUnitAssignedContext,
+                          StepGeom_GeomRepContextAndGlobUnitAssCtxAndGlobUncertaintyAssCtx)
+from OCP.StepRepr import (StepRepr_GlobalUncertaintyAssignedContext, StepRepr_GlobalUnitAssignedContext,
+                          StepRepr_ItemDefinedTransformation, StepRepr_ProductDefinitionUsage,
+                          StepRepr_PropertyDefinition, StepRepr_PropertyDefinitionRepresentation,
+                          StepRepr_Representation, StepRepr_RepresentationContext, StepRepr_RepresentationItem,
+                          StepRepr_RepresentationMap, StepRepr_RepresentationRelationship)
+from OCP.StepShape import StepShape_ContextDependentShapeRepresentation, StepShape_Face, StepShape_OrientedFace
 from OCP.STEPControl import STEPControl_AsIs
 from OCP.TCollection import TCollection_ExtendedString
 from OCP.TDataStd import TDataStd_Name
@@ -27,7 +38,8 @@ from OCP.TopTools import TopTools_IndexedMapOfShape
 from OCP.XCAFApp import XCAFApp_Application
 from OCP.XCAFDoc import XCAFDoc_DocumentTool
 
-from .kernel import OcctReadFailed, describe_fails, load_fails, map_faces, silence_messages
+from .kernel import OcctReadFailed, describe_fails, length_unit, load_fails, map_faces, silence_messages
+from .units import OCCT_UNIT, UNIT_MM, unit_of_mm
 
 log = logging.getLogger(__name__)
 
@@ -40,31 +52,48 @@ def _xcaf_document():
     return doc
 
 
-def read_step(path: str) -> tuple[TopoDS_Shape, dict[str, list[int]]]:
-    """Read a STEP file; return the shape and its named face groups.
+def read_step(path: str, units: str | None = None) -> tuple[TopoDS_Shape, dict]:
+    """Read a STEP file; return the shape and what the file says besides.
 
     The groups come from the XCAF document: the named components of the top
     assembly (product/instance names), or named sub-shapes of a part. Face
     indices follow :func:`~cadadapt.cad.kernel.map_faces` of the returned
     shape.
 
+    OCCT's load check may flag entities of the file. Faults of the file
+    itself (its syntax) and of any entity that carries geometry (shapes,
+    topology, representations and their contexts, units, placements) refuse
+    the file: OCCT would read past them and may lose geometry silently. A
+    fault of product metadata only (a ``$`` in the description of a
+    PRODUCT_DEFINITION_WITH_ASSOCIATED_DOCUMENTS, as CADfix writes) is a
+    warning, provided every face of the file is transferred.
+
     Parameters
     ----------
     path : str
+    units : str, optional
+        Canonical unit (:data:`cadadapt.cad.units.UNIT_MM`) to read in; the
+        file's own length unit by default.
 
     Returns
     -------
     shape : TopoDS_Shape
-    groups : dict of str to list of int
-        Empty when the file names no components (or a single one covering
-        every face).
+    info : dict
+        ``groups`` (dict of str to list of int; empty when the file names no
+        components, or a single one covering every face), ``warnings``
+        (list of str, one line per entity the load check flagged),
+        ``file_units`` and ``units`` (canonical names: the file's unit and
+        the one the shape is in), ``resolution`` (the file's
+        UNCERTAINTY_MEASURE_WITH_UNIT in the shape's units; None when it
+        gives none).
 
     Raises
     ------
     OcctReadFailed
         OCCT's reader returned a failure status, its load check found
-        faults (message from :func:`~cadadapt.cad.kernel.describe_fails`),
-        or the transfer failed.
+        faults of the file or of its geometry (message from
+        :func:`~cadadapt.cad.kernel.describe_fails`), or the transfer failed
+        or lost faces.
     """
     silence_messages()
     doc = _xcaf_document()
@@ -76,24 +105,105 @@ def read_step(path: str) -> tuple[TopoDS_Shape, dict[str, list[int]]]:
     status = reader.ReadFile(str(path))
     if status != IFSelect_RetDone:
         raise OcctReadFailed(f"status {str(status).split('.')[-1]}")
-    # OCCT reads a garbled file "successfully", skipping what it cannot parse,
-    # and may then crash the interpreter in the transfer: refuse it here.
-    fails = load_fails(reader.ChangeReader())
-    if fails:
-        raise OcctReadFailed(describe_fails(fails))
-    if not reader.Transfer(doc):
-        raise OcctReadFailed("transfer failed")
+    model = reader.ChangeReader().StepModel()
+    warnings = _screen_fails(model, load_fails(reader.ChangeReader()))
+    file_mm, uncertainty = _file_units(model)
+    file_units = unit_of_mm(file_mm)
+    if file_units is None:
+        warnings.append(f"the file's length unit is {file_mm:g} mm, which has no name here: the model is in mm")
+    target = units or file_units or "mm"
+    with length_unit(OCCT_UNIT[target]):
+        if not reader.Transfer(doc):
+            raise OcctReadFailed("transfer failed")
     shape = reader.ChangeReader().OneShape()
-    groups: dict[str, list[int]] = {}
+    info = {"groups": {}, "warnings": warnings, "file_units": file_units or f"{file_mm:g} mm", "units": target,
+            "resolution": None if uncertainty is None else uncertainty * file_mm / UNIT_MM[target]}
     if shape is None or shape.IsNull():
-        return shape, groups
+        return shape, info
     faces = TopTools_IndexedMapOfShape()
     TopExp.MapShapes_s(shape, TopAbs_FACE, faces)
+    if warnings:
+        # The faults were read past: every face of the file must be there.
+        n_file = sum(1 for i in range(1, model.NbEntities() + 1)
+                     if isinstance(e := model.Value(i), StepShape_Face) and not isinstance(e, StepShape_OrientedFace))
+        if faces.Extent() < n_file:
+            raise OcctReadFailed(f"garbled: {warnings[0]}, and only {faces.Extent()} of the file's {n_file} "
+                                 "faces were transferred")
     try:
-        groups = _xcaf_groups(doc, faces)
+        info["groups"] = _xcaf_groups(doc, faces)
     except Exception as err:  # names are a convenience; never fail a read on them
         log.warning("could not read component names from %s: %s", path, err)
-    return shape, groups
+    return shape, info
+
+
+#: Kinds of STEP entity that carry geometry (or where it goes: units,
+#: contexts, placements, assembly structure): a load-check fault of one of
+#: them refuses the file.
+_GEOMETRIC_KINDS = (
+    StepRepr_RepresentationItem, StepRepr_Representation, StepRepr_RepresentationContext,
+    StepRepr_RepresentationRelationship, StepRepr_RepresentationMap, StepRepr_ItemDefinedTransformation,
+    StepRepr_PropertyDefinition, StepRepr_PropertyDefinitionRepresentation, StepRepr_ProductDefinitionUsage,
+    StepRepr_GlobalUnitAssignedContext, StepRepr_GlobalUncertaintyAssignedContext,
+    StepShape_ContextDependentShapeRepresentation, StepBasic_NamedUnit, StepBasic_MeasureWithUnit,
+    StepBasic_DimensionalExponents,
+)
+
+
+def _step_type(entity) -> str:
+    """The STEP type name of an OCCT entity (``StepBasic_ProductDefinition``
+    -> ``PRODUCT_DEFINITION``)."""
+    name = type(entity).__name__.split("_", 1)[-1]
+    return re.sub(r"(?<=[a-z0-9])(?=[A-Z])", "_", name).upper()
+
+
+def _screen_fails(model, fails) -> list[str]:
+    """Warnings for the load-check faults of metadata entities; raise
+    OcctReadFailed for those of the file itself or of geometry."""
+    if not fails:
+        return []
+    fatal = [(n, m) for n, m in fails if n <= 0 or isinstance(model.Value(n), _GEOMETRIC_KINDS)]
+    if fatal:
+        raise OcctReadFailed(describe_fails(fatal))
+    by_entity: dict[int, list[str]] = {}
+    for n, m in fails:
+        by_entity.setdefault(n, []).append(m)
+    warnings = []
+    for n, msgs in by_entity.items():
+        more = f" (and {len(msgs) - 1} more)" if len(msgs) > 1 else ""
+        warnings.append(f"entity no. {n} ({_step_type(model.Value(n))}): {msgs[0]}{more}; not geometry, "
+                        "read past")
+    return warnings
+
+
+def _file_units(model) -> tuple[float, float | None]:
+    """The file's length unit (its length in mm) and its uncertainty (in
+    that unit; None when the file gives none), from the geometric contexts
+    of its representations."""
+    lengths, uncertainties = [], []
+    for i in range(1, model.NbEntities() + 1):
+        e = model.Value(i)
+        if not isinstance(e, StepRepr_RepresentationContext):
+            continue
+        units = unc = None
+        if isinstance(e, StepGeom_GeomRepContextAndGlobUnitAssCtxAndGlobUncertaintyAssCtx):
+            units, unc = e.GlobalUnitAssignedContext(), e.GlobalUncertaintyAssignedContext()
+        elif isinstance(e, StepGeom_GeometricRepresentationContextAndGlobalUnitAssignedContext):
+            units = e.GlobalUnitAssignedContext()
+        elif isinstance(e, StepRepr_GlobalUnitAssignedContext):
+            units = e
+        if units is None:
+            continue
+        ctx = STEPConstruct_UnitContext()
+        if ctx.ComputeFactors(units) == 0 and ctx.LengthDone():
+            lengths.append(float(ctx.LengthFactor()))
+            if unc is not None and ctx.ComputeTolerance(unc) == 0 and ctx.HasUncertainty():
+                uncertainties.append(float(ctx.Uncertainty()))
+    if not lengths:
+        return 1.0, None
+    if len(set(lengths)) > 1:
+        log.warning("the file's representations are in several length units (%s mm); the first is taken as "
+                    "the file's", ", ".join(f"{x:g}" for x in sorted(set(lengths))))
+    return lengths[0], (max(uncertainties) if uncertainties else None)
 
 
 def _label_name(label) -> str | None:
@@ -161,7 +271,7 @@ def _xcaf_groups(doc, faces) -> dict[str, list[int]]:
 
 
 
-def write_step_with_surfaces(shape, surfaces: dict, names: dict, path: str, tol: float) -> None:
+def write_step_with_surfaces(shape, surfaces: dict, names: dict, path: str, tol: float, units: str = "mm") -> None:
     """Write ``shape`` as STEP with the surfaces of some faces replaced.
 
     Parameters
@@ -175,6 +285,8 @@ def write_step_with_surfaces(shape, surfaces: dict, names: dict, path: str, tol:
     path : str
     tol : float
         Tolerance given to the updated faces (at least their own).
+    units : str
+        The shape's length unit (canonical name), which the file is written in.
 
     Raises
     ------
@@ -198,10 +310,11 @@ def write_step_with_surfaces(shape, surfaces: dict, names: dict, path: str, tol:
             sub = tool.AddSubShape(label, faces[i])
             if not sub.IsNull():
                 TDataStd_Name.Set_s(sub, TCollection_ExtendedString(name))
-    writer = STEPCAFControl_Writer()
-    Interface_Static.SetIVal_s("write.stepcaf.subshapes.name", 1)
-    writer.SetNameMode(True)
-    writer.Transfer(doc, STEPControl_AsIs)
-    if writer.Write(str(path)) != IFSelect_RetDone:
-        raise OSError(f"OCCT could not write {path}")
+    with length_unit(OCCT_UNIT[units]):     # the numbers as they are, labelled with their unit
+        writer = STEPCAFControl_Writer()
+        Interface_Static.SetIVal_s("write.stepcaf.subshapes.name", 1)
+        writer.SetNameMode(True)
+        writer.Transfer(doc, STEPControl_AsIs)
+        if writer.Write(str(path)) != IFSelect_RetDone:
+            raise OSError(f"OCCT could not write {path}")
 
