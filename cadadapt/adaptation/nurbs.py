@@ -11,7 +11,8 @@ move:
    face's (u, v) by the spring analogy, eq. (8)-(10), with the intersection
    and the face's other edges as Dirichlet values
    (:mod:`cadadapt.adaptation.smooth`);
-3. every vertex is evaluated from its (u, v) on the deformed surfaces;
+3. every vertex is evaluated from its (u, v) on the deformed surfaces (plus
+   its own offset from the undeformed ones, :attr:`Setup.offset`);
 4. the result is checked (:mod:`cadadapt.adaptation.check`).
 
 :class:`Adapter` keeps what a repeated deformation can reuse: the set-up
@@ -127,7 +128,7 @@ class Adapter:
 
         t2 = time.perf_counter()
         outside = self.smoothing.apply(s, dcad, uv, moving)
-        points = positions(dcad, faces, uv)
+        points = positions(dcad, faces, uv) + s.offset     # each vertex keeps its own accuracy
         t["smooth"] = time.perf_counter() - t2
         return finish(self, dcad, points, uv, inter_info, outside, moving, check=check, volume=volume,
                       volume_options=volume_options, volume_name=volume_name, raise_invalid=raise_invalid,

@@ -191,7 +191,7 @@ class RBFAdapter:
             outside.extend(sel[_clamped(face, new_uv, uv[sel, 0])].tolist())
             uv[sel, 0] = new_uv
             if reproject:
-                points[sel] = face.evaluate(new_uv)
+                points[sel] = face.evaluate(new_uv) + s.offset[sel]
         t["smooth"] = time.perf_counter() - t3
         exempt = () if reproject else sorted(set(s.face_component) - {s.face_component[f] for f in
                                                                        dcad.deformed_faces})
@@ -217,18 +217,19 @@ class RBFAdapter:
         s = self.setup
         faces = s.grid.association.faces
         seams = intersection.close_seams(s, dcad, uv)
-        exact = positions(dcad, faces, uv)
+        exact = positions(dcad, faces, uv) + s.offset       # each vertex keeps its own accuracy
         deformed = np.asarray(dcad.deformed_faces, dtype=int)
         if reproject:
             inter_info = intersection.solve(s, dcad, uv, moving)
-            target = 0.5 * (evaluate_slot(dcad, faces, uv, 0, moving) + evaluate_slot(dcad, faces, uv, 1, moving))
+            target = 0.5 * (evaluate_slot(dcad, faces, uv, 0, moving) + evaluate_slot(dcad, faces, uv, 1, moving)) \
+                + s.offset[moving]
         else:
             # The first face of the pair on the moved component, or the second.
             moved_comps = {s.face_component[f] for f in deformed}
             first_moves = np.isin(s.vertex_components(0)[moving], list(moved_comps))
             inter_info = _paper_intersection(dcad, faces, uv, moving, first_moves)
             target = np.where(first_moves[:, None], evaluate_slot(dcad, faces, uv, 0, moving),
-                              evaluate_slot(dcad, faces, uv, 1, moving))
+                              evaluate_slot(dcad, faces, uv, 1, moving)) + s.offset[moving]
             inter_info["exempt"] = True
         inter_info["seams"] = seams
         return exact, inter_info, target

@@ -20,7 +20,8 @@ from ..grid.carrier import Association, SurfaceGrid
 from ..grid.cells import normal_signs
 from ..tolerances import DEFAULT_TOLERANCES, Tolerances
 from .intersection import Junction
-from .slots import distances
+from .mismatch import check_association
+from .slots import distances, positions
 
 log = logging.getLogger(__name__)
 
@@ -65,8 +66,10 @@ def complete_corners(cad, grid: SurfaceGrid, tolerances: Tolerances = DEFAULT_TO
     wing, off the fuselage. The CAD's own vertices where three faces meet
     (``cad.corner_points``) are matched to the nearest grid vertex within the
     association tolerance (or the file's edge tolerance, if larger); the
-    missing faces are added, with (u, v) by OCCT's projection, and the
-    vertex is solved on all of its faces. Faces of other components than the
+    missing faces are added, with (u, v) by OCCT's projection, and its
+    parameters are solved on all of its faces (the vertex itself stays where
+    the grid has it: its distance from the solved point is the input's own,
+    carried by :attr:`Setup.offset`). Faces of other components than the
     vertex's first come first: the corner belongs to the junction.
 
     Returns
@@ -82,7 +85,7 @@ def complete_corners(cad, grid: SurfaceGrid, tolerances: Tolerances = DEFAULT_TO
     assoc = grid.association
     if not len(cad.corner_points) or not grid.n_vertices:
         return grid, 0
-    radius = max(tolerances.absolute("association", cad.size), 2.0 * cad.edge_tolerance)
+    radius = max(tolerances.absolute("association", cad.size), 2.0 * cad.edge_accuracy)
     d, near = cKDTree(grid.points).query(cad.corner_points, distance_upper_bound=radius)
     faces, uv = np.array(assoc.faces), np.array(assoc.uv)
     done = []
@@ -104,15 +107,67 @@ def complete_corners(cad, grid: SurfaceGrid, tolerances: Tolerances = DEFAULT_TO
     if not done:
         return grid, 0
     done = np.asarray(done)
-    points = np.array(grid.points)
     for n in (2, 3):
         sel = done[(faces[done] >= 0).sum(axis=1) == n]
         if len(sel):
             sol = solve_points(cad, faces[sel, :n], uv[sel, :n], tol=1e-4 * tolerances.absolute("intersection", cad.size),
                                max_iter=tolerances.newton_max_iter)
-            uv[sel, :n], points[sel] = sol.uv, sol.points
+            uv[sel, :n] = sol.uv
     log.info("%d grid vertices at the model's corners got the faces their association lacked", len(done))
-    return grid.with_points(points, Association.from_slots(faces, uv)), len(done)
+    return grid.with_points(grid.points, Association.from_slots(faces, uv)), len(done)
+
+
+def settle_junction(cad, grid: SurfaceGrid, face_component, tolerances: Tolerances = DEFAULT_TOLERANCES
+                    ) -> tuple[SurfaceGrid, int]:
+    """Give the junction vertices parameters that meet on all their faces.
+
+    A grid associated by point inversion from single-precision coordinates
+    (STL) carries, at the intersection, two (u, v) whose points are as far
+    apart as its rounding (1e-8 L); the adaptation's Newton would close
+    that on its first solve, deformation or not, and slide the vertex. Here
+    they are solved once on the undeformed CAD (the minimum-norm Newton of
+    :func:`~cadadapt.cad.pairs.solve_points` from the grid's own
+    parameters), where the faces meet within the vertex's own accuracy
+    (:func:`~cadadapt.adaptation.mismatch.association_bound`); the vertex
+    itself stays where the grid has it (its distance from the common point
+    is carried by :attr:`Setup.offset`). Where the faces do not meet (a
+    file's gap) the parameters are left.
+
+    Returns
+    -------
+    SurfaceGrid, int
+        The grid (itself when nothing changed) and how many vertices got
+        new parameters.
+    """
+    from ..cad.pairs import solve_points
+    from .mismatch import association_bound
+    from .slots import face_spread
+
+    assoc = grid.association
+    faces, uv = np.array(assoc.faces), np.array(assoc.uv)
+    n = (faces >= 0).sum(axis=1)
+    comp = np.where(faces >= 0, np.asarray(face_component, dtype=object)[np.maximum(faces, 0)], None)
+    mixed = np.array([len({c for c in row if c is not None}) > 1 for row in comp], dtype=bool)
+    tol = tolerances.absolute("intersection", cad.size)
+    idx = np.flatnonzero(mixed & (n >= 2))
+    idx = idx[face_spread(cad, faces, uv, idx) > 1e-2 * tol]
+    if not len(idx):
+        return grid, 0
+    bound = association_bound(cad, grid.points, tolerances)
+    done = []
+    for k in (2, 3):
+        sel = idx[n[idx] == k]
+        if not len(sel):
+            continue
+        sol = solve_points(cad, faces[sel, :k], uv[sel, :k], tol=1e-2 * tol, max_iter=tolerances.newton_max_iter)
+        ok = (sol.residual <= 1e-2 * tol) & (np.linalg.norm(sol.points - grid.points[sel], axis=1) <= bound)
+        uv[sel[ok], :k] = sol.uv[ok]
+        done.append(sel[ok])
+    done = np.concatenate(done) if done else np.zeros(0, dtype=int)
+    if not len(done):
+        return grid, 0
+    log.info("%d junction vertices got parameters that meet on all their faces", len(done))
+    return grid.with_points(grid.points, Association.from_slots(faces, uv)), int(len(done))
 
 
 @dataclass(frozen=True, eq=False)
@@ -138,6 +193,14 @@ class Setup:
         How far each vertex already is from each of its faces on the
         undeformed CAD (by projection; NaN in empty slots): the input's own
         accuracy, which the checks discount.
+    offset : (N, 3) float
+        Each vertex minus the point its (u, v) give on the undeformed CAD
+        (:func:`~cadadapt.adaptation.slots.positions`): zero for a grid
+        cadadapt meshed, the float32 rounding of an STL grid, a file's gap
+        at an edge. Both methods place a vertex at S(u, v) on the deformed
+        CAD plus this, so a vertex keeps its own accuracy (no worse, no
+        better than the input's) and a zero deformation gives the input
+        back exactly.
     n_corners_completed : int
         Vertices at the model's corners that got faces their association
         lacked (:func:`complete_corners`).
@@ -153,6 +216,7 @@ class Setup:
     orientation: np.ndarray
     quality: dict
     input_distance: np.ndarray
+    offset: np.ndarray
     n_corners_completed: int
     timings_s: dict
 
@@ -161,23 +225,25 @@ class Setup:
         """Set up ``grid`` (anything :func:`as_surface_grid` takes) on ``cad``."""
         carrier, t_assoc = as_surface_grid(grid, cad, tolerances)
         t0 = time.perf_counter()
-        assoc = carrier.association
-        if assoc.faces.max(initial=-1) >= cad.n_faces:
-            from ..errors import GridReadError
-
-            i = int(np.flatnonzero((assoc.faces >= cad.n_faces).any(axis=1))[0])
-            raise GridReadError(f"the grid's association names face {int(assoc.faces[i].max())} at vertex {i}, "
-                                f"but the CAD has faces 0..{cad.n_faces - 1}; re-associate it with "
-                                "`cadadapt associate`")
+        # Before any work: a grid associated with another CAD (another
+        # file's faces or (u, v), other units) is refused, not adapted into
+        # that other shape.
+        check_association(cad, carrier, tolerances)
         carrier, n_completed = complete_corners(cad, carrier, tolerances)
-        assoc = carrier.association
         face_component = np.array([f.component for f in cad.faces], dtype=object)
-        junction = Junction.build(carrier, face_component)
+        carrier, _ = settle_junction(cad, carrier, face_component, tolerances)
+        assoc = carrier.association
+        # Where the (u, v) put the vertices: what the adaptation moves (the
+        # chains' spacing is measured there, not on the input's rounding).
+        exact = positions(cad, assoc.faces, assoc.uv)
+        junction = Junction.build(carrier.with_points(exact), face_component)
         orientation = normal_signs(cad, carrier.points, carrier.triangles, assoc.faces, assoc.uv)
         quality = carrier.quality()
         input_distance = distances(cad, assoc.faces, assoc.uv, carrier.points)
+        offset = carrier.points - exact
+        offset.setflags(write=False)
         return cls(cad, carrier, tolerances, face_component, junction, orientation, quality, input_distance,
-                   n_completed, {"associate": t_assoc, "setup": time.perf_counter() - t0})
+                   offset, n_completed, {"associate": t_assoc, "setup": time.perf_counter() - t0})
 
     @property
     def n_vertices(self) -> int:
