@@ -277,11 +277,13 @@ def invert_points(cad, points, *, tolerances: Tolerances = DEFAULT_TOLERANCES, s
     if refuse and len(off) > tolerances.off_cad_fraction * n:
         from .mismatch import units_hint
 
+        hint = units_hint(cad, points, tolerances, seed_tree=tree)
         raise NotOnCadError(
             f"{len(off)} of {n} vertices ({100.0 * len(off) / n:.2g} %) are farther than "
             f"{tolerances.association:.1e} L from every face (the nearest of them "
-            f"{result.stats['off_cad_nearest_distance_over_L']:.2e} L away): is this grid of this CAD, "
-            f"in the same units and position?{units_hint(cad, points, tolerances, seed_tree=tree)}")
+            f"{result.stats['off_cad_nearest_distance_over_L']:.2e} L away): "
+            + (f"in other units than the CAD? {hint}" if hint else
+               "is this grid of this CAD, in the same units and position?"))
     if len(off):
         log.warning("%d of %d vertices are on no face (listed in the report)", len(off), n)
     return result

@@ -13,6 +13,8 @@ the CAD.
 
 from __future__ import annotations
 
+import logging
+
 import numpy as np
 
 from ..cad.units import UNIT_MM
@@ -74,7 +76,8 @@ def check_association(cad, grid, tolerances: Tolerances = DEFAULT_TOLERANCES) ->
     GridReadError
         One line: ``the grid's association does not match this CAD: vertex
         k is d L from S(u, v) on face f ...; re-associate it with `cadadapt
-        associate``` (with a units hint when a unit factor explains it).
+        associate``` (or, when a unit factor puts the grid on the CAD, the
+        ``--units`` that fits it).
     """
     faces, uv, points = grid.association.faces, grid.association.uv, grid.points
     L = cad.size
@@ -91,10 +94,11 @@ def check_association(cad, grid, tolerances: Tolerances = DEFAULT_TOLERANCES) ->
     worst = np.where(np.isnan(d), -np.inf, d)
     k, slot = np.unravel_index(int(np.argmax(worst)), worst.shape)
     n_off = int(off.any(axis=1).sum())
-    hint = _scale_hint_associated(cad, faces, uv, points, tolerances)
+    hint = units_hint(cad, points, tolerances) if n_off > 0.5 * len(points) else ""
+    advice = f"in other units than the CAD? {hint}" if hint else _REASSOCIATE
     raise GridReadError(f"the grid's association does not match this CAD: vertex {k} is {d[k, slot] / L:.2g} L "
                         f"from S(u, v) on face {faces[k, slot]} ({n_off} of {len(points)} vertices farther than "
-                        f"{bound / L:.1g} L){hint}; {_REASSOCIATE}")
+                        f"{bound / L:.1g} L); {advice}")
 
 
 # ----------------------------------------------------------------------------
@@ -113,8 +117,8 @@ def _format_factor(s: float) -> str:
 
 
 def _hint(cad, s, unit) -> str:
-    return (f"; in other units than the CAD? scaled by {_format_factor(s)} they lie on it: the grid is in {unit}, "
-            f"the CAD in {cad.units}: load the CAD with --units {unit} (load_cad(..., units={unit!r}))")
+    return (f"scaled by {_format_factor(s)} they lie on it (the grid is in {unit}, the CAD in {cad.units}): "
+            f"load the CAD with --units {unit} (load_cad(..., units={unit!r}))")
 
 
 def _sample(n, rng_seed=0):
@@ -124,30 +128,21 @@ def _sample(n, rng_seed=0):
 
 
 def _plausible(cad, p) -> bool:
-    """Scaled points that fit in the CAD's box (grown by 1 % of L): the
-    cheap screen before a closer look."""
+    """Scaled points that fit in the CAD's box (grown by 1 % of L) and span
+    at least 1 % of L: the cheap screen before a closer look (a grid shrunk
+    to a speck near a face would lie "on" it within the tolerance)."""
     lo, hi = cad.bbox[0] - 0.01 * cad.size, cad.bbox[1] + 0.01 * cad.size
-    return bool(np.all((p >= lo) & (p <= hi)))
-
-
-def _scale_hint_associated(cad, faces, uv, points, tolerances) -> str:
-    """The units hint for an associated grid: scaled by a unit factor, most
-    of its vertices lie at S(u, v)."""
-    idx = _sample(len(points))
-    for s, unit in _factors(cad):
-        p = points[idx] * s
-        if not _plausible(cad, p):
-            continue
-        d = _slot_distances(cad, faces[idx], uv[idx], p)
-        if np.mean(np.nanmax(np.where(np.isnan(d), 0.0, d), axis=1) <= association_bound(cad, p, tolerances)) >= 0.9:
-            return _hint(cad, s, unit)
-    return ""
+    return bool(np.all((p >= lo) & (p <= hi))) and float(np.linalg.norm(np.ptp(p, axis=0))) >= 0.01 * cad.size
 
 
 def units_hint(cad, points, tolerances: Tolerances = DEFAULT_TOLERANCES, seed_tree=None) -> str:
-    """``"; in other units than the CAD? scaled by 1/25.4 they lie on it:
-    ..."`` when most of a sample of ``points``, scaled by the factor between
-    the CAD's unit and another, lie on the CAD; ``""`` otherwise.
+    """``"scaled by 1/25.4 they lie on it (the grid is in mm, the CAD in
+    inch): load the CAD with --units mm ..."`` when most (90 %) of a sample
+    of ``points``, scaled by the factor
+    between the CAD's unit and another, lie on the CAD by point inversion;
+    ``""`` otherwise. The grid's own (u, v), if any, are not used: a
+    surface of revolution's parameter along its axis is a length, which
+    changes with the units.
 
     Parameters
     ----------
@@ -162,12 +157,20 @@ def units_hint(cad, points, tolerances: Tolerances = DEFAULT_TOLERANCES, seed_tr
     points = np.asarray(points, dtype=float)
     idx = _sample(len(points))
     tree = seed_tree
+    best, found = 0.9, ""
+    quiet = logging.getLogger("cadadapt.adaptation.associate")
     for s, unit in _factors(cad):
         p = points[idx] * s
         if not len(p) or not _plausible(cad, p):
             continue
         tree = tree or SeedTree.build(cad)
-        inv = invert_points(cad, p, tolerances=tolerances, seed_tree=tree, refuse=False)
-        if np.mean(inv.cad_face >= 0) >= 0.9:
-            return _hint(cad, s, unit)
-    return ""
+        level = quiet.level
+        quiet.setLevel(logging.ERROR)       # the sample's misses are not the user's business
+        try:
+            inv = invert_points(cad, p, tolerances=tolerances, seed_tree=tree, refuse=False)
+        finally:
+            quiet.setLevel(level)
+        on = float(np.mean(inv.cad_face >= 0))
+        if on >= best:
+            best, found = on, _hint(cad, s, unit)
+    return found
