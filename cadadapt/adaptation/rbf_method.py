@@ -221,8 +221,10 @@ class RBFAdapter:
         deformed = np.asarray(dcad.deformed_faces, dtype=int)
         if reproject:
             inter_info = intersection.solve(s, dcad, uv, moving)
-            target = 0.5 * (evaluate_slot(dcad, faces, uv, 0, moving) + evaluate_slot(dcad, faces, uv, 1, moving)) \
-                + s.offset[moving]
+            # Where the re-solved (u, v) put them, as every other vertex
+            # (the mean over a corner's three faces, which a file leaves
+            # apart by its gap), plus the vertex's own offset.
+            target = positions(dcad, faces[moving], uv[moving]) + s.offset[moving]
         else:
             # The first face of the pair on the moved component, or the second.
             moved_comps = {s.face_component[f] for f in deformed}

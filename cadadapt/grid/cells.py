@@ -141,11 +141,17 @@ def normal_signs(cad, points, triangles, faces, uv, triangle_face=None) -> np.nd
     Returns
     -------
     (T,) float
-        +1 or -1 (+1 for a triangle of zero area or on no common face).
+        +1 or -1 (+1 for a triangle on no common face, or flat: its height
+        below 1e-12 L, where round-off of its corners decides its normal; a
+        mesher's sliver along a sharp trailing edge is 1e-17 L high).
     """
     tri = np.asarray(triangles)
     p = points
     n_tri = np.cross(p[tri[:, 1]] - p[tri[:, 0]], p[tri[:, 2]] - p[tri[:, 0]])
+    longest = np.max([np.linalg.norm(p[tri[:, a]] - p[tri[:, b]], axis=1) for a, b in ((0, 1), (1, 2), (2, 0))],
+                     axis=0)
+    flat = np.linalg.norm(n_tri, axis=1) <= 1e-12 * cad.size * longest
+    n_tri[flat] = 0.0
     sign = np.zeros(len(tri))
     from .carrier import uv_on_face
 
