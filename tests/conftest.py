@@ -107,19 +107,21 @@ def _frozen(value):
 
 @pytest.fixture(scope="session")
 def cad_model():
-    """``cad_model(name_or_path, components=None)``: the loaded CadModel,
-    once per session per (path, components). ``name_or_path``: a bundled
-    model's name (``"f6_wingbody_coarse.step"``), a file of ../shared/cad by
-    name (skipped with the reason when absent) or an absolute path."""
+    """``cad_model(name_or_path, components=None, units=None)``: the loaded
+    CadModel, once per session per (path, components, units).
+    ``name_or_path``: a bundled model's name (``"f6_wingbody_coarse.step"``),
+    a file of ../shared/cad by name (skipped with the reason when absent) or
+    an absolute path; ``units``: as ``load_cad``'s (the file's own by
+    default)."""
     import cadadapt as ca
 
     models: dict = {}
 
-    def load(name_or_path, components=None):
+    def load(name_or_path, components=None, units=None):
         path = resolve(name_or_path)
-        key = (path, _frozen(components))
+        key = (path, _frozen(components), units)
         if key not in models:
-            models[key] = ca.load_cad(path) if components is None else ca.load_cad(path, components=components)
+            models[key] = ca.load_cad(path, components=components, units=units)
         return models[key]
 
     return load

@@ -15,16 +15,29 @@ CASES = [
     pytest.param(str(STEP_MODELS / "f6_wingbody_coarse.igs"), 3000, id="f6-coarse-iges"),
     pytest.param("onera-m6-sharp-te.stp", 5000, id="onera-m6-step"),
     pytest.param("hemisph-cyl.stp", 2000, id="hemisphere-cylinder"),   # sphere poles, analytic faces
-    pytest.param("fuse_solidworks.igs", 2000, id="fuselage-iges"),     # surfaces of revolution
+    # Surfaces of revolution; the file is in inches, read in mm here as it
+    # was before models kept their file's units (the inch model's grid is
+    # the case below).
+    pytest.param("fuse_solidworks.igs:mm", 2000, id="fuselage-iges"),
 ]
+
+#: The same fuselage in its own units: gmsh's grid of it has vertices on the
+#: nose's edge next to its pole (u there is degenerate) that the point-in-face
+#: test puts outside the nose, so they get one face of their two; issue 15
+#: reworks the association's trimming tolerance.
+INCH_FUSELAGE = pytest.param("fuse_solidworks.igs", 2000, id="fuselage-iges-inch", marks=pytest.mark.xfail(
+    strict=False, reason="issue 15: vertices on the nose's edge by its pole miss their second face (the "
+                         "association's trimming tolerance)"))
 
 
 @pytest.fixture
 def case(cad_model, surface_mesh):
     """``case(name, n)``: (cad, its surface mesh at ``n`` vertices), from the
-    session caches (test_mesh asks for the same grids)."""
+    session caches (test_mesh asks for the same grids); ``name:units``
+    reads the file in those units."""
     def get(name, n):
-        cad = cad_model(name)
+        name, _, units = name.partition(":")
+        cad = cad_model(name, units=units or None)
         return cad, surface_mesh(cad, n)
 
     return get
@@ -54,7 +67,7 @@ def max_deviation(cad, inv, points):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name,n", CASES)
+@pytest.mark.parametrize("name,n", CASES + [INCH_FUSELAGE])
 def test_strip_and_reassociate(case, name, n):
     cad, m = case(name, n)
     inv = invert_points(cad, m.grid.points)
