@@ -2,7 +2,8 @@
 
 Surfaces on domains that are not [0, 1], rational, periodic; written as STEP
 files with OCCT's own writer and read back through ``cadadapt.load_cad``,
-so the whole real path is exercised.
+so the whole real path is exercised. And IGES text laid out as research
+codes write it (:func:`research_iges`).
 """
 
 from __future__ import annotations
@@ -92,3 +93,46 @@ def rational_open_surface(rng) -> dict:
     weights = rng.uniform(0.5, 2.0, (nu, nv))
     return dict(degree=(3, 2), knots_u=knots_u, mults_u=mults_u, knots_v=knots_v, mults_v=mults_v,
                 poles=poles, weights=weights)
+
+
+def patch(shift=0.0):
+    """A bicubic x quadratic B-spline patch with integer poles and knots
+    (exact in any real format): (degrees, knots u, knots v, poles). Patches
+    shifted by 4 share an edge."""
+    nu, nv = 5, 4
+    poles = np.array([[(i + shift, j, ((i + int(shift)) * j) % 3 - 1) for j in range(nv)] for i in range(nu)],
+                     float)
+    return (3, 2), [0, 0, 0, 0, 1, 2, 2, 2, 2], [0, 0, 0, 1, 2, 2, 2], poles
+
+
+def research_iges(surfaces, real_format="%12.6g", per_line=5, unit=(2, "MM")):
+    """Raw 128 surfaces as research codes (pySpline among them) write them:
+    the ten leading integers as five ``%12d,`` fields per line (65
+    characters: column 65 holds a comma), the reals ``per_line`` to a line,
+    the DE back-pointer ``%7d`` right before the P, the directory's
+    parameter-line counts right."""
+    g = ("1H,,1H;,4Htest,8Htest.igs,8Hresearch,8Hresearch,32,38,6,308,15,4Htest,1.0,"
+         f"{unit[0]},{len(unit[1])}H{unit[1]},1,0.01,15H20090911.090814,1E-8,1000.0,4Htest,,11,0,"
+         "15H20090911.090814;")
+    g_lines = [g[i:i + 72] for i in range(0, len(g), 72)]
+    d, p = [], []
+    for k, (deg, ku, kv, poles) in enumerate(surfaces):
+        de = 2 * k + 1
+        nu, nv = poles.shape[:2]
+        head = [128, nu - 1, nv - 1, deg[0], deg[1], 0, 0, 1, 0, 0]
+        reals = list(ku) + list(kv) + [1.0] * (nu * nv)
+        reals += [c for j in range(nv) for i in range(nu) for c in poles[i, j]]
+        reals += [ku[deg[0]], ku[-deg[0] - 1], kv[deg[1]], kv[-deg[1] - 1]]
+        lines = ["".join(f"{x:12d}," for x in head[:5]), "".join(f"{x:12d}," for x in head[5:])]
+        toks = [real_format % x for x in reals]
+        for i in range(0, len(toks), per_line):
+            lines.append(",".join(toks[i:i + per_line]) + (";" if i + per_line >= len(toks) else ","))
+        first = len(p) + 1
+        for t in lines:
+            p.append(f"{t}{de:7d}P{len(p) + 1:7d}")
+        d.append(f"{128:8d}{first:8d}{0:8d}{0:8d}{1:8d}{0:8d}{0:8d}{0:8d}00000001D{de:7d}")
+        d.append(f"{128:8d}{0:8d}{2:8d}{len(lines):8d}{0:8d}{'':24}{0:8d}D{de + 1:7d}")
+    out = [f"{'written like a research code':<72}S{1:7d}"]
+    out += [f"{t:<72}G{i + 1:7d}" for i, t in enumerate(g_lines)] + d + p
+    out.append(f"S{1:7d}G{len(g_lines):7d}D{len(d):7d}P{len(p):7d}{'':40}T{1:7d}")
+    return "\n".join(out) + "\n"

@@ -20,54 +20,12 @@ from cadadapt.cli import main
 from cadadapt.errors import NotOnCadError
 
 from conftest import SHARED_FACE_COUNTS, STEP_MODELS, all_cad_files, shared_file
+from synthetic import patch, research_iges
 
 
 # ---------------------------------------------------------------------------
 # IGES in the layout research codes write
 # ---------------------------------------------------------------------------
-
-def patch(shift=0.0):
-    """A bicubic x quadratic B-spline patch with integer poles and knots
-    (exact in any real format): (degrees, knots u, knots v, poles). Patches
-    shifted by 4 share an edge."""
-    nu, nv = 5, 4
-    poles = np.array([[(i + shift, j, ((i + int(shift)) * j) % 3 - 1) for j in range(nv)] for i in range(nu)],
-                     float)
-    return (3, 2), [0, 0, 0, 0, 1, 2, 2, 2, 2], [0, 0, 0, 1, 2, 2, 2], poles
-
-
-def research_iges(surfaces, real_format="%12.6g", per_line=5, unit=(2, "MM")):
-    """Raw 128 surfaces as research codes (pySpline among them) write them:
-    the ten leading integers as five ``%12d,`` fields per line (65
-    characters: column 65 holds a comma), the reals ``per_line`` to a line,
-    the DE back-pointer ``%7d`` right before the P, the directory's
-    parameter-line counts right."""
-    g = ("1H,,1H;,4Htest,8Htest.igs,8Hresearch,8Hresearch,32,38,6,308,15,4Htest,1.0,"
-         f"{unit[0]},{len(unit[1])}H{unit[1]},1,0.01,15H20090911.090814,1E-8,1000.0,4Htest,,11,0,"
-         "15H20090911.090814;")
-    g_lines = [g[i:i + 72] for i in range(0, len(g), 72)]
-    d, p = [], []
-    for k, (deg, ku, kv, poles) in enumerate(surfaces):
-        de = 2 * k + 1
-        nu, nv = poles.shape[:2]
-        head = [128, nu - 1, nv - 1, deg[0], deg[1], 0, 0, 1, 0, 0]
-        reals = list(ku) + list(kv) + [1.0] * (nu * nv)
-        reals += [c for j in range(nv) for i in range(nu) for c in poles[i, j]]
-        reals += [ku[deg[0]], ku[-deg[0] - 1], kv[deg[1]], kv[-deg[1] - 1]]
-        lines = ["".join(f"{x:12d}," for x in head[:5]), "".join(f"{x:12d}," for x in head[5:])]
-        toks = [real_format % x for x in reals]
-        for i in range(0, len(toks), per_line):
-            lines.append(",".join(toks[i:i + per_line]) + (";" if i + per_line >= len(toks) else ","))
-        first = len(p) + 1
-        for t in lines:
-            p.append(f"{t}{de:7d}P{len(p) + 1:7d}")
-        d.append(f"{128:8d}{first:8d}{0:8d}{0:8d}{1:8d}{0:8d}{0:8d}{0:8d}00000001D{de:7d}")
-        d.append(f"{128:8d}{0:8d}{2:8d}{len(lines):8d}{0:8d}{'':24}{0:8d}D{de + 1:7d}")
-    out = [f"{'written like a research code':<72}S{1:7d}"]
-    out += [f"{t:<72}G{i + 1:7d}" for i, t in enumerate(g_lines)] + d + p
-    out.append(f"S{1:7d}G{len(g_lines):7d}D{len(d):7d}P{len(p):7d}{'':40}T{1:7d}")
-    return "\n".join(out) + "\n"
-
 
 # The two layouts: five 13-character reals (every line 80 columns, a comma
 # in column 65), and three 21-character reals (short lines) after the two
@@ -128,7 +86,7 @@ def with_documents(text: str) -> str:
                                      "#9002 = DOCUMENT_TYPE('log');")
 
 
-def test_step_with_a_dollar_in_its_metadata_loads_and_warns(tmp_path, capsys, caplog):
+def test_step_with_a_dollar_in_its_metadata_loads_and_warns(tmp_path, capsys):
     src = box_step(tmp_path)
     path = tmp_path / "cadfix.step"
     path.write_text(with_documents(src.read_text()))
@@ -234,6 +192,25 @@ def test_zero_deformation_gives_the_grid_back(cad_model, surface_mesh, tmp_path,
         # The limit the check used, and how far the input already was.
         assert r["cad_deviation"]["limit"] == pytest.approx(1e-10 * cad.size)
         assert r["cad_deviation"]["max"] <= r["cad_deviation"]["input_max"] + 1e-10 * cad.size
+
+
+@pytest.mark.slow
+def test_a_float32_grid_follows_a_real_deformation(cad_model, surface_mesh, tmp_path):
+    """The paper's bump on the F6 wing, the grid through STL: valid by both
+    methods; the vertices of the deformed faces are put on them, the others
+    stay as close to their faces as they were."""
+    from test_adapt import bump
+
+    cad = cad_model(str(STEP_MODELS / "f6_wingbody_coarse.step"))
+    ca.save_grid(surface_mesh(cad, 3000).to_pyvista(), tmp_path / "grid.stl")
+    grid = ca.associate(ca.load_grid(tmp_path / "grid.stl"), cad)
+    for method in ("nurbs", "rbf"):
+        r = ca.adapt(grid, cad, bump(cad), method=method).report
+        assert r["valid"], (method, r["reasons"])
+        dev = r["cad_deviation"]
+        assert max(dev["per_face"][f] for f in r["deformed_faces"]) <= 1e-9 * cad.size
+        assert dev["max"] <= dev["input_max"] + 1e-10 * cad.size
+        assert r["intersection"]["max_residual"] <= 1e-10 * cad.size
 
 
 # ---------------------------------------------------------------------------

@@ -11,8 +11,9 @@ move:
    face's (u, v) by the spring analogy, eq. (8)-(10), with the intersection
    and the face's other edges as Dirichlet values
    (:mod:`cadadapt.adaptation.smooth`);
-3. every vertex is evaluated from its (u, v) on the deformed surfaces (plus
-   its own offset from the undeformed ones, :attr:`Setup.offset`);
+3. every vertex is evaluated from its (u, v) on the deformed surfaces (plus,
+   where its faces did not move, its own offset from them:
+   :meth:`Setup.offsets`);
 4. the result is checked (:mod:`cadadapt.adaptation.check`).
 
 :class:`Adapter` keeps what a repeated deformation can reuse: the set-up
@@ -128,7 +129,7 @@ class Adapter:
 
         t2 = time.perf_counter()
         outside = self.smoothing.apply(s, dcad, uv, moving)
-        points = positions(dcad, faces, uv) + s.offset     # each vertex keeps its own accuracy
+        points = positions(dcad, faces, uv) + s.offsets(dcad)     # the input's own offset where nothing moved
         t["smooth"] = time.perf_counter() - t2
         return finish(self, dcad, points, uv, inter_info, outside, moving, check=check, volume=volume,
                       volume_options=volume_options, volume_name=volume_name, raise_invalid=raise_invalid,

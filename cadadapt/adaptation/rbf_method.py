@@ -191,7 +191,7 @@ class RBFAdapter:
             outside.extend(sel[_clamped(face, new_uv, uv[sel, 0])].tolist())
             uv[sel, 0] = new_uv
             if reproject:
-                points[sel] = face.evaluate(new_uv) + s.offset[sel]
+                points[sel] = face.evaluate(new_uv) + s.offsets(dcad, sel)
         t["smooth"] = time.perf_counter() - t3
         exempt = () if reproject else sorted(set(s.face_component) - {s.face_component[f] for f in
                                                                        dcad.deformed_faces})
@@ -217,21 +217,21 @@ class RBFAdapter:
         s = self.setup
         faces = s.grid.association.faces
         seams = intersection.close_seams(s, dcad, uv)
-        exact = positions(dcad, faces, uv) + s.offset       # each vertex keeps its own accuracy
+        exact = positions(dcad, faces, uv) + s.offsets(dcad)       # the input's own offset where nothing moved
         deformed = np.asarray(dcad.deformed_faces, dtype=int)
         if reproject:
             inter_info = intersection.solve(s, dcad, uv, moving)
             # Where the re-solved (u, v) put them, as every other vertex
             # (the mean over a corner's three faces, which a file leaves
             # apart by its gap), plus the vertex's own offset.
-            target = positions(dcad, faces[moving], uv[moving]) + s.offset[moving]
+            target = positions(dcad, faces[moving], uv[moving]) + s.offsets(dcad, moving)
         else:
             # The first face of the pair on the moved component, or the second.
             moved_comps = {s.face_component[f] for f in deformed}
             first_moves = np.isin(s.vertex_components(0)[moving], list(moved_comps))
             inter_info = _paper_intersection(dcad, faces, uv, moving, first_moves)
             target = np.where(first_moves[:, None], evaluate_slot(dcad, faces, uv, 0, moving),
-                              evaluate_slot(dcad, faces, uv, 1, moving)) + s.offset[moving]
+                              evaluate_slot(dcad, faces, uv, 1, moving)) + s.offsets(dcad, moving)
             inter_info["exempt"] = True
         inter_info["seams"] = seams
         return exact, inter_info, target

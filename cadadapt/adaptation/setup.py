@@ -122,16 +122,20 @@ def settle_junction(cad, grid: SurfaceGrid, face_component, tolerances: Toleranc
     """Give the junction vertices parameters that meet on all their faces.
 
     A grid associated by point inversion from single-precision coordinates
-    (STL) carries, at the intersection, two (u, v) whose points are as far
-    apart as its rounding (1e-8 L); the adaptation's Newton would close
+    (STL) carries, at the intersection, (u, v) whose points are as far
+    apart as its rounding (1e-8 L): the adaptation's Newton would close
     that on its first solve, deformation or not, and slide the vertex. Here
-    they are solved once on the undeformed CAD (the minimum-norm Newton of
-    :func:`~cadadapt.cad.pairs.solve_points` from the grid's own
-    parameters), where the faces meet within the vertex's own accuracy
-    (:func:`~cadadapt.adaptation.mismatch.association_bound`); the vertex
-    itself stays where the grid has it (its distance from the common point
-    is carried by :attr:`Setup.offset`). Where the faces do not meet (a
-    file's gap) the parameters are left.
+    the parameters of the vertices on faces of several components are
+    solved once on the undeformed CAD (the minimum-norm Newton of
+    :func:`~cadadapt.cad.pairs.solve_points` from the grid's own), where the
+    faces meet within the vertex's own accuracy
+    (:func:`~cadadapt.adaptation.mismatch.association_bound`) and the common
+    point is about where the parameters pointed (within twice their spread:
+    where the faces meet at a shallow angle the Newton could slide it); the
+    vertex itself stays where the grid has it (its distance from the common
+    point is :attr:`Setup.offset`). Where the faces do not meet (a file's
+    gap) the parameters are left. (Seams within a component are re-solved
+    only where a deformation opens them: their parameters are left too.)
 
     Returns
     -------
@@ -146,21 +150,25 @@ def settle_junction(cad, grid: SurfaceGrid, face_component, tolerances: Toleranc
     assoc = grid.association
     faces, uv = np.array(assoc.faces), np.array(assoc.uv)
     n = (faces >= 0).sum(axis=1)
+    tol = 1e-2 * tolerances.absolute("intersection", cad.size)
     comp = np.where(faces >= 0, np.asarray(face_component, dtype=object)[np.maximum(faces, 0)], None)
     mixed = np.array([len({c for c in row if c is not None}) > 1 for row in comp], dtype=bool)
-    tol = tolerances.absolute("intersection", cad.size)
     idx = np.flatnonzero(mixed & (n >= 2))
-    idx = idx[face_spread(cad, faces, uv, idx) > 1e-2 * tol]
+    spread = face_spread(cad, faces, uv, idx)
+    idx, spread = idx[spread > tol], spread[spread > tol]
     if not len(idx):
         return grid, 0
     bound = association_bound(cad, grid.points, tolerances)
+    before = positions(cad, faces, uv)
     done = []
     for k in (2, 3):
-        sel = idx[n[idx] == k]
+        pick = n[idx] == k
+        sel = idx[pick]
         if not len(sel):
             continue
-        sol = solve_points(cad, faces[sel, :k], uv[sel, :k], tol=1e-2 * tol, max_iter=tolerances.newton_max_iter)
-        ok = (sol.residual <= 1e-2 * tol) & (np.linalg.norm(sol.points - grid.points[sel], axis=1) <= bound)
+        sol = solve_points(cad, faces[sel, :k], uv[sel, :k], tol=tol, max_iter=tolerances.newton_max_iter)
+        ok = ((sol.residual <= tol) & (np.linalg.norm(sol.points - grid.points[sel], axis=1) <= bound)
+              & (np.linalg.norm(sol.points - before[sel], axis=1) <= 2.0 * spread[pick] + tol))
         uv[sel[ok], :k] = sol.uv[ok]
         done.append(sel[ok])
     done = np.concatenate(done) if done else np.zeros(0, dtype=int)
@@ -197,10 +205,9 @@ class Setup:
         Each vertex minus the point its (u, v) give on the undeformed CAD
         (:func:`~cadadapt.adaptation.slots.positions`): zero for a grid
         cadadapt meshed, the float32 rounding of an STL grid, a file's gap
-        at an edge. Both methods place a vertex at S(u, v) on the deformed
-        CAD plus this, so a vertex keeps its own accuracy (no worse, no
-        better than the input's) and a zero deformation gives the input
-        back exactly.
+        at an edge. A vertex all of whose faces a deformation leaves as they
+        were keeps it (:meth:`offsets`), so it keeps its own accuracy and a
+        zero deformation gives the input back exactly.
     n_corners_completed : int
         Vertices at the model's corners that got faces their association
         lacked (:func:`complete_corners`).
@@ -248,6 +255,37 @@ class Setup:
     @property
     def n_vertices(self) -> int:
         return self.grid.n_vertices
+
+    def offsets(self, dcad, idx=None) -> np.ndarray:
+        """What to add to S(u, v) on ``dcad`` to place each vertex: its own
+        :attr:`offset` where every face it lies on is as it was (the same
+        poles), zero where a face of it moved.
+
+        A vertex on unchanged faces keeps its distance from them, whatever
+        its (u, v) do (sliding on a single face, it is off the surface by
+        the offset's normal part, no more); a zero deformation gives the
+        input back. A vertex on a deformed face is put on it, as every
+        computed vertex is: the input's rounding is not carried onto a
+        surface that moved (at an edge it would not stay as close to both
+        faces), and on the CAD it is no farther from it than it was.
+
+        Parameters
+        ----------
+        dcad : CadModel
+            The deformed CAD.
+        idx : (n,) int, optional
+            Vertices (default: all).
+
+        Returns
+        -------
+        (n, 3) float
+        """
+        idx = np.arange(self.n_vertices) if idx is None else np.asarray(idx)
+        same = np.array([a is b or np.array_equal(a.poles, b.poles) for a, b in zip(self.cad.faces, dcad.faces)]
+                        + [True])                                 # the last for empty slots (-1)
+        faces = self.grid.association.faces[idx]
+        keep = same[faces].all(axis=1)
+        return np.where(keep[:, None], self.offset[idx], 0.0)
 
     def vertex_components(self, slot: int) -> np.ndarray:
         """(N,) object: component of each vertex's face in ``slot`` (None where empty)."""
