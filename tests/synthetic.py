@@ -111,9 +111,9 @@ def research_iges(surfaces, real_format="%12.6g", per_line=5, unit=(2, "MM")):
     characters: column 65 holds a comma), the reals ``per_line`` to a line,
     the DE back-pointer ``%7d`` right before the P, the directory's
     parameter-line counts right."""
+    units = f"{unit[0]},{len(unit[1])}H{unit[1]}" if unit else ","      # None: the file does not say
     g = ("1H,,1H;,4Htest,8Htest.igs,8Hresearch,8Hresearch,32,38,6,308,15,4Htest,1.0,"
-         f"{unit[0]},{len(unit[1])}H{unit[1]},1,0.01,15H20090911.090814,1E-8,1000.0,4Htest,,11,0,"
-         "15H20090911.090814;")
+         f"{units},1,0.01,15H20090911.090814,1E-8,1000.0,4Htest,,11,0,15H20090911.090814;")
     g_lines = [g[i:i + 72] for i in range(0, len(g), 72)]
     d, p = [], []
     for k, (deg, ku, kv, poles) in enumerate(surfaces):

@@ -53,6 +53,15 @@ def test_iges_in_inch_stays_in_inches(inch_iges):
         assert other.resolution == pytest.approx(factor * 1e-8)
 
 
+def test_iges_without_units_is_read_as_written(tmp_path):
+    path = tmp_path / "nounits.igs"
+    path.write_text(research_iges([patch(), patch(4.0)], unit=None))
+    cad = ca.load_cad(path)
+    assert (cad.units, cad.file_units) == ("mm", "mm")
+    np.testing.assert_array_equal(cad.faces[1].poles, patch(4.0)[3])       # not x25.4 (IGES's default inch)
+    assert len(cad.warnings) == 1 and "no units" in cad.warnings[0]
+
+
 def test_step_in_inch_stays_in_inches(inch_step):
     cad = ca.load_cad(inch_step)
     assert (cad.units, cad.file_units) == ("inch", "inch")
