@@ -21,7 +21,7 @@ from ..grid.cells import normal_signs
 from ..tolerances import DEFAULT_TOLERANCES, Tolerances
 from .intersection import Junction
 from .mismatch import check_association
-from .slots import distances, positions
+from .slots import distances, face_spread, positions
 
 log = logging.getLogger(__name__)
 
@@ -117,25 +117,22 @@ def complete_corners(cad, grid: SurfaceGrid, tolerances: Tolerances = DEFAULT_TO
     return grid.with_points(grid.points, Association.from_slots(faces, uv)), len(done)
 
 
-def settle_junction(cad, grid: SurfaceGrid, face_component, tolerances: Tolerances = DEFAULT_TOLERANCES
-                    ) -> tuple[SurfaceGrid, int]:
-    """Give the junction vertices parameters that meet on all their faces.
+def settle_edges(cad, grid: SurfaceGrid, tolerances: Tolerances = DEFAULT_TOLERANCES) -> tuple[SurfaceGrid, int]:
+    """Give the vertices on two or three faces parameters that meet.
 
     A grid associated by point inversion from single-precision coordinates
-    (STL) carries, at the intersection, (u, v) whose points are as far
-    apart as its rounding (1e-8 L): the adaptation's Newton would close
-    that on its first solve, deformation or not, and slide the vertex. Here
-    the parameters of the vertices on faces of several components are
-    solved once on the undeformed CAD (the minimum-norm Newton of
-    :func:`~cadadapt.cad.pairs.solve_points` from the grid's own), where the
-    faces meet within the vertex's own accuracy
-    (:func:`~cadadapt.adaptation.mismatch.association_bound`) and the common
-    point is about where the parameters pointed (within twice their spread:
-    where the faces meet at a shallow angle the Newton could slide it); the
-    vertex itself stays where the grid has it (its distance from the common
-    point is :attr:`Setup.offset`). Where the faces do not meet (a file's
-    gap) the parameters are left. (Seams within a component are re-solved
-    only where a deformation opens them: their parameters are left too.)
+    (STL) carries, on an edge or at the intersection, (u, v) whose points
+    are as far apart as its rounding (1e-8 L): the adaptation's Newton would
+    close that on its first solve, deformation or not, and slide the vertex,
+    and the two points would look like a file's gap (:attr:`Setup.apart`).
+    Here the parameters are solved once on the undeformed CAD (the
+    minimum-norm Newton of :func:`~cadadapt.cad.pairs.solve_points` from the
+    grid's own), where the faces meet within the vertex's own accuracy
+    (:func:`~cadadapt.adaptation.mismatch.association_bound`; where the
+    faces meet at a shallow angle the common point may be a little along
+    the edge from the foot points); the vertex itself stays where the grid
+    has it (its distance from the common point is :attr:`Setup.offset`).
+    Where the faces do not meet (a file's gap) the parameters are left.
 
     Returns
     -------
@@ -145,36 +142,29 @@ def settle_junction(cad, grid: SurfaceGrid, face_component, tolerances: Toleranc
     """
     from ..cad.pairs import solve_points
     from .mismatch import association_bound
-    from .slots import face_spread
 
     assoc = grid.association
     faces, uv = np.array(assoc.faces), np.array(assoc.uv)
     n = (faces >= 0).sum(axis=1)
     tol = 1e-2 * tolerances.absolute("intersection", cad.size)
-    comp = np.where(faces >= 0, np.asarray(face_component, dtype=object)[np.maximum(faces, 0)], None)
-    mixed = np.array([len({c for c in row if c is not None}) > 1 for row in comp], dtype=bool)
-    idx = np.flatnonzero(mixed & (n >= 2))
-    spread = face_spread(cad, faces, uv, idx)
-    idx, spread = idx[spread > tol], spread[spread > tol]
+    idx = np.flatnonzero(n >= 2)
+    idx = idx[face_spread(cad, faces, uv, idx) > tol]
     if not len(idx):
         return grid, 0
     bound = association_bound(cad, grid.points, tolerances)
-    before = positions(cad, faces, uv)
     done = []
     for k in (2, 3):
-        pick = n[idx] == k
-        sel = idx[pick]
+        sel = idx[n[idx] == k]
         if not len(sel):
             continue
         sol = solve_points(cad, faces[sel, :k], uv[sel, :k], tol=tol, max_iter=tolerances.newton_max_iter)
-        ok = ((sol.residual <= tol) & (np.linalg.norm(sol.points - grid.points[sel], axis=1) <= bound)
-              & (np.linalg.norm(sol.points - before[sel], axis=1) <= 2.0 * spread[pick] + tol))
+        ok = (sol.residual <= tol) & (np.linalg.norm(sol.points - grid.points[sel], axis=1) <= bound)
         uv[sel[ok], :k] = sol.uv[ok]
         done.append(sel[ok])
     done = np.concatenate(done) if done else np.zeros(0, dtype=int)
     if not len(done):
         return grid, 0
-    log.info("%d junction vertices got parameters that meet on all their faces", len(done))
+    log.info("%d vertices on edges got parameters that meet on all their faces", len(done))
     return grid.with_points(grid.points, Association.from_slots(faces, uv)), int(len(done))
 
 
@@ -208,6 +198,11 @@ class Setup:
         at an edge. A vertex all of whose faces a deformation leaves as they
         were keeps it (:meth:`offsets`), so it keeps its own accuracy and a
         zero deformation gives the input back exactly.
+    apart : (N,) bool
+        Vertices on several faces whose points at their (u, v) do not meet
+        (a file's gap at an edge, wider than the intersection tolerance):
+        where the vertex sits between them is the input's, and it keeps its
+        offset however the faces move.
     n_corners_completed : int
         Vertices at the model's corners that got faces their association
         lacked (:func:`complete_corners`).
@@ -224,6 +219,7 @@ class Setup:
     quality: dict
     input_distance: np.ndarray
     offset: np.ndarray
+    apart: np.ndarray
     n_corners_completed: int
     timings_s: dict
 
@@ -237,8 +233,8 @@ class Setup:
         # that other shape.
         check_association(cad, carrier, tolerances)
         carrier, n_completed = complete_corners(cad, carrier, tolerances)
+        carrier, _ = settle_edges(cad, carrier, tolerances)
         face_component = np.array([f.component for f in cad.faces], dtype=object)
-        carrier, _ = settle_junction(cad, carrier, face_component, tolerances)
         assoc = carrier.association
         # Where the (u, v) put the vertices: what the adaptation moves (the
         # chains' spacing is measured there, not on the input's rounding).
@@ -248,9 +244,13 @@ class Setup:
         quality = carrier.quality()
         input_distance = distances(cad, assoc.faces, assoc.uv, carrier.points)
         offset = carrier.points - exact
-        offset.setflags(write=False)
+        apart = np.zeros(carrier.n_vertices, dtype=bool)
+        multi = np.flatnonzero(assoc.n_faces >= 2)
+        apart[multi] = face_spread(cad, assoc.faces, assoc.uv, multi) > tolerances.absolute("intersection", cad.size)
+        for a in (offset, apart):
+            a.setflags(write=False)
         return cls(cad, carrier, tolerances, face_component, junction, orientation, quality, input_distance,
-                   offset, n_completed, {"associate": t_assoc, "setup": time.perf_counter() - t0})
+                   offset, apart, n_completed, {"associate": t_assoc, "setup": time.perf_counter() - t0})
 
     @property
     def n_vertices(self) -> int:
@@ -259,7 +259,7 @@ class Setup:
     def offsets(self, dcad, idx=None) -> np.ndarray:
         """What to add to S(u, v) on ``dcad`` to place each vertex: its own
         :attr:`offset` where every face it lies on is as it was (the same
-        poles), zero where a face of it moved.
+        poles) or its faces are :attr:`apart`, zero elsewhere.
 
         A vertex on unchanged faces keeps its distance from them, whatever
         its (u, v) do (sliding on a single face, it is off the surface by
@@ -267,7 +267,8 @@ class Setup:
         input back. A vertex on a deformed face is put on it, as every
         computed vertex is: the input's rounding is not carried onto a
         surface that moved (at an edge it would not stay as close to both
-        faces), and on the CAD it is no farther from it than it was.
+        faces), and on the CAD it is no farther from it than it was. Between
+        faces that do not meet, the vertex keeps its place between them.
 
         Parameters
         ----------
@@ -284,7 +285,7 @@ class Setup:
         same = np.array([a is b or np.array_equal(a.poles, b.poles) for a, b in zip(self.cad.faces, dcad.faces)]
                         + [True])                                 # the last for empty slots (-1)
         faces = self.grid.association.faces[idx]
-        keep = same[faces].all(axis=1)
+        keep = same[faces].all(axis=1) | self.apart[idx]
         return np.where(keep[:, None], self.offset[idx], 0.0)
 
     def vertex_components(self, slot: int) -> np.ndarray:
