@@ -349,18 +349,19 @@ def _read_records(path: str, issues: list, cosmetic: list) -> list:
 _POINTER = re.compile(r"(\d+)\s*$")
 
 
-def _param_record(data: str):
+def _param_record(data: str, des) -> tuple[str, int | None]:
     """(parameter text, DE back-pointer or None) of one P record.
 
     The standard puts the data in columns 1-64 and the back-pointer in
     65-72. Research codes (pySpline among them) write five ``%12d,`` fields,
     65 characters, so column 65 holds the last delimiter: the back-pointer
     is the number right-justified before column 73, and what precedes it
-    after column 64 is data.
+    after column 64 is data. A number there that names no entity (``des``,
+    the DE numbers) is no back-pointer, and columns 65-72 are ignored.
     """
     tail = data[64:]
     m = _POINTER.search(tail)
-    if m is None:
+    if m is None or int(m.group(1)) not in des:
         return data[:64], None
     return data[:64] + tail[:m.start()].rstrip(), int(m.group(1))
 
@@ -699,7 +700,8 @@ def parse_iges(path) -> IgesFile:
 
     # --- parameter data, joined by DE back-pointer -------------------------
     plines = sec["P"]
-    records = [_param_record(r.data) for r in plines]
+    des = {e.de for e in entities}
+    records = [_param_record(r.data, des) for r in plines]
     groups: dict = {}
     for pos, (r, (_, bp)) in enumerate(zip(plines, records), start=1):
         if r.seq != pos:
