@@ -81,6 +81,8 @@ class Report(dict):
         ``held_edges`` (the seams held on its faces).
     component_source : str or None
         Where the CAD's components came from (:attr:`CadModel.component_source`).
+    units : str
+        The model's length unit, which every distance here is in.
     """
 
     method: str
@@ -103,6 +105,7 @@ class Report(dict):
     timings_s: dict = field(default_factory=dict)
     deformations: list = field(default_factory=list)
     component_source: str | None = None
+    units: str = "mm"
 
     def __post_init__(self):
         dict.update(self, self.to_dict())
@@ -498,6 +501,7 @@ def build_report(setup, method: str, dcad, inter_info: dict, outside, surface: S
         timings_s=dict(timings_s or {}),
         deformations=deformations,
         component_source=setup.cad.component_source,
+        units=dcad.units,
     )
 
 

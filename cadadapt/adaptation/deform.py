@@ -575,8 +575,12 @@ def deform_cad(cad, deformations, *, hold_edges: bool = True):
     free = {i: d.copy() for i, d in disp.items()}
     held, holds = ({}, []) if not hold_edges else _close_seams(cad, disp)
     faces = list(cad.faces)
-    for i, d in disp.items():
-        faces[i] = cad.faces[i].with_poles(cad.faces[i].poles + d)
+    # A face is deformed when its poles moved: one a spec names but leaves
+    # where it was (a zero vector, a bump held all round) is not, and the
+    # grid on it stays exactly as it was.
+    moved = sorted(i for i, d in disp.items() if np.any(d != 0.0))
+    for i in moved:
+        faces[i] = cad.faces[i].with_poles(cad.faces[i].poles + disp[i])
     after = {i: faces[i] for i in disp}
     free_faces = {i: cad.faces[i].with_poles(cad.faces[i].poles + free[i]) for i in disp}
     records = []
@@ -586,5 +590,5 @@ def deform_cad(cad, deformations, *, hold_edges: bool = True):
         records.append({"kind": d.kind, "faces": ids, "where": d.where, "requested_max": requested,
                         "realised_max": _realised(cad, after, ids), "unheld_max": _realised(cad, free_faces, ids),
                         "held_edges": sorted({h["edge"] for h in holds if set(h["faces"]) & set(ids)})})
-    return dataclasses.replace(cad, faces=faces, deformed_faces=tuple(sorted(disp)), held_sides=held,
+    return dataclasses.replace(cad, faces=faces, deformed_faces=tuple(moved), held_sides=held,
                                seam_holds=tuple(holds), deformation_records=tuple(records))

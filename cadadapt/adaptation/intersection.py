@@ -30,7 +30,7 @@ from scipy.spatial import cKDTree
 from ..cad.pairs import alternating_newton, beyond, parameter_bounds, solve_pairs, solve_points
 from ..cad.project import project_to_face
 from ..grid.carrier import set_uv_on_face, uv_on_face
-from .slots import face_spread
+from .slots import face_spread, positions
 
 log = logging.getLogger(__name__)
 
@@ -296,6 +296,10 @@ def solve(setup, dcad, uv: np.ndarray, moving: np.ndarray) -> dict:
     if not len(moving):
         return info
     tol = setup.tolerances.absolute("intersection", dcad.size)
+    # Where the deformed faces carry the vertices at their old (u, v): a
+    # chain whose solve moved nothing from there is left as it is (a zero or
+    # a seam-only deformation gives the grid back exactly).
+    carried = positions(dcad, faces, uv)
     solved = np.zeros((len(faces), 3))
     iters = it_alt = 0
     if len(corners):
@@ -307,8 +311,10 @@ def solve(setup, dcad, uv: np.ndarray, moving: np.ndarray) -> dict:
     if len(two):
         solved[two], it_alt, it_two = _solve_two(setup, dcad, uv, two, tol)
         iters = max(iters, it_two)
-    iters = max(iters, _respace(setup, dcad, uv, moving, solved, tol))
-    iters = max(iters, _respace_seams(setup, dcad, uv, corners, solved, tol))
+    slid = np.zeros(len(faces), dtype=bool)
+    slid[moving] = np.linalg.norm(solved[moving] - carried[moving], axis=1) > tol
+    iters = max(iters, _respace(setup, dcad, uv, moving, solved, slid, tol))
+    iters = max(iters, _respace_seams(setup, dcad, uv, corners[slid[corners]], solved, tol))
     r = face_spread(dcad, faces, uv, moving)
     n_fallback = 0
     lost = (r > tol) & ~corner
@@ -411,7 +417,7 @@ def _solve_two(setup, dcad, uv, idx, tol):
     return sol.points, it_alt, int(sol.iterations.max(initial=0))
 
 
-def _respace(setup, dcad, uv, moving, solved, tol) -> int:
+def _respace(setup, dcad, uv, moving, solved, slid, tol) -> int:
     """Keep the junction vertices spread along the new curve as along the
     old one (in place); returns the Newton iterations it took.
 
@@ -421,9 +427,10 @@ def _respace(setup, dcad, uv, moving, solved, tol) -> int:
     then solved on both)."""
     j = setup.junction
     # Only a chain that moved: one of its two faces deformed (a corner
-    # ending it may move with another chain).
+    # ending it may move with another chain), and the solve slid a vertex of
+    # it away from where the deformed faces carried it.
     todo = [(ch, pair, s0) for ch, pair, s0 in zip(j.chains, j.pairs, j.fractions)
-            if len(ch) >= 3 and np.isin(ch, moving).all()]
+            if len(ch) >= 3 and np.isin(ch, moving).all() and slid[ch].any()]
     return _respace_chains(setup, dcad, uv, todo, solved, tol)
 
 

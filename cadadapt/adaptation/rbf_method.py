@@ -191,7 +191,7 @@ class RBFAdapter:
             outside.extend(sel[_clamped(face, new_uv, uv[sel, 0])].tolist())
             uv[sel, 0] = new_uv
             if reproject:
-                points[sel] = face.evaluate(new_uv)
+                points[sel] = face.evaluate(new_uv) + s.offsets(dcad, sel)
         t["smooth"] = time.perf_counter() - t3
         exempt = () if reproject else sorted(set(s.face_component) - {s.face_component[f] for f in
                                                                        dcad.deformed_faces})
@@ -229,7 +229,7 @@ class RBFAdapter:
         s = self.setup
         faces = s.grid.association.faces
         seams = intersection.close_seams(s, dcad, uv)
-        carried = positions(dcad, faces, uv)[moving]
+        carried = positions(dcad, faces, uv)[moving] + s.offsets(dcad, moving)
         deformed = np.asarray(dcad.deformed_faces, dtype=int)
         if reproject:
             inter_info = intersection.solve(s, dcad, uv, moving)
@@ -239,12 +239,15 @@ class RBFAdapter:
             first_moves = np.isin(s.vertex_components(0)[moving], list(moved_comps))
             inter_info = _paper_intersection(dcad, faces, uv, moving, first_moves)
             inter_info["exempt"] = True
-        exact = positions(dcad, faces, uv)
+        # Where the (u, v) put them, every vertex as every other (the mean
+        # over a corner's three faces, which a file leaves apart by its gap),
+        # plus the input's own offset where nothing moved.
+        exact = positions(dcad, faces, uv) + s.offsets(dcad)
         if not reproject:
             # The junction where the moved component's (u, v) put it; the
             # fixed face's pair was only projected to measure the distance.
             exact[moving] = np.where(first_moves[:, None], evaluate_slot(dcad, faces, uv, 0, moving),
-                                     evaluate_slot(dcad, faces, uv, 1, moving))
+                                     evaluate_slot(dcad, faces, uv, 1, moving)) + s.offsets(dcad, moving)
         inter_info["seams"] = seams
         return exact, carried, inter_info
 

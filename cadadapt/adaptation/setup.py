@@ -21,7 +21,8 @@ from ..grid.cells import normal_signs
 from ..tolerances import DEFAULT_TOLERANCES, Tolerances
 from .associate import SeedTree
 from .intersection import Junction
-from .slots import distances
+from .mismatch import check_association
+from .slots import distances, face_spread, positions
 
 log = logging.getLogger(__name__)
 
@@ -66,8 +67,10 @@ def complete_corners(cad, grid: SurfaceGrid, tolerances: Tolerances = DEFAULT_TO
     wing, off the fuselage. The CAD's own vertices where three faces meet
     (``cad.corner_points``) are matched to the nearest grid vertex within the
     association tolerance (or the file's edge tolerance, if larger); the
-    missing faces are added, with (u, v) by OCCT's projection, and the
-    vertex is solved on all of its faces. Faces of other components than the
+    missing faces are added, with (u, v) by OCCT's projection, and its
+    parameters are solved on all of its faces (the vertex itself stays where
+    the grid has it: its distance from the solved point is the input's own,
+    carried by :attr:`Setup.offset`). Faces of other components than the
     vertex's first come first: the corner belongs to the junction.
 
     Returns
@@ -83,7 +86,7 @@ def complete_corners(cad, grid: SurfaceGrid, tolerances: Tolerances = DEFAULT_TO
     assoc = grid.association
     if not len(cad.corner_points) or not grid.n_vertices:
         return grid, 0
-    radius = max(tolerances.absolute("association", cad.size), 2.0 * cad.edge_tolerance)
+    radius = max(tolerances.absolute("association", cad.size), 2.0 * cad.edge_accuracy)
     d, near = cKDTree(grid.points).query(cad.corner_points, distance_upper_bound=radius)
     faces, uv = np.array(assoc.faces), np.array(assoc.uv)
     done = []
@@ -105,15 +108,65 @@ def complete_corners(cad, grid: SurfaceGrid, tolerances: Tolerances = DEFAULT_TO
     if not done:
         return grid, 0
     done = np.asarray(done)
-    points = np.array(grid.points)
     for n in (2, 3):
         sel = done[(faces[done] >= 0).sum(axis=1) == n]
         if len(sel):
             sol = solve_points(cad, faces[sel, :n], uv[sel, :n], tol=1e-4 * tolerances.absolute("intersection", cad.size),
                                max_iter=tolerances.newton_max_iter)
-            uv[sel, :n], points[sel] = sol.uv, sol.points
+            uv[sel, :n] = sol.uv
     log.info("%d grid vertices at the model's corners got the faces their association lacked", len(done))
-    return grid.with_points(points, Association.from_slots(faces, uv)), len(done)
+    return grid.with_points(grid.points, Association.from_slots(faces, uv)), len(done)
+
+
+def settle_edges(cad, grid: SurfaceGrid, tolerances: Tolerances = DEFAULT_TOLERANCES) -> tuple[SurfaceGrid, int]:
+    """Give the vertices on two or three faces parameters that meet.
+
+    A grid associated by point inversion from single-precision coordinates
+    (STL) carries, on an edge or at the intersection, (u, v) whose points
+    are as far apart as its rounding (1e-8 L): the adaptation's Newton would
+    close that on its first solve, deformation or not, and slide the vertex,
+    and the two points would look like a file's gap (:attr:`Setup.apart`).
+    Here the parameters are solved once on the undeformed CAD (the
+    minimum-norm Newton of :func:`~cadadapt.cad.pairs.solve_points` from the
+    grid's own), where the faces meet within the vertex's own accuracy
+    (:func:`~cadadapt.adaptation.mismatch.association_bound`; where the
+    faces meet at a shallow angle the common point may be a little along
+    the edge from the foot points); the vertex itself stays where the grid
+    has it (its distance from the common point is :attr:`Setup.offset`).
+    Where the faces do not meet (a file's gap) the parameters are left.
+
+    Returns
+    -------
+    SurfaceGrid, int
+        The grid (itself when nothing changed) and how many vertices got
+        new parameters.
+    """
+    from ..cad.pairs import solve_points
+    from .mismatch import association_bound
+
+    assoc = grid.association
+    faces, uv = np.array(assoc.faces), np.array(assoc.uv)
+    n = (faces >= 0).sum(axis=1)
+    tol = 1e-2 * tolerances.absolute("intersection", cad.size)
+    idx = np.flatnonzero(n >= 2)
+    idx = idx[face_spread(cad, faces, uv, idx) > tol]
+    if not len(idx):
+        return grid, 0
+    bound = association_bound(cad, grid.points, tolerances)
+    done = []
+    for k in (2, 3):
+        sel = idx[n[idx] == k]
+        if not len(sel):
+            continue
+        sol = solve_points(cad, faces[sel, :k], uv[sel, :k], tol=tol, max_iter=tolerances.newton_max_iter)
+        ok = (sol.residual <= tol) & (np.linalg.norm(sol.points - grid.points[sel], axis=1) <= bound)
+        uv[sel[ok], :k] = sol.uv[ok]
+        done.append(sel[ok])
+    done = np.concatenate(done) if done else np.zeros(0, dtype=int)
+    if not len(done):
+        return grid, 0
+    log.info("%d vertices on edges got parameters that meet on all their faces", len(done))
+    return grid.with_points(grid.points, Association.from_slots(faces, uv)), int(len(done))
 
 
 def trim_band(cad, tolerances: Tolerances = DEFAULT_TOLERANCES) -> np.ndarray:
@@ -202,6 +255,18 @@ class Setup:
         The nearest face of each component and the foot point on it, from
         that measure: the check's seeds on the deformed CAD (fewer
         iterations than from the samples; never the association's (u, v)).
+    offset : (N, 3) float
+        Each vertex minus the point its (u, v) give on the undeformed CAD
+        (:func:`~cadadapt.adaptation.slots.positions`): zero for a grid
+        cadadapt meshed, the float32 rounding of an STL grid, a file's gap
+        at an edge. A vertex all of whose faces a deformation leaves as they
+        were keeps it (:meth:`offsets`), so it keeps its own accuracy and a
+        zero deformation gives the input back exactly.
+    apart : (N,) bool
+        Vertices on several faces whose points at their (u, v) do not meet
+        (a file's gap at an edge, wider than the intersection tolerance):
+        where the vertex sits between them is the input's, and it keeps its
+        offset however the faces move.
     n_corners_completed : int
         Vertices at the model's corners that got faces their association
         lacked (:func:`complete_corners`).
@@ -223,6 +288,8 @@ class Setup:
     member: np.ndarray
     input_cad_distance: np.ndarray
     input_foot: tuple
+    offset: np.ndarray
+    apart: np.ndarray
     n_corners_completed: int
     timings_s: dict
 
@@ -231,18 +298,18 @@ class Setup:
         """Set up ``grid`` (anything :func:`as_surface_grid` takes) on ``cad``."""
         carrier, t_assoc = as_surface_grid(grid, cad, tolerances)
         t0 = time.perf_counter()
-        assoc = carrier.association
-        if assoc.faces.max(initial=-1) >= cad.n_faces:
-            from ..errors import GridReadError
-
-            i = int(np.flatnonzero((assoc.faces >= cad.n_faces).any(axis=1))[0])
-            raise GridReadError(f"the grid's association names face {int(assoc.faces[i].max())} at vertex {i}, "
-                                f"but the CAD has faces 0..{cad.n_faces - 1}; re-associate it with "
-                                "`cadadapt associate`")
+        # Before any work: a grid associated with another CAD (another
+        # file's faces or (u, v), other units) is refused, not adapted into
+        # that other shape.
+        check_association(cad, carrier, tolerances)
         carrier, n_completed = complete_corners(cad, carrier, tolerances)
-        assoc = carrier.association
+        carrier, _ = settle_edges(cad, carrier, tolerances)
         face_component = np.array([f.component for f in cad.faces], dtype=object)
-        junction = Junction.build(carrier, face_component)
+        assoc = carrier.association
+        # Where the (u, v) put the vertices: what the adaptation moves (the
+        # chains' spacing is measured there, not on the input's rounding).
+        exact = positions(cad, assoc.faces, assoc.uv)
+        junction = Junction.build(carrier.with_points(exact), face_component)
         orientation = normal_signs(cad, carrier.points, carrier.triangles, assoc.faces, assoc.uv)
         quality = carrier.quality()
         input_distance = distances(cad, assoc.faces, assoc.uv, carrier.points)
@@ -251,13 +318,51 @@ class Setup:
         component_faces = tuple(np.flatnonzero(face_component == c) for c in components)
         member, input_cad, input_foot = _components_of_vertices(cad, carrier, tree, components, component_faces,
                                                     face_component, input_distance, tolerances)
+        offset = carrier.points - exact
+        apart = np.zeros(carrier.n_vertices, dtype=bool)
+        multi = np.flatnonzero(assoc.n_faces >= 2)
+        apart[multi] = face_spread(cad, assoc.faces, assoc.uv, multi) > tolerances.absolute("intersection", cad.size)
+        for a in (offset, apart):
+            a.setflags(write=False)
         return cls(cad, carrier, tolerances, face_component, junction, orientation, quality, input_distance,
-                   tree, components, component_faces, member, input_cad, input_foot,
+                   tree, components, component_faces, member, input_cad, input_foot, offset, apart,
                    n_completed, {"associate": t_assoc, "setup": time.perf_counter() - t0})
 
     @property
     def n_vertices(self) -> int:
         return self.grid.n_vertices
+
+    def offsets(self, dcad, idx=None) -> np.ndarray:
+        """What to add to S(u, v) on ``dcad`` to place each vertex: its own
+        :attr:`offset` where every face it lies on is as it was (the same
+        poles) or its faces are :attr:`apart`, zero elsewhere.
+
+        A vertex on unchanged faces keeps its distance from them, whatever
+        its (u, v) do (sliding on a single face, it is off the surface by
+        the offset's normal part, no more); a zero deformation gives the
+        input back. A vertex on a deformed face is put on it, as every
+        computed vertex is: the input's rounding is not carried onto a
+        surface that moved (at an edge it would not stay as close to both
+        faces), and on the CAD it is no farther from it than it was. Between
+        faces that do not meet, the vertex keeps its place between them.
+
+        Parameters
+        ----------
+        dcad : CadModel
+            The deformed CAD.
+        idx : (n,) int, optional
+            Vertices (default: all).
+
+        Returns
+        -------
+        (n, 3) float
+        """
+        idx = np.arange(self.n_vertices) if idx is None else np.asarray(idx)
+        same = np.array([a is b or np.array_equal(a.poles, b.poles) for a, b in zip(self.cad.faces, dcad.faces)]
+                        + [True])                                 # the last for empty slots (-1)
+        faces = self.grid.association.faces[idx]
+        keep = same[faces].all(axis=1) | self.apart[idx]
+        return np.where(keep[:, None], self.offset[idx], 0.0)
 
     def vertex_components(self, slot: int) -> np.ndarray:
         """(N,) object: component of each vertex's face in ``slot`` (None where empty)."""
