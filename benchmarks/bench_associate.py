@@ -35,6 +35,36 @@ sys.path.insert(0, str(REPO / "tests"))
 from foreign import figures, foreign_points  # noqa: E402  (the tests' own figures)
 
 
+def other_baselines(cad, pts, truth, idx):
+    """Two faster OCCT loops onto the right face: the projector initialised
+    once per face (``Perform`` per vertex) and ``ShapeAnalysis_Surface.ValueOfUV``
+    (seeded by its own grid, one analyser per face). Seconds for ``idx``."""
+    from OCP.BRep import BRep_Tool
+    from OCP.GeomAPI import GeomAPI_ProjectPointOnSurf
+    from OCP.gp import gp_Pnt
+    from OCP.ShapeAnalysis import ShapeAnalysis_Surface
+
+    t_once = t_vuv = 0.0
+    for f in np.unique(truth[idx]):
+        sel = idx[truth[idx] == f]
+        surf = BRep_Tool.Surface_s(cad.faces[f]._occ_face)
+        u0, u1, v0, v1 = cad.faces[f].uv_bounds
+        t0 = time.perf_counter()
+        proj = GeomAPI_ProjectPointOnSurf(gp_Pnt(*map(float, pts[sel[0]])), surf)
+        for x in pts[sel]:
+            proj.Perform(gp_Pnt(*map(float, x)))
+            if proj.NbPoints():
+                proj.LowerDistanceParameters()
+        t_once += time.perf_counter() - t0
+        t0 = time.perf_counter()
+        sas = ShapeAnalysis_Surface(surf)
+        tol = 1e-9 * cad.size
+        for x in pts[sel]:
+            sas.ValueOfUV(gp_Pnt(*map(float, x)), tol)
+        t_vuv += time.perf_counter() - t0
+    return t_once, t_vuv
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cad", type=Path, default=REPO / "step_models" / "f6_wingbody.step")
@@ -56,6 +86,8 @@ def main(argv=None):
         sel = idx[truth[idx] == f]
         cad.faces[f].project_occt(pts[sel])
     t_occt = (time.perf_counter() - t0) * n / len(idx)
+    t_once, t_vuv = other_baselines(cad, pts, truth, idx)
+    t_once, t_vuv = t_once * n / len(idx), t_vuv * n / len(idx)
 
     times = []
     for _ in range(2):
@@ -79,13 +111,16 @@ def main(argv=None):
     t_stl = time.perf_counter() - t0
 
     def ratio(t):
-        return f"{t:6.2f} s   {t_occt / t:5.1f}x less than the OCCT loop"
+        return (f"{t:6.2f} s   {t_occt / t:5.1f}x less than the OCCT loop, {t_once / t:4.1f}x the projector "
+                f"initialised per face, {t_vuv / t:4.1f}x ValueOfUV")
 
     tm = inv.stats["timings_s"]
     print(f"grid              {n:,} vertices of {args.cad.name}")
     print(f"OCCT loop         {t_occt:6.2f} s   (GeomAPI_ProjectPointOnSurf onto the right face"
           + (f", {len(idx):,} vertices scaled)" if len(idx) < n else ")"))
-    print(f"association       {ratio(t_ours)} (whole, best of 2; issue 15: >= 25x)")
+    print(f"  Init per face   {t_once:6.2f} s   (GeomAPI_ProjectPointOnSurf initialised once per face, Perform per vertex)")
+    print(f"  ValueOfUV       {t_vuv:6.2f} s   (ShapeAnalysis_Surface.ValueOfUV per vertex, one analyser per face)")
+    print(f"association       {ratio(t_ours)} (whole, best of 2; issue 19: >= 60x the OCCT loop, >= 10x ValueOfUV)")
     print(f"  seed tree       {ratio(tm['seed_tree'])}")
     print(f"  projections     {ratio(tm['newton'])}")
     print(f"  edges, corners  {ratio(tm['total'] - tm['seed_tree'] - tm['seed'] - tm['newton'])}")

@@ -3,6 +3,8 @@ differences, on real files and on synthetic rational/periodic surfaces."""
 
 from __future__ import annotations
 
+from fractions import Fraction
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -13,7 +15,7 @@ import cadadapt as ca
 from cadadapt.cad import kernel
 
 from conftest import all_cad_files
-from synthetic import bspline_face_step, rational_open_surface, rational_periodic_surface
+from synthetic import bspline_face_step, lofted_fuselage_surface, rational_open_surface, rational_periodic_surface
 
 #: Derivative orders (a, b) of the tuple (S, Su, Sv, Suu, Suv, Svv).
 ORDERS = [(0, 0), (1, 0), (0, 1), (2, 0), (1, 1), (0, 2)]
@@ -162,3 +164,98 @@ def test_single_pair_and_bad_orders(cad_model, rng):
         face.evaluate(np.zeros((4, 3)))
     with pytest.raises(ValueError, match="non-finite"):
         face.evaluate([[np.nan, v0]])
+
+
+@pytest.fixture(scope="module")
+def fuselage_13x6(tmp_path_factory):
+    """One rational degree 13 x 6 face (a lofted fuselage's), written by
+    OCCT's STEP writer and read back."""
+    spec = lofted_fuselage_surface(np.random.default_rng(13))
+    path = bspline_face_step(tmp_path_factory.mktemp("fuselage") / "fuselage.step", **spec)
+    return ca.load_cad(path)
+
+
+def exact_basis_ders(t, p, x, nd):
+    """Every B-spline basis function of degree ``p`` and its derivatives up
+    to ``nd`` at ``x``, in exact rational arithmetic (Cox-de Boor and the
+    derivative recurrence N' = d (N_i,d-1 / (t_i+d - t_i) - ...)), on the span
+    ``t[l] <= x < t[l + 1]``: ``D[k][i]``."""
+    n = len(t) - p - 1
+    span = max(i for i in range(p, n) if t[i] <= x)
+    table = {(0, 0): [Fraction(int(i == span)) for i in range(len(t) - 1)]}
+    for d in range(1, p + 1):
+        prev = table[(0, d - 1)]
+        table[(0, d)] = [(x - t[i]) / (t[i + d] - t[i]) * prev[i] if t[i + d] != t[i] else Fraction(0)
+                         for i in range(len(t) - d - 1)]
+        for i in range(len(t) - d - 1):
+            if t[i + d + 1] != t[i + 1]:
+                table[(0, d)][i] += (t[i + d + 1] - x) / (t[i + d + 1] - t[i + 1]) * prev[i + 1]
+    for k in range(1, nd + 1):
+        for d in range(k, p + 1):
+            prev = table[(k - 1, d - 1)]
+            table[(k, d)] = [d * ((prev[i] / (t[i + d] - t[i]) if t[i + d] != t[i] else 0)
+                                  - (prev[i + 1] / (t[i + d + 1] - t[i + 1]) if t[i + d + 1] != t[i + 1] else 0))
+                             for i in range(len(t) - d - 1)]
+    return [table[(k, p)] for k in range(nd + 1)]
+
+
+def exact_rational_evaluate(face, uv):
+    """(S, Su, Sv, Suu, Suv, Svv) of a rational face at each (u, v), exact
+    (fractions) then rounded: an independent reference for the kernels."""
+    tu = [Fraction(x) for x in face.full_knots_u]
+    tv = [Fraction(x) for x in face.full_knots_v]
+    wts = [[Fraction(w) for w in row] for row in face.weights]
+    hom = [[[Fraction(c) * wts[i][j] for c in face.poles[i, j]] + [wts[i][j]]
+            for j in range(face.poles.shape[1])] for i in range(face.poles.shape[0])]
+    out = np.empty((6, len(uv), 3))
+    for m, (u, v) in enumerate(uv):
+        nu_ = exact_basis_ders(tu, face.degree[0], Fraction(u), 2)
+        nv_ = exact_basis_ders(tv, face.degree[1], Fraction(v), 2)
+        iu = [i for i in range(len(nu_[0])) if any(nu_[k][i] for k in range(3))]
+        jv = [j for j in range(len(nv_[0])) if any(nv_[k][j] for k in range(3))]
+        h = {}
+        for a, b in ORDERS:
+            h[a, b] = [sum(nu_[a][i] * nv_[b][j] * hom[i][j][c] for i in iu for j in jv) for c in range(4)]
+        w = h[0, 0][3]
+        s = [h[0, 0][c] / w for c in range(3)]
+        su = [(h[1, 0][c] - h[1, 0][3] * s[c]) / w for c in range(3)]
+        sv = [(h[0, 1][c] - h[0, 1][3] * s[c]) / w for c in range(3)]
+        suu = [(h[2, 0][c] - 2 * h[1, 0][3] * su[c] - h[2, 0][3] * s[c]) / w for c in range(3)]
+        suv = [(h[1, 1][c] - h[1, 0][3] * sv[c] - h[0, 1][3] * su[c] - h[1, 1][3] * s[c]) / w for c in range(3)]
+        svv = [(h[0, 2][c] - 2 * h[0, 1][3] * sv[c] - h[0, 2][3] * s[c]) / w for c in range(3)]
+        for k, vec in enumerate((s, su, sv, suu, suv, svv)):
+            out[k, m] = [float(x) for x in vec]
+    return tuple(out)
+
+
+def test_high_degree_face_equals_exact_arithmetic_and_occt(fuselage_13x6, rng):
+    """A rational 13 x 6 face, order 2: equal to exact rational arithmetic
+    to 1e-13 (each derivative relative to its own size), nearer to it than
+    OCCT is, and equal to OCCT to within OCCT's own error."""
+    cad = fuselage_13x6
+    (face,) = cad.faces
+    assert face.degree == (13, 6) and face.rational
+    knots = np.array(np.meshgrid(face.knots_u, face.knots_v, indexing="ij")).reshape(2, -1).T
+    uv = np.vstack([params_in(face, rng.random((8, 2))), knots[::2]])
+    exact = exact_rational_evaluate(face, uv)
+    ours = face.evaluate(uv, 2)
+    for k, (o, e) in enumerate(zip(ours, exact)):
+        assert np.abs(o - e).max() <= 1e-13 * np.abs(e).max(), f"output {k}"
+    # OCCT on degree 13 rounds at ~1e-12 L in S and up to ~1e-10 in Svv
+    # (measured against the exact values): agreement to within its own error.
+    ref = kernel.occt_evaluate(face._occ_face, uv, 2)
+    occt_err = scaled_errors(face, ref, exact, cad.size)
+    ours_err = scaled_errors(face, ours, exact, cad.size)
+    assert all(o <= max(r, 1e-13) for o, r in zip(ours_err, occt_err)), (ours_err, occt_err)
+    np.testing.assert_array_less(scaled_errors(face, ours, ref, cad.size), 2.0 * np.maximum(occt_err, 1e-13))
+
+
+@pytest.mark.parametrize("cad_file", ["f6_wingbody.step", "onera-m6-sharp-te.stp", "fuse_solidworks.igs"])
+def test_low_degree_faces_equal_occt_to_1e12(cad_model, cad_file, rng):
+    """Bicubic, quintic and rational quadratic faces: equal to OCCT's D2 to
+    1e-12 L (each derivative scaled by the face's parametric extents)."""
+    cad = cad_model(cad_file)
+    for face in cad.faces:
+        uv = params_in(face, rng.random((300, 2)))
+        errs = scaled_errors(face, face.evaluate(uv, 2), kernel.occt_evaluate(face._occ_face, uv, 2), cad.size)
+        assert max(errs) <= 1e-12, f"face {face.index} {face.degree}: {errs}"

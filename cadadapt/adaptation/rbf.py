@@ -39,14 +39,15 @@ import scipy.linalg
 import scipy.sparse
 import scipy.sparse.linalg
 from scipy.spatial import cKDTree
-from scipy.spatial.distance import cdist
+from threadpoolctl import threadpool_limits
 
 from ..coerce import as_points
+from ._rbf_kernels import evaluate_sum, kernel_matrix
 
 log = logging.getLogger(__name__)
 
-__all__ = ["KERNELS", "wendland_c2", "RBFOptions", "RBFInterpolant", "LocalInterpolant", "TwoLevel", "LinearPlan", "fit",
-           "fit_local", "coupling_matrix", "greedy_centres", "reduce"]
+__all__ = ["KERNELS", "wendland_c2", "RBFOptions", "RBFInterpolant", "LocalInterpolant", "TwoLevel", "LinearPlan",
+           "Factors", "fit", "fit_local", "coupling_matrix", "greedy_centres", "reduce"]
 
 
 def _linear(r, support):
@@ -169,24 +170,39 @@ class RBFInterpolant:
     kernel: str
     support: float | None = None
 
-    def __call__(self, x, chunk: int = 4096) -> np.ndarray:
-        """h(x) at (m, 3) points, eq. (15), in chunks to bound memory."""
+    def __call__(self, x) -> np.ndarray:
+        """h(x) at (m, 3) points, eq. (15): one compiled pass over the
+        centres per point, no (m, n) matrix."""
         x = as_points(x, "x")
-        phi = KERNELS[self.kernel]
-        out = np.empty((len(x), self.weights.shape[1]))
-        for s in range(0, len(x), chunk):
-            xs = x[s:s + chunk]
-            out[s:s + chunk] = phi(cdist(xs, self.centres), self.support) @ self.weights + _poly(xs) @ self.poly
-        return out
+        return _evaluate(x, self.centres, self.weights, self.poly, self.kernel, self.support)
+
+
+def _evaluate(x, centres, weights, poly, kernel, support):
+    """sum_j phi(|x - c_j|) w_j + Pi(x) at (m, 3) points (eq. 15)."""
+    out = evaluate_sum(x, centres, weights, kernel, support)
+    out += poly[0] + x @ poly[1:]
+    return out
+
+
+#: Dense systems up to this size are solved on one BLAS thread: on the
+#: shared 2-core machine OpenBLAS's two threads made the solves 1.5-6x
+#: slower than one (500: 0.24-0.39 -> 0.06 s, 1000: 0.48 -> 0.21-0.28 s,
+#: 2000: 1.5-1.9 -> 1.0 s, 3000: 4.0-4.6 -> 2.4-3.2 s); beyond the greedy's
+#: default 3000 centres the threads are left to BLAS.
+_ONE_THREAD = 4096
+
+
+def _blas_threads(n: int):
+    """The BLAS thread limit of a dense solve of size n (a context manager)."""
+    return threadpool_limits(1 if n <= _ONE_THREAD else None, user_api="blas")
 
 
 def _system(centres, kernel, support):
     """The saddle-point matrix C_ss of eq. (14)."""
     n = len(centres)
-    phi = KERNELS[kernel](cdist(centres, centres), support)
     P = _poly(centres)
     C = np.zeros((n + 4, n + 4))
-    C[:n, :n] = phi
+    C[:n, :n] = kernel_matrix(centres, centres, kernel, support)
     C[:n, n:] = P
     C[n:, :n] = P.T
     return C
@@ -194,7 +210,12 @@ def _system(centres, kernel, support):
 
 def _evaluation_matrix(x, centres, kernel, support):
     """A_as of eq. (16): [phi(|x - x_i|), Pi(x)] at (m, 3) points."""
-    return np.c_[KERNELS[kernel](cdist(x, centres), support), _poly(x)]
+    n = len(centres)
+    A = np.empty((len(x), n + 4))
+    A[:, :n] = kernel_matrix(x, centres, kernel, support)
+    A[:, n] = 1.0
+    A[:, n + 1:] = x
+    return A
 
 
 def _wendland_matrix(x, tree, support, fmt="csr"):
@@ -233,13 +254,27 @@ def fit(centres, values, *, kernel: str = "linear", support: float | None = None
     _check(kernel, support)
     centres = as_points(centres, "centres")
     values = np.asarray(values, dtype=float).reshape(len(centres), -1)
+    return _fit_factored(centres, values, kernel, support)[0]
+
+
+def _fit_factored(centres, values, kernel, support):
+    """:func:`fit` and the LU factors of its C_ss (kept by :func:`reduce`
+    for a :class:`LinearPlan` of the same centres).
+
+    LU with partial pivoting: the saddle-point matrix is symmetric but
+    indefinite, and LAPACK's LU is 2-3x faster here than its LDL^T. getrf
+    then getrs is what ``scipy.linalg.solve`` does (bit for bit the same
+    weights), with the factors kept.
+    """
     n = len(centres)
     C = _system(centres, kernel, support)
     rhs = np.vstack([values, np.zeros((4, values.shape[1]))])
-    # LU with partial pivoting: the saddle-point matrix is symmetric but
-    # indefinite, and LAPACK's LU is 2-3x faster here than its LDL^T.
-    sol = scipy.linalg.solve(C, rhs, assume_a="gen")
-    return RBFInterpolant(centres, sol[:n], sol[n:], kernel, support)
+    with _blas_threads(n):
+        lu = scipy.linalg.lu_factor(C, check_finite=False)
+        if np.any(np.diag(lu[0]) == 0):
+            raise np.linalg.LinAlgError("Matrix is singular.")
+        sol = scipy.linalg.lu_solve(lu, rhs, check_finite=False)
+    return RBFInterpolant(centres, sol[:n], sol[n:], kernel, support), lu
 
 
 def coupling_matrix(centres, x, *, kernel: str = "linear", support: float | None = None) -> np.ndarray:
@@ -256,7 +291,8 @@ def coupling_matrix(centres, x, *, kernel: str = "linear", support: float | None
     C = _system(centres, kernel, support)
     A = _evaluation_matrix(x, centres, kernel, support)
     # G = A C^-1 [:, :n]; C is symmetric, so solve C Z = A^T and transpose.
-    Z = scipy.linalg.solve(C, A.T, assume_a="gen")
+    with _blas_threads(n):
+        Z = scipy.linalg.solve(C, A.T, assume_a="gen")
     return Z.T[:, :n]
 
 
@@ -286,6 +322,12 @@ def greedy_centres(points, values, *, tol: float, kernel: str = "linear", suppor
     max_error : float
         Largest error over all candidates (model units).
     """
+    return _greedy(points, values, tol=tol, kernel=kernel, support=support, start=start, batch=batch,
+                   max_centres=max_centres, rng=rng)[:3]
+
+
+def _greedy(points, values, *, tol, kernel, support, start=128, batch=64, max_centres=8000, rng=None):
+    """:func:`greedy_centres` and the LU factors of its last fit."""
     points = as_points(points, "points")
     values = np.asarray(values, dtype=float).reshape(len(points), -1)
     scale = float(np.abs(values).max()) or 1.0
@@ -295,11 +337,12 @@ def greedy_centres(points, values, *, tol: float, kernel: str = "linear", suppor
     seeds |= set(rng.choice(len(points), min(start, len(points)), replace=False).tolist())
     selected = np.array(sorted(seeds))
     while True:
-        interp = fit(points[selected], values[selected], kernel=kernel, support=support)
+        _check(kernel, support)
+        interp, lu = _fit_factored(points[selected], values[selected], kernel, support)
         err = np.linalg.norm(interp(points) - values, axis=1)
         worst = float(err.max())
         if worst <= tol * scale or len(selected) >= min(max_centres, len(points)):
-            return selected, interp, worst
+            return selected, interp, worst, lu
         err[selected] = -1.0
         # Grow geometrically: refits are dense, so few large steps beat many small ones.
         room = min(max_centres, len(points)) - len(selected)
@@ -309,7 +352,7 @@ def greedy_centres(points, values, *, tol: float, kernel: str = "linear", suppor
             # The worst error sits at a centre already chosen (round-off of an
             # ill-conditioned system): more centres cannot help; stop here
             # and let the caller compare max_error with the tolerance.
-            return selected, interp, worst
+            return selected, interp, worst, lu
         selected = np.union1d(selected, add)
 
 
@@ -379,7 +422,8 @@ def fit_local(centres, values, support: float) -> LocalInterpolant:
     centres = as_points(centres, "centres")
     values = np.asarray(values, dtype=float).reshape(len(centres), -1)
     K = _wendland_matrix(centres, cKDTree(centres), support, "csc")
-    return LocalInterpolant(centres, _factor_local(K).solve(values), float(support))
+    factor = _factor_local(K)
+    return LocalInterpolant(centres, factor.solve(values), float(support))
 
 
 def reduce(points, values, options: RBFOptions = RBFOptions()):
@@ -396,20 +440,50 @@ def reduce(points, values, options: RBFOptions = RBFOptions()):
     max_error : float
         Largest error over all candidates of the whole interpolant.
     """
+    return _reduce(points, values, options)[:3]
+
+
+@dataclass(frozen=True, eq=False)
+class Factors:
+    """The factorisations a :func:`reduce` made, for a :class:`LinearPlan`
+    of the same candidates and greedy centres (no second factorisation).
+
+    Attributes
+    ----------
+    lu : tuple
+        ``scipy.linalg.lu_factor`` of C_ss of the greedy centres.
+    K : scipy.sparse.csc_matrix or None
+        The local level's matrix over the candidates (None: no local level).
+    local : scipy.sparse.linalg.SuperLU or None
+        Its sparse LU.
+    """
+
+    lu: tuple
+    K: object = None
+    local: object = None
+
+
+def _reduce(points, values, options: RBFOptions):
+    """:func:`reduce` and its :class:`Factors`."""
     points = as_points(points, "points")
     values = np.asarray(values, dtype=float).reshape(len(points), -1)
-    sel, coarse, err = greedy_centres(points, values, tol=options.tolerance, kernel=options.kernel,
-                                      support=options.support, max_centres=options.max_centres)
+    sel, coarse, err, lu = _greedy(points, values, tol=options.tolerance, kernel=options.kernel,
+                                   support=options.support, max_centres=options.max_centres)
     interp = TwoLevel(coarse, None, err)
+    factors = Factors(lu)
     scale = float(np.abs(values).max()) or 1.0
     if options.correct and err > 1e-12 * scale:
         residual = values - coarse(points)
         support = _local_support(points, options)
-        interp = TwoLevel(coarse, fit_local(points, residual, support), err)
+        # fit_local, with its matrix and factor kept.
+        K = _wendland_matrix(points, cKDTree(points), support, "csc")
+        factor = _factor_local(K)
+        interp = TwoLevel(coarse, LocalInterpolant(points, factor.solve(residual), float(support)), err)
+        factors = Factors(lu, K, factor)
         err = float(np.linalg.norm(interp(points) - values, axis=1).max())
         log.debug("RBF: %d greedy centres (error %.2e), local level on %d candidates (support %.3g)",
                   len(sel), interp.greedy_error, len(points), support)
-    return sel, interp, err
+    return sel, interp, err, factors
 
 
 def _local_support(points, options: RBFOptions) -> float:
@@ -439,22 +513,31 @@ class LinearPlan:
     selected : (n,) int
         The greedy level's centres (indices into ``points``).
     options : RBFOptions
+    factors : Factors, optional
+        The factorisations of the reduction that chose ``selected`` on these
+        ``points`` with these ``options`` (kept instead of made again).
     """
 
-    def __init__(self, points, targets, selected, options: RBFOptions):
+    def __init__(self, points, targets, selected, options: RBFOptions, factors: Factors | None = None):
         points, targets = as_points(points, "points"), as_points(targets, "targets")
         self.selected = np.asarray(selected, dtype=np.int64)
         self.options = options
-        centres = points[self.selected]
-        self._lu = scipy.linalg.lu_factor(_system(centres, options.kernel, options.support))
-        self._A_points = _evaluation_matrix(points, centres, options.kernel, options.support)
-        self._A_targets = _evaluation_matrix(targets, centres, options.kernel, options.support)
+        self._points, self._targets = points, targets
+        self._centres = points[self.selected]
+        if factors is not None:
+            self._lu = factors.lu
+        else:
+            with _blas_threads(len(self.selected)):
+                self._lu = scipy.linalg.lu_factor(_system(self._centres, options.kernel, options.support))
         self._local = None
         if options.correct:
             support = _local_support(points, options)
             tree = cKDTree(points)
-            self._K = _wendland_matrix(points, tree, support, "csc")
-            self._local = _factor_local(self._K)
+            if factors is not None and factors.local is not None:
+                self._K, self._local = factors.K, factors.local
+            else:
+                self._K = _wendland_matrix(points, tree, support, "csc")
+                self._local = _factor_local(self._K)
             self._B = _wendland_matrix(targets, tree, support)
 
     def __call__(self, values):
@@ -465,11 +548,15 @@ class LinearPlan:
         -------
         (m, k) float, float
         """
-        values = np.asarray(values, dtype=float).reshape(len(self._A_points), -1)
+        values = np.asarray(values, dtype=float).reshape(len(self._points), -1)
         rhs = np.vstack([values[self.selected], np.zeros((4, values.shape[1]))])
-        w = scipy.linalg.lu_solve(self._lu, rhs)
-        at_points = self._A_points @ w
-        out = self._A_targets @ w
+        with _blas_threads(len(self.selected)):
+            w = scipy.linalg.lu_solve(self._lu, rhs)
+        n, o = len(self.selected), self.options
+        # A_as [w; c] evaluated (eq. 16), never formed: the two (N, n) and
+        # (m, n) matrices were ~400 MB each on the 56k grid.
+        at_points = _evaluate(self._points, self._centres, w[:n], w[n:], o.kernel, o.support)
+        out = _evaluate(self._targets, self._centres, w[:n], w[n:], o.kernel, o.support)
         if self._local is not None:
             wl = self._local.solve(np.ascontiguousarray(values - at_points))
             at_points = at_points + self._K @ wl

@@ -5,9 +5,9 @@ A NURBS surface (eq. 1 of the paper)
     S(u, v) = sum_ij N_i(u) M_j(v) w_ij C_ij / sum_ij N_i(u) M_j(v) w_ij
 
 is evaluated as a polynomial B-spline in homogeneous coordinates
-``(w C, w)`` with :class:`scipy.interpolate.NdBSpline`, then divided out with
-the quotient rule for the derivatives. A polynomial surface skips the
-homogeneous coordinate.
+``(w C, w)``, then divided out with the quotient rule for the derivatives,
+in one compiled pass per point (:mod:`cadadapt.cad._kernels`). A polynomial
+surface skips the homogeneous coordinate.
 """
 
 from __future__ import annotations
@@ -15,12 +15,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.interpolate import NdBSpline
+
+from ._kernels import evaluate_surface, inverse_knot_differences
 
 __all__ = ["full_knots", "wrap_periodic", "SplineSurface"]
 
-_ORDERS = {0: ((0, 0),), 1: ((0, 0), (1, 0), (0, 1)),
-           2: ((0, 0), (1, 0), (0, 1), (2, 0), (1, 1), (0, 2))}
+_ORDERS = (0, 1, 2)
 
 
 def full_knots(knots: np.ndarray, mults: np.ndarray) -> np.ndarray:
@@ -90,9 +90,12 @@ class SplineSurface:
             coef = np.concatenate([self.poles * self.weights[..., None],
                                    self.weights[..., None]], axis=-1)
         else:
-            coef = self.poles
-        self._spline = NdBSpline((np.asarray(self.knots_u, float), np.asarray(self.knots_v, float)),
-                                 coef, tuple(int(d) for d in self.degree))
+            coef = np.concatenate([self.poles, np.ones(self.poles.shape[:2] + (1,))], axis=-1)
+        self._coef = np.ascontiguousarray(coef)
+        self._tu = np.ascontiguousarray(self.knots_u, dtype=float)
+        self._tv = np.ascontiguousarray(self.knots_v, dtype=float)
+        p, q = (int(d) for d in self.degree)
+        self._inv = (inverse_knot_differences(self._tu, p), inverse_knot_differences(self._tv, q))
 
     @property
     def rational(self) -> bool:
@@ -129,31 +132,19 @@ class SplineSurface:
         """
         if order not in _ORDERS:
             raise ValueError(f"order must be 0, 1 or 2, got {order!r}")
-        uv = self.wrap(uv)
-        raw = [self._spline(uv, nu=d) for d in _ORDERS[order]]
-        if not self.rational:
-            return raw[0] if order == 0 else tuple(raw)
-        return _quotient(raw, order)
+        uv = np.ascontiguousarray(self.wrap(uv), dtype=float)
+        p, q = self.degree
+        out = evaluate_surface(self._tu, self._tv, *self._inv, int(p), int(q), self._coef, self.rational, uv, order)
+        return out[0] if order == 0 else tuple(out)
+
+    def kernel_args(self) -> tuple:
+        """The arrays the compiled kernels take for this surface: (tu, tv,
+        inv_u, inv_v, p, q, coef, rational)."""
+        p, q = self.degree
+        return (self._tu, self._tv, *self._inv, int(p), int(q), self._coef, self.rational)
 
     def with_poles(self, poles: np.ndarray) -> "SplineSurface":
         """The same surface with other control points (weights, knots kept)."""
         return SplineSurface(self.knots_u, self.knots_v, self.degree, poles,
                              self.weights, self.period)
 
-
-def _quotient(raw, order):
-    """Derivatives of A / w from those of the homogeneous A and w."""
-    w = raw[0][:, 3:4]
-    s = raw[0][:, :3] / w
-    if order == 0:
-        return s
-    wu, wv = raw[1][:, 3:4], raw[2][:, 3:4]
-    su = (raw[1][:, :3] - wu * s) / w
-    sv = (raw[2][:, :3] - wv * s) / w
-    if order == 1:
-        return s, su, sv
-    wuu, wuv, wvv = raw[3][:, 3:4], raw[4][:, 3:4], raw[5][:, 3:4]
-    suu = (raw[3][:, :3] - 2 * wu * su - wuu * s) / w
-    suv = (raw[4][:, :3] - wu * sv - wv * su - wuv * s) / w
-    svv = (raw[5][:, :3] - 2 * wv * sv - wvv * s) / w
-    return s, su, sv, suu, suv, svv

@@ -225,12 +225,42 @@ def face_loops(face, samples_per_edge: int) -> tuple[list[np.ndarray], float]:
                 sag = max(sag, edge_sag)
                 if edges.Orientation() == TopAbs_REVERSED:
                     xy = xy[::-1]
-                pts.append(xy[:-1])
+                pts.append(xy)
             edges.Next()
         if pts:
-            loops.append(np.vstack(pts))
+            loops.append(np.vstack([xy[:-1] for xy in _chained(pts)]))
         wexp.Next()
     return loops, sag
+
+
+def _chained(polylines: list) -> list:
+    """The edges' (u, v) polylines of one wire, each turned to start where
+    the one before it ends.
+
+    An edge's orientation flag does not always give its pcurve's direction
+    in the wire: a degenerated edge at a pole (its 3D curve a point) often
+    runs the wrong way in files from some writers, and the polygon then
+    crosses itself and leaves out a sliver by the pole (seen in a SolidWorks
+    IGES nose: points on the face's boundary next to its pole read as
+    outside). Continuity in (u, v) decides instead; a closed edge (start =
+    end) is left as it is.
+    """
+    out = [np.asarray(p) for p in polylines]
+    if len(out) < 2:
+        return out
+
+    def gap(a, b):
+        return float(np.linalg.norm(a - b))
+
+    first, second = out[0], out[1]
+    if min(gap(first[0], second[0]), gap(first[0], second[-1])) < \
+            min(gap(first[-1], second[0]), gap(first[-1], second[-1])):
+        out[0] = first[::-1]
+    for i in range(1, len(out)):
+        end = out[i - 1][-1]
+        if gap(end, out[i][-1]) < gap(end, out[i][0]):
+            out[i] = out[i][::-1]
+    return out
 
 
 def _segment_distance(p, a, b):
@@ -265,11 +295,22 @@ def bounding_box(shape) -> np.ndarray:
     return np.array([[xmin, ymin, zmin], [xmax, ymax, zmax]])
 
 
-def face_area(face) -> float:
-    """Area of a trimmed face (model units squared), OCCT's integration."""
+def face_area(face, eps: float | None = None) -> float:
+    """Area of a trimmed face (model units squared), OCCT's integration
+    (adaptive to the relative error ``eps`` when given)."""
     props = GProp_GProps()
-    BRepGProp.SurfaceProperties_s(face, props)
+    if eps is None:
+        BRepGProp.SurfaceProperties_s(face, props)
+    else:
+        BRepGProp.SurfaceProperties_s(face, props, eps)
     return abs(float(props.Mass()))
+
+
+def face_centre(face) -> np.ndarray:
+    """(3,) centre of area of a trimmed face, OCCT's integration."""
+    props = GProp_GProps()
+    BRepGProp.SurfaceProperties_s(face, props, 1e-9)
+    return np.array(props.CentreOfMass().Coord())
 
 
 def largest_tolerance(shape) -> float:

@@ -180,8 +180,16 @@ def spread(points: np.ndarray) -> np.ndarray:
 def _line_search(residual, x, step, lo, hi, norm0, halvings: int = 8):
     """Halve the step (kept inside the bounds) until the residual norm falls
     below ``norm0``, per row; rows where none does keep ``better`` False."""
+    xt, rt, Jt, pt, nt, better, _ = line_search_scaled(residual, x, step, lo, hi, norm0, halvings)
+    return xt, rt, Jt, pt, nt, better
+
+
+def line_search_scaled(residual, x, step, lo, hi, norm0, halvings: int = 8):
+    """:func:`_line_search`, also giving the scale of the step each row took
+    ((n,) float; what the derivatives' replay of the Newton needs)."""
     scale = np.ones(len(x))
     for _ in range(halvings):
+        used = scale.copy()
         xt = np.clip(x + scale[:, None] * step, lo, hi)
         rt, Jt, pt = residual(xt)
         nt = np.linalg.norm(rt, axis=1)
@@ -189,7 +197,7 @@ def _line_search(residual, x, step, lo, hi, norm0, halvings: int = 8):
         if better.all():
             break
         scale = np.where(better, scale, 0.5 * scale)
-    return xt, rt, Jt, pt, nt, better
+    return xt, rt, Jt, pt, nt, better, used
 
 
 def _active_set_step(J, r, x, lo, hi, eps):

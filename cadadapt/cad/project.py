@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ._kernels import project_points
 from .pairs import parameter_bounds
 
 __all__ = ["project_to_face"]
@@ -59,7 +60,8 @@ def project_to_face(face, points, uv0, *, max_iter: int = 30, tol_uv: float = 1e
     degenerate = np.c_[nu < 1e-6 * nv, nv < 1e-6 * nu]
     stuck = np.flatnonzero((err > tol_dist ** 2) & (err <= retry_within ** 2) & (at_bound | degenerate).any(axis=1))
     if len(stuck):
-        mid = np.where(np.isfinite(lo + hi), 0.5 * (lo + hi), uv[stuck])
+        with np.errstate(invalid="ignore"):             # -inf + inf in a periodic direction
+            mid = np.where(np.isfinite(lo + hi), 0.5 * (lo + hi), uv[stuck])
         which = (at_bound | degenerate)[stuck]
         for frac in (1e-3, 1e-2):
             seed = uv[stuck] + np.where(which, np.sign(mid - uv[stuck]) * frac * span, 0.0)
@@ -71,47 +73,13 @@ def project_to_face(face, points, uv0, *, max_iter: int = 30, tol_uv: float = 1e
 
 
 def _levenberg_marquardt(face, points, uv0, lo, hi, scale, max_iter, tol_uv, tol_dist):
-    """The iteration of :func:`project_to_face`: (uv, squared distance, Su, Sv)."""
-    uv = np.clip(uv0.copy(), lo, hi)
-    lam = np.full(len(uv), 1e-9)
-    s, su, sv = face.evaluate(uv, 1)
-    r = s - points
-    err = np.einsum("ij,ij->i", r, r)
-    active = err > tol_dist ** 2
-    for _ in range(max_iter):
-        a = np.flatnonzero(active)
-        if not len(a):
-            break
-        A11 = np.einsum("ij,ij->i", su[a], su[a])
-        A12 = np.einsum("ij,ij->i", su[a], sv[a])
-        A22 = np.einsum("ij,ij->i", sv[a], sv[a])
-        g1 = np.einsum("ij,ij->i", su[a], r[a])
-        g2 = np.einsum("ij,ij->i", sv[a], r[a])
-        d = lam[a] * (A11 + A22 + 1e-300)
-        B11, B22 = A11 + d, A22 + d
-        det = B11 * B22 - A12 * A12
-        du = -(B22 * g1 - A12 * g2) / det
-        dv = -(B11 * g2 - A12 * g1) / det
-        # A parameter on its bound whose step points out stays there; the
-        # other takes its own Newton step (the foot point of a point beyond
-        # the surface's edge slides along the edge).
-        ua, va = uv[a, 0], uv[a, 1]
-        out_u = ((ua <= lo[0]) & (du < 0)) | ((ua >= hi[0]) & (du > 0))
-        out_v = ((va <= lo[1]) & (dv < 0)) | ((va >= hi[1]) & (dv > 0))
-        du, dv = (np.where(out_u, 0.0, np.where(out_v, -g1 / B11, du)),
-                  np.where(out_v, 0.0, np.where(out_u, -g2 / B22, dv)))
-        new = np.clip(uv[a] + np.c_[du, dv], lo, hi)
-        sn, sun, svn = face.evaluate(new, 1)
-        rn = sn - points[a]
-        en = np.einsum("ij,ij->i", rn, rn)
-        better = en <= err[a]
-        ok = a[better]
-        step = np.abs(new[better] - uv[ok]) / scale
-        uv[ok], s[ok], su[ok], sv[ok], r[ok], err[ok] = new[better], sn[better], sun[better], svn[better], rn[better], en[better]
-        lam[ok] = np.maximum(lam[ok] * 0.1, 1e-12)
-        lam[a[~better]] *= 10.0
-        done = np.zeros(len(a), dtype=bool)
-        done[better] = (step.max(axis=1) <= tol_uv) | (en[better] <= tol_dist ** 2)
-        done |= lam[a] > 1e8            # no descent left: at a minimum (or a bound)
-        active[a[done]] = False
-    return uv, err, su, sv
+    """The iteration of :func:`project_to_face`, compiled and point by point
+    (:func:`cadadapt.cad._kernels.project_points`): (uv, squared distance,
+    Su, Sv)."""
+    spline = face.spline
+    start = np.asarray(spline.domain()[0::2], dtype=float)
+    period = np.array([per or 0.0 for per in spline.period], dtype=float)
+    return project_points(*spline.kernel_args(), start, period, np.ascontiguousarray(points, dtype=float),
+                          np.ascontiguousarray(uv0, dtype=float), np.asarray(lo, dtype=float),
+                          np.asarray(hi, dtype=float), np.asarray(scale, dtype=float), int(max_iter),
+                          float(tol_uv), float(tol_dist) ** 2)

@@ -1,0 +1,83 @@
+"""Growth of every stage with the grid size (issue 19, point 5).
+
+    python benchmarks/bench_growth.py [--vertices 14000 56000 220000]
+
+Meshes the F6-like model at each size (not timed), then times each stage
+on that grid: association of the bare grid with the CAD, the NURBS set-up,
+one NURBS adaptation (checks excluded), its validity check, the first RBF
+adaptation (set-up and greedy reduction included) and a further one through
+the same RBFAdapter (fixed radius: the factorised coupling route). For each
+pair of successive sizes it prints the growth of each stage and its
+exponent log(t2 / t1) / log(n2 / n1) (issue: every stage <= 4.5x for 4x the
+vertices, i.e. an exponent <= 1.08). The machine is shared: the smallest
+grid's times are the noisiest.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+from pathlib import Path
+
+import cadadapt as ca
+from cadadapt.adaptation.nurbs import Adapter
+from cadadapt.adaptation.rbf import RBFOptions
+from cadadapt.adaptation.rbf_method import RBFAdapter
+from cadadapt.demo import paper_bump
+from cadadapt.grid.mesh import mesh_surface
+
+REPO = Path(__file__).resolve().parents[1]
+STAGES = ("associate", "nurbs set-up", "nurbs adapt", "check", "rbf first", "rbf further")
+
+
+def _time(fn):
+    t0 = time.perf_counter()
+    out = fn()
+    return time.perf_counter() - t0, out
+
+
+def stages(cad, grid) -> dict:
+    """Seconds of each of :data:`STAGES` on one grid."""
+    bump, _ = paper_bump(cad)
+    t = {}
+    as_file = grid.to_pyvista()                 # its association is replaced, found afresh
+    t["associate"], _ = _time(lambda: ca.associate(as_file, cad))
+    t["nurbs set-up"], ad = _time(lambda: Adapter(cad, grid))
+    ad.adapt(bump, check=False)                                   # compiled kernels loaded
+    t["nurbs adapt"], _ = _time(lambda: ad.adapt(bump, check=False))
+    t_with, _ = _time(lambda: ad.adapt(bump, check=True))
+    t["check"] = max(t_with - t["nurbs adapt"], 0.0)
+    t["rbf first"], res = _time(lambda: RBFAdapter(cad, grid).adapt(bump, check=False))
+    loop = RBFAdapter(cad, grid, options=RBFOptions(fixed_radius=res.report["rbf"]["radius"]))
+    loop.adapt(paper_bump(cad, scale=0.5)[0], check=False)        # reduction
+    loop.adapt(paper_bump(cad, scale=0.7)[0], check=False)        # the coupling route factorised
+    t["rbf further"], _ = _time(lambda: loop.adapt(bump, check=False))
+    return t
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--cad", type=Path, default=REPO / "step_models" / "f6_wingbody.step")
+    ap.add_argument("--vertices", type=int, nargs="+", default=[14000, 56000, 220000])
+    args = ap.parse_args(argv)
+    cad = ca.load_cad(args.cad)
+    rows = []
+    for nv in args.vertices:
+        grid = mesh_surface(cad, vertices=nv).grid
+        t = stages(cad, grid)
+        rows.append((grid.n_vertices, t))
+        print(f"{grid.n_vertices:>9,} vertices  " + "  ".join(f"{k} {v:.3f} s" for k, v in t.items()), flush=True)
+    for (n1, t1), (n2, t2) in zip(rows, rows[1:]):
+        r = n2 / n1
+        print(f"{n1:,} -> {n2:,} ({r:.2f}x vertices; issue: each stage <= 4.5x per 4x, exponent "
+              f"<= {math.log(4.5) / math.log(4):.2f})")
+        for k in t1:
+            if k in t2 and t1[k] > 0 and t2[k] > 0:
+                e = math.log(t2[k] / t1[k]) / math.log(r)
+                print(f"  {k:<14} {t1[k]:>8.3f} -> {t2[k]:>8.3f} s  {t2[k] / t1[k]:>5.2f}x  exponent {e:.2f}  "
+                      f"(at 4x: {4 ** e:.2f}x)")
+
+
+if __name__ == "__main__":
+    main()
