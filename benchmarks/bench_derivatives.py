@@ -1,0 +1,88 @@
+"""Cost of the derivatives of the NURBS adaptation (issue 20).
+
+    python benchmarks/bench_derivatives.py [--vertices 56000] [--repeat 3] [--method nurbs|rbf]
+
+On the F6-like model: one adaptation, a jvp (one design direction; issue:
+<= the cost of one adaptation) and a vjp with 100 design variables (a
+translation, a rotation and a 2 x 4 x 4 FFD lattice over the wing; issue:
+<= 1 s after one adapt), against the baseline of central finite differences
+(two adaptations per design variable), measured in the same run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+
+import cadadapt as ca
+from cadadapt.adaptation.deform import parse_deformations
+from cadadapt.adaptation.nurbs import Adapter
+from cadadapt.adaptation.rbf import RBFOptions
+from cadadapt.adaptation.rbf_method import RBFAdapter
+from cadadapt.grid.mesh import mesh_surface
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def spec(cad):
+    L = cad.size
+    wing = [f for f in cad.faces if f.component == "wing"]
+    lo, hi = np.min([f.bbox[0] for f in wing], axis=0), np.max([f.bbox[1] for f in wing], axis=0)
+    pad = 0.05 * (hi - lo)
+    lattice = np.zeros((2, 4, 4, 3))
+    lattice[:, :, 3, 2] = 2e-3 * L
+    return parse_deformations({"deform": [
+        {"kind": "translate", "component": "wing", "vector": [2e-3 * L, 0.0, 1e-3 * L]},
+        {"kind": "rotate", "component": "wing", "axis": [0, 1, 0], "angle_deg": 0.5, "center": lo.tolist()},
+        {"kind": "ffd", "component": "wing", "box": [(lo - pad).tolist(), (hi + pad).tolist()], "shape": [2, 4, 4],
+         "displacements": lattice.tolist()}]})
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--cad", type=Path, default=REPO / "step_models" / "f6_wingbody.step")
+    ap.add_argument("--vertices", type=int, default=56000)
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--method", choices=("nurbs", "rbf"), default="nurbs")
+    args = ap.parse_args(argv)
+    cad = ca.load_cad(args.cad)
+    m = mesh_surface(cad, vertices=args.vertices)
+    if args.method == "rbf":
+        # A fixed radius: the same interpolated vertices and centres from one design to the next.
+        ad = RBFAdapter(cad, m.grid, options=RBFOptions(fixed_radius=0.1 * cad.size))
+    else:
+        ad = Adapter(cad, m.grid)
+    defs = spec(cad)
+    n = len(ca.design_vector(defs))
+    rng = np.random.default_rng(20)
+    dx = rng.normal(size=n)
+    w = rng.normal(size=(ad.setup.n_vertices, 3))
+
+    def best(f):
+        """The best of ``--repeat`` runs (the machine may be shared)."""
+        times = []
+        for _ in range(args.repeat):
+            t0 = time.perf_counter()
+            out = f()
+            times.append(time.perf_counter() - t0)
+        return min(times), out
+
+    ad.adapt(defs, check=False)                                   # first-call costs (imports, caches) out
+    t_adapt, res = best(lambda: ad.adapt(defs, check=False))
+    t_jvp, (_, rep) = best(lambda: ad.jvp(defs, dx, return_report=True))
+    t_vjp, _ = best(lambda: ad.vjp(defs, w))
+    fd_one, fd_all = 2 * t_adapt, 2 * n * t_adapt
+    print(f"{args.method} method; grid {m.grid.n_vertices:,} vertices; {n} design variables; differentiable: "
+          f"{rep['differentiable']} {rep['reasons']}; best of {args.repeat}")
+    print(f"one adaptation    {t_adapt:.3f} s (checks off)")
+    print(f"jvp               {t_jvp:.3f} s = {t_jvp / t_adapt:.2f} x one adaptation (issue: <= 1 x); "
+          f"central difference along dx {fd_one:.3f} s (2 adaptations): {fd_one / t_jvp:.1f} x faster")
+    print(f"vjp ({n} vars)    {t_vjp:.3f} s (issue: <= 1 s); central differences {fd_all:.1f} s "
+          f"(2 x {n} adaptations): {fd_all / t_vjp:.0f} x faster")
+
+
+if __name__ == "__main__":
+    main()
