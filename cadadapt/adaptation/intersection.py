@@ -327,6 +327,31 @@ def solve(setup, dcad, uv: np.ndarray, moving: np.ndarray) -> dict:
     return info
 
 
+def opened_seams(setup, dcad, uv: np.ndarray):
+    """The vertices on two or three faces of one component (not on the
+    junction) whose faces the deformation pulled apart, at ``uv``.
+
+    Returns
+    -------
+    seam : (k,) int
+    n_faces : (N,) int
+        Faces per vertex.
+    tol : float
+        The intersection tolerance (model units).
+    """
+    faces = setup.grid.association.faces
+    n_faces = (faces >= 0).sum(axis=1)
+    touched = np.isin(faces, np.asarray(dcad.deformed_faces, dtype=int)).any(axis=1)
+    seam = np.flatnonzero((n_faces >= 2) & touched & ~np.isin(np.arange(len(faces)), setup.junction.vertices))
+    tol = setup.tolerances.absolute("intersection", dcad.size)
+    # Only where the deformation opened the seam: a vertex whose faces meet
+    # as closely as in the input (a held seam, a file's own gap) keeps its
+    # parameters; re-solving it would slide it along the edge (seen: slivers
+    # on a thin trailing-edge face flipped by a 1e-6 slide).
+    widened = face_spread(dcad, faces, uv, seam) > face_spread(setup.cad, faces, setup.grid.association.uv, seam) + tol
+    return seam[widened], n_faces, tol
+
+
 def close_seams(setup, dcad, uv: np.ndarray) -> dict:
     """Re-solve the vertices on two or three faces of one component (seams,
     and corners where a seam meets another face) that the deformation pulled
@@ -345,16 +370,7 @@ def close_seams(setup, dcad, uv: np.ndarray) -> dict:
         ``n_vertices`` re-solved, ``max_residual`` after (model units).
     """
     faces = setup.grid.association.faces
-    n_faces = (faces >= 0).sum(axis=1)
-    touched = np.isin(faces, np.asarray(dcad.deformed_faces, dtype=int)).any(axis=1)
-    seam = np.flatnonzero((n_faces >= 2) & touched & ~np.isin(np.arange(len(faces)), setup.junction.vertices))
-    tol = setup.tolerances.absolute("intersection", dcad.size)
-    # Only where the deformation opened the seam: a vertex whose faces meet
-    # as closely as in the input (a held seam, a file's own gap) keeps its
-    # parameters; re-solving it would slide it along the edge (seen: slivers
-    # on a thin trailing-edge face flipped by a 1e-6 slide).
-    widened = face_spread(dcad, faces, uv, seam) > face_spread(setup.cad, faces, setup.grid.association.uv, seam) + tol
-    seam = seam[widened]
+    seam, n_faces, tol = opened_seams(setup, dcad, uv)
     info = {"n_vertices": int(len(seam)), "max_residual": 0.0}
     for k in (2, 3):
         sel = seam[n_faces[seam] == k]

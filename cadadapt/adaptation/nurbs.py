@@ -31,11 +31,11 @@ import numpy as np
 
 from ..grid.carrier import SurfaceGrid
 from ..tolerances import DEFAULT_TOLERANCES, Tolerances
-from . import intersection
+from . import handover, intersection
 from .deform import deform_cad
 from .result import Result, finish
 from .setup import Setup
-from .slots import positions
+from .slots import face_spread, positions
 from .smooth import Smoothing
 
 log = logging.getLogger(__name__)
@@ -85,6 +85,12 @@ class Adapter:
         """The (undeformed) grid this adapter works on."""
         return self.setup.grid
 
+    def fresh(self) -> "Adapter":
+        """This adapter itself: it keeps nothing of one deformation for the
+        next (its results are those of a new adapter; see
+        :meth:`cadadapt.RBFAdapter.fresh` for the adapter that does)."""
+        return self
+
     def adapt(self, deformations=None, *, deformed_cad=None, check: bool = True, volume=None,
               volume_options=None, volume_name: str = "volume grid", raise_invalid: bool = False,
               timings: dict | None = None) -> Result:
@@ -117,7 +123,8 @@ class Adapter:
         t0 = time.perf_counter()
         dcad = deformed_cad if deformed_cad is not None else deform_cad(s.cad, deformations or [])
         t["deform"] = time.perf_counter() - t0
-        faces = s.grid.association.faces
+        faces0 = s.grid.association.faces
+        faces = np.array(faces0)                                  # working copy: vertices may change face
         uv = np.array(s.grid.association.uv)
         moving = s.moving(dcad.deformed_faces)
 
@@ -125,12 +132,163 @@ class Adapter:
         seams = intersection.close_seams(s, dcad, uv)
         inter_info = intersection.solve(s, dcad, uv, moving)
         inter_info["seams"] = seams
+        # Junction vertices that left their fixed face across a seam go to
+        # the neighbour (only where the face-by-face solve reached a bound).
+        handed = handover.hand_over_junction(s, dcad, faces, uv, moving)
+        inter_info["n_handed_over"] = int(len(handed))
+        if len(handed):
+            r = face_spread(dcad, faces, uv, moving)
+            inter_info.update(max_residual=float(r.max()),
+                              converged=bool(r.max() <= s.tolerances.absolute("intersection", dcad.size)))
         t["intersection"] = time.perf_counter() - t1
 
         t2 = time.perf_counter()
-        outside = self.smoothing.apply(s, dcad, uv, moving)
-        points = positions(dcad, faces, uv) + s.offsets(dcad)     # the input's own offset where nothing moved
+        unions = self._unions(faces0[handed], dcad) if len(handed) else []
+        glued = sorted({f for u in unions for f in u})
+        outside = self.smoothing.apply(s, dcad, uv, moving, faces=faces, skip=glued)
+        if len(outside):
+            # The face-by-face smoothing would refuse them: where their face
+            # has glued neighbours, smooth across the seams instead.
+            more = [u for u in self._unions(faces0[outside], dcad) if u not in unions]
+            unions += more
+        if unions:
+            points = positions(dcad, faces, uv)
+            rest = outside
+            for u in unions:
+                free, out = handover.smooth_glued(s, dcad, faces, uv, points, u, self.smoothing.glued)
+                rest = np.union1d(np.setdiff1d(rest, free), out)
+            outside = rest.astype(int)
+            inter_info["n_glued_faces"] = int(sum(len(u) for u in unions))
+        changed = np.any(faces != faces0, axis=1)
+        # The input's own offset where nothing moved (not across a hand-over).
+        points = positions(dcad, faces, uv) + np.where(changed[:, None], 0.0, s.offsets(dcad))
         t["smooth"] = time.perf_counter() - t2
+        from .derivatives import adapt_flags
+
+        derivatives = adapt_flags(s, deformations if deformed_cad is None else None, dcad, inter_info, outside)
+        if changed.any():
+            # The tangent replay follows the faces of the input's association.
+            derivatives["reasons"].append(f"{int(changed.sum())} vertices handed to a neighbouring face across a "
+                                          "seam (a discrete change)")
+            derivatives["differentiable"] = False
         return finish(self, dcad, points, uv, inter_info, outside, moving, check=check, volume=volume,
                       volume_options=volume_options, volume_name=volume_name, raise_invalid=raise_invalid,
-                      timings=t, before=timings, t_start=t0)
+                      timings=t, before=timings, t_start=t0, faces=faces if changed.any() else None,
+                      derivatives=derivatives)
+
+    def _unions(self, slots, dcad) -> list:
+        """The glued unions (:func:`cadadapt.adaptation.handover.glued_union`)
+        of the faces in ``slots`` ((n, 3) int) that belong to a component
+        ``dcad`` does not move and have glued neighbours."""
+        s = self.setup
+        moved = {s.face_component[int(f)] for f in dcad.deformed_faces}
+        start = sorted({int(f) for f in np.unique(slots[slots >= 0])
+                        if s.face_component[int(f)] not in moved and handover.glued_neighbours(s.cad, int(f))})
+        out = []
+        for f in start:
+            u = handover.glued_union(s.cad, [f])
+            if u not in out:
+                out.append(u)
+        return out
+
+    def jacobian(self, deformations):
+        """The adapted points and their full derivative with respect to the
+        design vector (:func:`cadadapt.design_vector`).
+
+        Returns
+        -------
+        points : (N, 3) float
+            What :meth:`adapt` gives (``res.points``).
+        jacobian : (N, 3, n) float
+            d points / d x on adapt's smooth branch.
+        report : dict
+            ``differentiable`` and ``reasons`` (see :meth:`jvp`).
+        """
+        from .derivatives import pole_jacobian, replay
+
+        dpoles, dcad = pole_jacobian(self.setup.cad, deformations)
+        n = next(iter(dpoles.values())).shape[-1] if dpoles else 0
+        return replay(self, dcad, dpoles, n)
+
+    def jvp(self, deformations, dx, *, return_report: bool = False):
+        """Derivative of the adapted points along a design direction.
+
+        Exact derivative of what :meth:`adapt` computes (no finite
+        differences): the poles' motion, every iteration of the intersection
+        solve (eq. 4-6 and the minimum-norm Newton, the chains' re-spacing),
+        the spring smoothing (eq. 8-10, the same LU) and the evaluation of
+        the deformed surfaces (S_u du + S_v dv + dS/dpoles), replayed in
+        tangent mode (:mod:`cadadapt.adaptation.derivatives`).
+
+        Where adapt is not differentiable the derivative is that of the
+        branch adapt took and the report says why: a face the design moves
+        whose poles do not move at this point (a zero amplitude or vector:
+        adapt switches between keeping the input's offset and moving the
+        vertices), OCCT's fallback for lost intersection vertices, a Newton
+        step at a parameter bound; and, as for any iterative scheme, the
+        discrete choices adapt makes (a vertex handed to the direct Newton,
+        the chains' re-spacing switched on or off, an iteration count, a
+        seam held or not, the springs' affine branch, and the cap
+        min(1, ratio) on its extrapolation, a kink at the vertex where it
+        engages) are held at the point. ``adapt``'s own report
+        (``res.report["derivatives"]``) gives the flags it knows without
+        tangents.
+
+        Parameters
+        ----------
+        deformations : list of Deformation
+            The spec at the design point.
+        dx : (n,) float
+            Direction in the design vector (:func:`cadadapt.design_vector`).
+        return_report : bool
+            Also return the report (``differentiable``, ``reasons``).
+
+        Returns
+        -------
+        (N, 3) float
+            d points / d x . dx.
+        """
+        from .derivatives import pole_jacobian, replay
+
+        dx = _design_array(deformations, dx)
+        tang, dcad = pole_jacobian(self.setup.cad, deformations, seed=dx[:, None])
+        _, dpts, report = replay(self, dcad, tang, 1)
+        return (dpts[..., 0], report) if return_report else dpts[..., 0]
+
+    def vjp(self, deformations, w, *, return_report: bool = False):
+        """Gradient of ``sum(w * points)`` with respect to the design vector.
+
+        The transpose of :meth:`jvp`, by a reverse pass for the large parts
+        (the positions by the transposed spline basis and w . (S_u, S_v);
+        the springs by the same LU factorisation solved transposed) and a
+        forward pass with every design direction at once for the small ones
+        (the poles, the seams and the moving intersection); see :meth:`jvp`
+        for where adapt is not differentiable.
+
+        Parameters
+        ----------
+        deformations : list of Deformation
+        w : (N, 3) float
+            Weights of the adapted points (dJ/dpoints of an objective J).
+
+        Returns
+        -------
+        (n,) float
+        """
+        w = np.asarray(w, dtype=float)
+        if w.shape != (self.setup.n_vertices, 3):
+            raise ValueError(f"w must have shape {(self.setup.n_vertices, 3)}, got {w.shape}")
+        from .derivatives import reverse
+
+        g, report = reverse(self, deformations, w)
+        return (g, report) if return_report else g
+
+
+def _design_array(deformations, dx) -> np.ndarray:
+    from .design import design_sizes
+
+    n = int(sum(design_sizes(deformations)))
+    dx = np.asarray(dx, dtype=float)
+    if dx.shape != (n,):
+        raise ValueError(f"dx must have shape ({n},) (the spec's design variables), got {dx.shape}")
+    return dx

@@ -16,7 +16,7 @@ exactly on the CAD: positions are S(u, v) of the smoothed parameters.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.sparse as sp
@@ -101,7 +101,9 @@ class FaceSmoother:
 
     def displace(self, uv_fixed0: np.ndarray, delta_fixed: np.ndarray, moving: np.ndarray,
                  uv_free0: np.ndarray, affine_share: float = 0.1) -> np.ndarray:
-        """(u, v) displacements (n_free, 2) of the free vertices.
+        """Displacements (n_free, k) of the free vertices: (u, v) ones (k = 2)
+        on one face, 3-D ones (k = 3) over faces glued along their seams
+        (:mod:`cadadapt.adaptation.handover`).
 
         The springs of eq. (8) propagate the Dirichlet displacements. A
         moving intersection is the end of a slit in the face (the wing's
@@ -122,17 +124,18 @@ class FaceSmoother:
 
         Parameters
         ----------
-        uv_fixed0 : (n_fixed, 2) float
-            Undeformed (u, v) of the Dirichlet vertices.
-        delta_fixed : (n_fixed, 2) float
+        uv_fixed0 : (n_fixed, k) float
+            Undeformed (u, v) (or points) of the Dirichlet vertices.
+        delta_fixed : (n_fixed, k) float
             Their displacements (zero for held ones).
         moving : (n_fixed,) bool
             Which Dirichlet vertices belong to the moving intersection.
-        uv_free0 : (n_free, 2) float
-            Undeformed (u, v) of the free vertices.
+        uv_free0 : (n_free, k) float
+            Undeformed (u, v) (or points) of the free vertices.
         """
+        k = np.shape(delta_fixed)[1]
         if self._lu is None:
-            return np.zeros((0, 2))
+            return np.zeros((0, k))
         if moving.sum() < 3:
             return self.solve(delta_fixed)
         affine = _affine_fit(uv_fixed0[moving], delta_fixed[moving])
@@ -153,7 +156,7 @@ class FaceSmoother:
         cap = float(np.sqrt(np.max(np.sum(delta_fixed[moving] ** 2, axis=1))))
         norm = np.linalg.norm(a, axis=1)
         a *= np.minimum(1.0, cap / np.maximum(norm, 1e-300))[:, None]
-        return out[:, :2] + out[:, 2:3] * a
+        return out[:, :k] + out[:, k:k + 1] * a
 
 
 def _affine_fit(x, d):
@@ -167,12 +170,12 @@ def _affine_fit(x, d):
     _, sv, vt = np.linalg.svd(xc, full_matrices=False)
     keep = sv > 0.05 * sv.max() if sv.size and sv.max() > 0 else np.zeros(len(sv), dtype=bool)
     if keep.any():
-        basis = vt[keep]                                     # (r, 2)
+        basis = vt[keep]                                     # (r, k)
         coords = xc @ basis.T                                # (n, r)
-        grad, *_ = np.linalg.lstsq(coords, d - dm, rcond=None)  # (r, 2)
-        M = basis.T @ grad                                   # (2, 2)
+        grad, *_ = np.linalg.lstsq(coords, d - dm, rcond=None)  # (r, k)
+        M = basis.T @ grad                                   # (k, k)
     else:
-        M = np.zeros((2, 2))
+        M = np.zeros((x.shape[1], d.shape[1]))
     return lambda y: dm + (np.asarray(y) - c) @ M
 
 
@@ -192,9 +195,13 @@ class Smoothing:
     Attributes
     ----------
     smoothers : dict of int to FaceSmoother
+    glued : dict of tuple to FaceSmoother
+        The 3-D systems over faces glued along seams, built the first time a
+        deformation needs one (:func:`cadadapt.adaptation.handover.smooth_glued`).
     """
 
     smoothers: dict
+    glued: dict = field(default_factory=dict)
 
     @classmethod
     def build(cls, setup) -> "Smoothing":
@@ -216,7 +223,8 @@ class Smoothing:
             smoothers[f] = FaceSmoother.build(f, idx, face.wrap(uv_on_face(faces, uv, f, idx)), n_faces[idx] == 1, e)
         return cls(smoothers)
 
-    def apply(self, setup, dcad, uv: np.ndarray, moving: np.ndarray) -> np.ndarray:
+    def apply(self, setup, dcad, uv: np.ndarray, moving: np.ndarray, faces: np.ndarray | None = None,
+              skip=()) -> np.ndarray:
         """Smooth every touched face's free vertices in (u, v), in place.
 
         Parameters
@@ -228,6 +236,11 @@ class Smoothing:
             Working (u, v) slots, the moving junction already re-solved.
         moving : (n,) int
             The moving junction vertices.
+        faces : (N, 3) int, optional
+            Working face slots (default: the association's).
+        skip : iterable of int
+            Faces left alone (smoothed over glued seams instead,
+            :func:`cadadapt.adaptation.handover.smooth_glued`).
 
         Returns
         -------
@@ -235,10 +248,12 @@ class Smoothing:
             Vertices pushed out of their face's parameter range (they would
             have to cross a patch edge).
         """
-        faces = setup.grid.association.faces
+        faces = setup.grid.association.faces if faces is None else faces
         uv0 = setup.grid.association.uv
         outside = []
         for f, sm in self.smoothers.items():
+            if f in skip:
+                continue
             idx = sm.vertices
             face = dcad.faces[f]
             cur, old = uv_on_face(faces, uv, f, idx), uv_on_face(faces, uv0, f, idx)
