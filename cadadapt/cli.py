@@ -8,9 +8,13 @@ not give a valid grid; 1 only for a bug.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
+import os
+import signal
 import sys
+import threading
 import warnings
 from pathlib import Path
 
@@ -75,8 +79,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("cad", metavar="CAD", help="IGES or STEP file")
     p.add_argument("-o", "--output", required=True, metavar="GRID", help="grid file to write (.vtu, .vtk, .msh, ...)")
     g = p.add_mutually_exclusive_group()
-    g.add_argument("--size", type=_positive_float, metavar="H", help="element size away from edges (model units)")
-    g.add_argument("--vertices", type=_positive_int, metavar="N", help="target number of vertices")
+    g.add_argument("--size", type=_positive_float, metavar="H", help="element size away from edges (model units; default: the size that gives --vertices)")
+    g.add_argument("--vertices", type=_positive_int, metavar="N", help="target number of vertices (default: 20000 when neither --size nor --vertices is given)")
     p.add_argument("--json", action="store_true", help="print the meshing statistics as JSON")
     _add_component_option(p)
     _add_units_option(p)
@@ -97,8 +101,11 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("adapt", help="adapt a grid to a deformation of the CAD")
     p.add_argument("cad", metavar="CAD", help="IGES or STEP file")
     p.add_argument("grid", metavar="GRID", help="surface grid file (associated first if it carries no association)")
-    p.add_argument("--deform", required=True, metavar="SPEC.toml", help="deformation spec")
-    p.add_argument("--method", choices=("nurbs", "rbf"), default="nurbs", help="adaptation method")
+    p.add_argument("--deform", required=True, metavar="SPEC.toml",
+                   help="deformation spec (TOML [[deform]] tables: bump, translate, rotate, poles, ffd; the format "
+                        "is in README.md, 'Deformation spec')")
+    p.add_argument("--method", choices=("nurbs", "rbf"), default="nurbs",
+                   help="adaptation method (default: %(default)s)")
     p.add_argument("-o", "--output", required=True, metavar="GRID_OUT", help="adapted grid file to write")
     p.add_argument("--report", metavar="REPORT.json", help="write the report")
     p.add_argument("--cad-out", metavar="DEFORMED.step", help="write the deformed CAD as STEP")
@@ -107,7 +114,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="RBF method: leave the fixed components where the spline put them (the paper's "
                         "plain RBF; the report gives how far off their CAD they are)")
     p.add_argument("--rbf-kernel", choices=("linear", "thin_plate", "gaussian", "wendland_c2"), default="linear",
-                   help="RBF kernel (default: the paper's volume spline phi(r) = r)")
+                   help="RBF kernel (default: %(default)s, the paper's volume spline phi(r) = r)")
     p.add_argument("--rbf-tolerance", type=float, default=1e-3, metavar="TOL",
                    help="greedy reduction tolerance, relative to the largest displacement (default: %(default)g)")
     p.add_argument("--volume", metavar="VOLGRID",
@@ -118,9 +125,40 @@ def build_parser() -> argparse.ArgumentParser:
     _add_units_option(p)
     p.set_defaults(run=_cmd_adapt)
 
+    p = sub.add_parser("sweep", help="adapt a grid to many deformations in parallel (Dask: this machine or a cluster)")
+    p.add_argument("cad", metavar="CAD", help="IGES or STEP file")
+    p.add_argument("grid", metavar="GRID", help="surface grid file (associated first if it carries no association)")
+    g = p.add_mutually_exclusive_group(required=True)
+    g.add_argument("--deform", nargs="+", metavar="SPEC.toml", help="deformation specs, one case each")
+    g.add_argument("--deform-dir", metavar="DIR", help="every *.toml of DIR, one case each")
+    p.add_argument("--method", choices=("nurbs", "rbf"), default="nurbs", help="adaptation method")
+    p.add_argument("--out", required=True, metavar="OUT",
+                   help="output folder: OUT/<spec stem>/ per case, OUT/summary.csv, OUT/summary.html")
+    p.add_argument("--volume", metavar="VOLGRID", help="volume grid to move with the surface in every case")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--workers", type=_positive_int, metavar="N",
+                   help="local Dask cluster of N single-threaded worker processes (default: one per core)")
+    g.add_argument("--scheduler", metavar="ADDRESS",
+                   help="run on this Dask cluster, e.g. tcp://10.0.0.1:8786 (started with 'dask scheduler' "
+                        "and 'dask worker')")
+    p.add_argument("--retries", type=int, default=2, metavar="K",
+                   help="run a case again up to K times when it fails; a case whose worker dies is run again "
+                        "by Dask itself (default: %(default)s)")
+    p.add_argument("--redo", action="store_true", help="run every case again (default: skip the cases OUT holds)")
+    p.add_argument("--no-thumbnails", action="store_true", help="no picture per case in summary.html")
+    p.add_argument("--no-reproject", action="store_true", help="RBF method: the paper's plain RBF (see adapt)")
+    p.add_argument("--rbf-kernel", choices=("linear", "thin_plate", "gaussian", "wendland_c2"), default="linear",
+                   help="RBF kernel (default: the paper's volume spline phi(r) = r)")
+    p.add_argument("--rbf-tolerance", type=float, default=1e-3, metavar="TOL",
+                   help="greedy reduction tolerance, relative to the largest displacement (default: %(default)g)")
+    p.add_argument("--json", action="store_true", help="print the summary rows as JSON")
+    _add_component_option(p)
+    _add_units_option(p)
+    p.set_defaults(run=_cmd_sweep)
+
     p = sub.add_parser("demo", help="the main job on the bundled wing-body (no arguments needed)")
     p.add_argument("--out", default="cadadapt_demo", metavar="DIR", help="output folder (default: %(default)s)")
-    p.add_argument("--coarse", action="store_true", help="use the small coarse model")
+    p.add_argument("--coarse", action="store_true", help="use the small coarse model (default: the 56,000-vertex run)")
     p.set_defaults(run=_cmd_demo)
     return parser
 
@@ -187,10 +225,13 @@ def _step_suffix(final: Path) -> None:
 
 
 def _cmd_mesh(args) -> int:
+    from .resources import check_memory
+
+    if args.vertices is not None:
+        check_memory(args.vertices, "--vertices")      # at once, before OCCT and the CAD are loaded
     from .api import mesh
     from .cad import load_cad
     from .grid import save_grid
-
     with Outputs([args.cad]) as out:
         target = out.stage(args.output, check=_grid_suffix)
         cad = load_cad(args.cad, components=_components(args.component), units=args.units)
@@ -235,26 +276,22 @@ def _cmd_adapt(args) -> int:
     from .adaptation.deform import read_deformations
     from .grid import load_grid, save_grid
 
-    from .adaptation.rbf import RBFOptions
-
     if bool(args.volume) != bool(args.volume_out):
         raise UserInputError("--volume and --volume-out go together")
     if args.no_reproject and args.method != "rbf":
         raise UserInputError("--no-reproject is an option of --method rbf")
-    try:
-        options = RBFOptions(kernel=args.rbf_kernel, tolerance=args.rbf_tolerance,
-                             support=None)
-    except ValueError as err:
-        raise UserInputError(f"--rbf-tolerance/--rbf-kernel: {err}") from None
+    options = _rbf_options(args)
     inputs = [args.cad, args.grid, args.deform] + ([args.volume] if args.volume else [])
     with Outputs(inputs) as outputs:
         paths = {k: outputs.stage(v, check=check) for k, v, check in (
             ("grid", args.output, _grid_suffix), ("report", args.report, None),
             ("volume", args.volume_out, _grid_suffix), ("cad", args.cad_out, _step_suffix)) if v}
-        cad = load_cad(args.cad, components=_components(args.component), units=args.units)
+        # The cheap inputs first: a bad spec or grid is refused before OCCT
+        # reads the CAD.
+        deformations = read_deformations(args.deform)
         grid = load_grid(args.grid)
         volume = load_grid(args.volume) if args.volume else None
-        deformations = read_deformations(args.deform)
+        cad = load_cad(args.cad, components=_components(args.component), units=args.units)
         res = adapt(grid, cad, deformations, method=args.method, reproject=not args.no_reproject,
                     rbf_options=options, volume=volume, volume_name=str(args.volume))
         # Written even when the result is invalid: the report says why, and
@@ -280,6 +317,57 @@ def _cmd_adapt(args) -> int:
                          + f"{r['timings_s']['total']:.2f} s\n")
     if not res.valid:
         raise AdaptationInvalid("; ".join(res.report["reasons"]), res.report)
+    return EXIT_OK
+
+
+def _rbf_options(args):
+    from .adaptation.rbf import RBFOptions
+
+    try:
+        return RBFOptions(kernel=args.rbf_kernel, tolerance=args.rbf_tolerance, support=None)
+    except ValueError as err:
+        raise UserInputError(f"--rbf-tolerance/--rbf-kernel: {err}") from None
+
+
+def _cmd_sweep(args) -> int:
+    from .sweep import sweep
+
+    if args.no_reproject and args.method != "rbf":
+        raise UserInputError("--no-reproject is an option of --method rbf")
+    if args.retries < 0:
+        raise UserInputError(f"--retries must be 0 or more, got {args.retries}")
+    if args.deform_dir is not None:
+        folder = Path(args.deform_dir)
+        if not folder.is_dir():
+            raise UserInputError(f"{folder}: not a folder")
+        specs = sorted(folder.glob("*.toml"))
+        if not specs:
+            raise UserInputError(f"{folder}: no *.toml deformation specs")
+    else:
+        specs = [Path(s) for s in args.deform]
+    # One line per case as it finishes, unless -q.
+    sweep_log = logging.getLogger("cadadapt.sweep")
+    level = sweep_log.level
+    if not args.quiet and not args.verbose:
+        sweep_log.setLevel(logging.INFO)
+    try:
+        s = sweep(args.grid, args.cad, specs, method=args.method, out=args.out, client=args.scheduler,
+                  workers=args.workers, volume=args.volume, components=_components(args.component),
+                  units=args.units, reproject=not args.no_reproject, rbf_options=_rbf_options(args),
+                  thumbnails=not args.no_thumbnails, resume=not args.redo, retries=args.retries)
+    finally:
+        sweep_log.setLevel(level)
+    if args.json:
+        sys.stdout.write(json.dumps(s.rows, indent=2, default=json_default) + "\n")
+    else:
+        n_run = sum(1 for r in s.rows if not r["resumed"])
+        sys.stdout.write(f"{args.out}: {s.n_valid} of {len(s.rows)} cases valid ({len(s.rows) - n_run} already "
+                         f"done); {s.wall_s:.1f} s on {s.n_workers} worker(s); open {s.summary_html}\n")
+    if not s.all_valid:
+        bad = s.failed
+        raise AdaptationInvalid(f"{len(bad)} of {len(s.rows)} cases not valid ({s.summary_csv}): "
+                                + "; ".join(f"{r['case']}: {r['reasons'][0] if r['reasons'] else r['status']}"
+                                            for r in bad[:3]) + ("; ..." if len(bad) > 3 else ""), None)
     return EXIT_OK
 
 
@@ -312,19 +400,31 @@ def format_summary(s: dict) -> str:
         f"bounding box  min ({lo[0]:.6g}, {lo[1]:.6g}, {lo[2]:.6g})  max ({hi[0]:.6g}, {hi[1]:.6g}, {hi[2]:.6g})",
         "",
         f"{'face':>4}  {'type':<10} {'deg':<5} {'poles':<7} {'rat':<3} {'per':<3} "
-        f"{'u range':<23} {'v range':<23} {'component':<12}",
+        f"{'u range':<23} {'v range':<23} {'component':<12} {'bounding box min':<30} bounding box max",
     ]
+    box = lambda p: "(" + ", ".join(f"{x:.4g}" for x in p) + ")"
     for f in s["faces"]:
         u0, u1, v0, v1 = f["uv_bounds"]
         per = "".join(c if p else "-" for c, p in zip("uv", f["periodic"]))
         lines.append(
             f"{f['index']:>4}  {f['surface_type']:<10} {f['degree'][0]}x{f['degree'][1]:<3} "
             f"{f['n_poles'][0]}x{f['n_poles'][1]:<4} {'yes' if f['rational'] else 'no':<3} {per:<3} "
-            f"[{u0:>9.4g}, {u1:>9.4g}]  [{v0:>9.4g}, {v1:>9.4g}]  {f['component'] or '-':<12}")
+            f"[{u0:>9.4g}, {u1:>9.4g}]  [{v0:>9.4g}, {v1:>9.4g}]  {f['component'] or '-':<12} "
+            f"{box(f['bbox'][0]):<30} {box(f['bbox'][1])}")
     lines.append("")
     lines.append(f"components ({s['component_source']}):")
     for name, ids in s["components"].items():
         lines.append(f"  {name}: {', '.join(map(str, ids))}")
+    lines.append("")
+    kinds = {}
+    for e in s["shared_edges"]:
+        kinds[e["kind"]] = kinds.get(e["kind"], 0) + 1
+    comp_of = {f: name for name, ids in s["components"].items() for f in ids}
+    meets = sorted({tuple(sorted((comp_of.get(e["faces"][0], "-"), comp_of.get(e["faces"][1], "-"))))
+                    for e in s["shared_edges"] if e["kind"] == "intersection"})
+    lines.append("edges: " + (", ".join(f"{n} {k}" for k, n in kinds.items()) or "none shared")
+                 + "; intersections between " + (", ".join(f"{a}-{b}" for a, b in meets) or "no components")
+                 + (" (nothing a deformation moves is an intersection)" if not meets else ""))
     lines.append("")
     lines.append(f"shared edges ({len(s['shared_edges'])}):" if s["shared_edges"] else "shared edges: none")
     if s["shared_edges"]:
@@ -342,20 +442,34 @@ def format_summary(s: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+class _OneLineFormatter(logging.Formatter):
+    """Every message on one line: a Python warning as ``Category: message
+    (file:line)``, without the source line ``warnings`` prints under it."""
+
+    def format(self, record):
+        if record.name == "py.warnings":
+            first = str(record.getMessage()).splitlines()[0] if record.getMessage() else ""
+            where, _, what = first.rpartition(": ")
+            head, _, kind = where.rpartition(": ")
+            record = logging.makeLogRecord({**record.__dict__, "msg": f"{kind}: {what} ({Path(head).name})"
+                                            if head else first, "args": None})
+        return " ".join(super().format(record).split())
+
+
 def _setup_logging(verbose: int, quiet: bool):
     """Send cadadapt's log (and Python warnings) to stderr for this run;
     return a function that puts the previous set-up back (main() may be
     called many times in one process, e.g. from tests or a notebook)."""
     level = logging.ERROR if quiet else (logging.WARNING, logging.INFO, logging.DEBUG)[min(verbose, 2)]
     handler = logging.StreamHandler(sys.stderr)
-    handler.setFormatter(logging.Formatter("cadadapt: %(message)s"))
+    handler.setFormatter(_OneLineFormatter("cadadapt: %(message)s"))
     saved = []
     for name in ("cadadapt", "py.warnings"):
         lg = logging.getLogger(name)
         saved.append((lg, lg.handlers[:], lg.level, lg.propagate))
         lg.handlers[:] = [handler]
         lg.propagate = False
-    logging.getLogger("cadadapt").setLevel(level)
+        lg.setLevel(level)
     logging.captureWarnings(True)
 
     def restore():
@@ -368,8 +482,87 @@ def _setup_logging(verbose: int, quiet: bool):
     return restore
 
 
+#: The signals that end a command at once (Ctrl-C, ``kill``); exit 128 + signal.
+_STOP = (signal.SIGINT, signal.SIGTERM)
+
+
+def watch_signals() -> None:
+    """End the process cleanly on SIGINT or SIGTERM, whatever it is doing.
+
+    Python's handler raises ``KeyboardInterrupt`` in the main thread between
+    bytecodes: during a long gmsh or OCCT call it waits, and raised inside
+    an extension's start-up (OCP's import) or a reader's callback it turns
+    into an ``ImportError`` or a crash at exit. Here the signals get a
+    handler that never raises, and Python's C-level handler also writes the
+    signal's number to a pipe a watcher thread waits on, so the watcher
+    acts at once, even while the main thread is in C code: it removes every
+    staged output and temporary and kills forked readers
+    (:func:`cadadapt.files.discard_everything`, after a commit in
+    progress), writes ``cadadapt: interrupted`` and exits with 128 + the
+    signal (130 for Ctrl-C) without the interpreter's teardown. Once the
+    command's outputs are written, a signal no longer undoes them: it is
+    let go, and the command ends with its own status. Handlers,
+    unlike a blocked signal mask, are not inherited across ``exec``: child
+    processes (Dask workers) keep the default signals.
+    """
+    from .files import discard_everything
+
+    # A signal the caller ignores (nohup, a background job) stays ignored.
+    stop = [s for s in _STOP if signal.getsignal(s) is not signal.SIG_IGN]
+    if not stop:
+        return
+
+    def leave(sig):
+        if discard_everything():
+            os.write(2, b"cadadapt: interrupted\n")
+            os._exit(128 + int(sig))
+
+    # A pipe, not sockets: plain file descriptors, not closed with an object.
+    reader, writer = os.pipe()
+    os.set_blocking(writer, False)
+    for sig in stop:
+        signal.signal(sig, lambda signum, frame: leave(signum))
+    signal.set_wakeup_fd(writer, warn_on_full_buffer=False)
+
+    def wait():
+        while True:
+            data = os.read(reader, 64)
+            for sig in data:
+                if sig in stop:
+                    leave(sig)
+
+    threading.Thread(target=wait, name="cadadapt-signals", daemon=True).start()
+
+
 def main(argv=None) -> int:
-    """Run the command line; return the exit status."""
+    """Run the command line; return the exit status.
+
+    ``argv`` None (the program itself: ``cadadapt``, ``python -m cadadapt``)
+    reads ``sys.argv`` and watches SIGINT/SIGTERM (:func:`watch_signals`);
+    a list (a call from Python) leaves the signals as they are (Ctrl-C is a
+    ``KeyboardInterrupt``, exit 130).
+    """
+    # A sweep keeps Python's KeyboardInterrupt: it unwinds through the Dask
+    # cluster, which closes its worker processes (an immediate exit would
+    # orphan them). Only the command's word is looked at here, at once.
+    command = next((a for a in sys.argv[1:] if not a.startswith("-")), None)
+    watch = argv is None and threading.current_thread() is threading.main_thread() and command != "sweep"
+    if watch:
+        watch_signals()
+    try:
+        return _run(argv)
+    finally:
+        if watch:
+            # The command is over. The interpreter's teardown (OCP's modules:
+            # a second or more) puts the default handlers back, and a signal
+            # then would kill the process after its outputs were written
+            # (seen: exit -2 after a complete run): from here it is ignored.
+            for sig in _STOP:
+                with contextlib.suppress(ValueError, OSError):
+                    signal.signal(sig, signal.SIG_IGN)
+
+
+def _run(argv) -> int:
     parser = build_parser()
     try:
         args = parser.parse_args(argv)

@@ -23,6 +23,7 @@ __all__ = [
     "DeformationSpecError",
     "NotOnCadError",
     "AdaptationInvalid",
+    "DeformedCadInvalid",
 ]
 
 
@@ -106,3 +107,11 @@ class AdaptationInvalid(CadadaptError, RuntimeError):
     def __init__(self, message: str, report: dict | None = None):
         self.report = report
         super().__init__(message)
+
+
+class DeformedCadInvalid(AdaptationInvalid):
+    """The deformed CAD cannot be written (``--cad-out``, ``save_step``) or
+    meshed as a valid model: its faces no longer meet along an edge (a rigid
+    move of a component, whose intersection with the others would have to
+    be re-computed), or the file written does not read back as the model
+    (exit 3; no file is left)."""

@@ -13,13 +13,17 @@ from __future__ import annotations
 
 import contextlib
 import os
+import shutil
+import signal
 import stat
 import tempfile
+import threading
 from pathlib import Path
 
 from .errors import UserInputError
 
-__all__ = ["Outputs", "atomic_path", "atomic_write_text", "check_input_file", "refuse_inputs", "json_default"]
+__all__ = ["Outputs", "atomic_path", "atomic_write_text", "check_input_file", "refuse_inputs", "json_default",
+           "temporary_folder", "removed_on_interrupt", "forked_child", "discard_everything"]
 
 
 def refuse_inputs(path, inputs, error) -> None:
@@ -63,6 +67,103 @@ def check_input_file(path: Path) -> None:
 # transaction): a writer handed one of them writes it in place, and the
 # transaction that staged it renames it at its commit.
 _STAGED: dict[str, "Outputs"] = {}
+
+# What an interrupted process must not leave behind (the command line's
+# signal watcher, :func:`discard_everything`): temporary files and folders
+# outside any transaction, and forked children. One lock orders the
+# watcher's clean-up after a staging or a commit in progress, so that a
+# signal leaves all the outputs of a command or none of them.
+_LOCK = threading.RLock()
+_TEMPORARIES: set[str] = set()
+_CHILDREN: set[int] = set()
+# Set once a transaction has renamed all its files onto their targets: a
+# command writes its outputs once, at its end, and a signal after that no
+# longer undoes them (what is left to do is a line on stdout).
+_WRITTEN = threading.Event()
+
+
+@contextlib.contextmanager
+def removed_on_interrupt(path):
+    """Within the block, ``path`` (a temporary file or folder) is removed if
+    the process is interrupted (:func:`discard_everything`)."""
+    key = os.path.abspath(path)
+    with _LOCK:
+        _TEMPORARIES.add(key)
+    try:
+        yield path
+    finally:
+        with _LOCK:
+            _TEMPORARIES.discard(key)
+
+
+@contextlib.contextmanager
+def temporary_folder(prefix: str):
+    """``tempfile.TemporaryDirectory``, also removed when the process is
+    interrupted. Yields its path (str)."""
+    with tempfile.TemporaryDirectory(prefix=prefix) as tmp, removed_on_interrupt(tmp):
+        yield tmp
+
+
+@contextlib.contextmanager
+def forked_child():
+    """``os.fork()``; in the parent, the child is killed if the process is
+    interrupted within the block. Yields the child's pid (0 in the child,
+    which must leave through ``os._exit`` inside the block)."""
+    with _LOCK:
+        pid = os.fork()
+        if pid:
+            _CHILDREN.add(pid)
+    try:
+        yield pid
+    except BaseException:
+        # The parent gave up on it (a KeyboardInterrupt in Python): the
+        # child must not live on.
+        if pid:
+            with contextlib.suppress(OSError):
+                os.kill(pid, signal.SIGKILL)
+                os.waitpid(pid, 0)
+        raise
+    finally:
+        if pid:
+            with _LOCK:
+                _CHILDREN.discard(pid)
+
+
+def discard_everything() -> bool:
+    """Remove every staged output and temporary of this process and kill its
+    forked children: what an interrupted command line does before it exits.
+
+    Returns
+    -------
+    bool
+        True: everything was discarded, and the lock is held on return (the
+        caller exits the process at once: no output can be staged or
+        committed after it). False: the command's outputs were already
+        written (a commit completed); nothing is touched, and the caller lets
+        the command end as it would have.
+    """
+    _LOCK.acquire()
+    if _WRITTEN.is_set():
+        _LOCK.release()
+        return False
+    for pid in list(_CHILDREN):
+        with contextlib.suppress(OSError):
+            os.kill(pid, signal.SIGKILL)
+    # Dead before their files go: a child killed but not yet stopped could
+    # still create the temporary it was about to write (seen: a forked CAD
+    # reader's .brep left behind after a Ctrl-C).
+    for pid in list(_CHILDREN):
+        with contextlib.suppress(OSError):
+            os.waitpid(pid, 0)
+    for out in set(_STAGED.values()):
+        out.discard()
+    for path in list(_TEMPORARIES):
+        if os.path.isdir(path):
+            shutil.rmtree(path, ignore_errors=True)
+        else:
+            with contextlib.suppress(OSError):
+                os.unlink(path)
+    return True
 
 
 class Outputs:
@@ -128,17 +229,18 @@ class Outputs:
             raise self.error(f"{target}: given for two outputs")
         if check is not None:
             check(target)
-        self._make_folder(target)
-        try:
-            fd, name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=target.suffix, dir=target.parent)
-        except OSError as exc:
-            raise self.error(f"{target}: cannot write: {exc.strerror or exc}") from None
-        os.close(fd)
-        # Spelt like the target (relative stays relative): messages naming
-        # it are turned back into the target's name on error.
-        tmp = target.parent / os.path.basename(name)
-        self._staged.append((tmp, target))
-        _STAGED[os.path.abspath(tmp)] = self
+        with _LOCK:
+            self._make_folder(target)
+            try:
+                fd, name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=target.suffix, dir=target.parent)
+            except OSError as exc:
+                raise self.error(f"{target}: cannot write: {exc.strerror or exc}") from None
+            os.close(fd)
+            # Spelt like the target (relative stays relative): messages
+            # naming it are turned back into the target's name on error.
+            tmp = target.parent / os.path.basename(name)
+            self._staged.append((tmp, target))
+            _STAGED[os.path.abspath(tmp)] = self
         return tmp
 
     def commit(self) -> None:
@@ -149,6 +251,10 @@ class Outputs:
         error
             A rename failed (the targets renamed before it stay written).
         """
+        with _LOCK:
+            self._commit()
+
+    def _commit(self) -> None:
         new_mode = _new_file_mode()
         while self._staged:
             tmp, target = self._staged[0]
@@ -162,21 +268,30 @@ class Outputs:
             self._staged.pop(0)
             _STAGED.pop(os.path.abspath(tmp), None)
         self._created = []
+        _WRITTEN.set()
 
     def __exit__(self, exc_type, exc, tb):
-        for tmp, target in self._staged:
-            _STAGED.pop(os.path.abspath(tmp), None)
-            with contextlib.suppress(OSError):
-                tmp.unlink()
-            # A writer's message names the file it was given: name the target.
-            if exc is not None and exc.args and isinstance(exc.args[0], str):
-                exc.args = (exc.args[0].replace(str(tmp), str(target)),) + exc.args[1:]
-        self._staged = []
-        for folder in sorted(set(self._created), key=lambda p: len(p.parts), reverse=True):
-            with contextlib.suppress(OSError):  # not empty: someone else's file is there
-                folder.rmdir()
-        self._created = []
+        # A writer's message names the file it was given: name the target.
+        if exc is not None and exc.args and isinstance(exc.args[0], str):
+            msg = exc.args[0]
+            for tmp, target in self._staged:
+                msg = msg.replace(str(tmp), str(target))
+            exc.args = (msg,) + exc.args[1:]
+        self.discard()
         return False
+
+    def discard(self) -> None:
+        """Remove the staged temporary files and the folders made for them."""
+        with _LOCK:
+            for tmp, _ in self._staged:
+                _STAGED.pop(os.path.abspath(tmp), None)
+                with contextlib.suppress(OSError):
+                    tmp.unlink()
+            self._staged = []
+            for folder in sorted(set(self._created), key=lambda p: len(p.parts), reverse=True):
+                with contextlib.suppress(OSError):  # not empty: someone else's file is there
+                    folder.rmdir()
+            self._created = []
 
     def _make_folder(self, target: Path) -> None:
         missing = []

@@ -18,6 +18,7 @@ import json
 import os
 import signal
 import tempfile
+import uuid
 import warnings
 from typing import Callable
 
@@ -25,6 +26,7 @@ from OCP.BinTools import BinTools
 from OCP.TopoDS import TopoDS_Shape
 
 from ..errors import CadReadError
+from ..files import forked_child, removed_on_interrupt
 from .kernel import OcctReadFailed
 
 __all__ = ["read_isolated", "OcctCrashed", "ChildInputError", "OcctReadFailed"]
@@ -73,22 +75,28 @@ def read_isolated(read: Read) -> tuple[TopoDS_Shape | None, dict]:
     """
     if not hasattr(os, "fork") or os.environ.get("CADADAPT_NO_FORK") == "1":
         return read()
-    fd, tmp = tempfile.mkstemp(prefix="cadadapt-", suffix=".brep")
-    os.close(fd)
+    # The name is registered for removal before the file exists: an
+    # interrupt between the two would leave it behind.
+    tmp = os.path.join(tempfile.gettempdir(), f"cadadapt-{os.getpid()}-{uuid.uuid4().hex}.brep")
+    with removed_on_interrupt(tmp):
+        return _read_forked(read, tmp)
+
+
+def _read_forked(read: Read, tmp: str):
     try:
         rfd, wfd = os.pipe()
         with warnings.catch_warnings():
             # Python >= 3.12 warns about fork in a threaded process; the
             # child only runs OCCT's reader and leaves through os._exit.
             warnings.simplefilter("ignore", DeprecationWarning)
-            pid = os.fork()
-        if pid == 0:  # pragma: no cover - runs in the child
-            os.close(rfd)
-            _child(read, tmp, wfd)
-        os.close(wfd)
-        with os.fdopen(rfd, "rb") as pipe:
-            raw = pipe.read()
-        _, status = os.waitpid(pid, 0)
+            with forked_child() as pid:
+                if pid == 0:  # pragma: no cover - runs in the child
+                    os.close(rfd)
+                    _child(read, tmp, wfd)
+                os.close(wfd)
+                with os.fdopen(rfd, "rb") as pipe:
+                    raw = pipe.read()
+                _, status = os.waitpid(pid, 0)
         if os.WIFSIGNALED(status) or not raw:
             sig = os.WTERMSIG(status) if os.WIFSIGNALED(status) else None
             raise OcctCrashed(signal.Signals(sig).name if sig else f"exit status {os.WEXITSTATUS(status)}")
@@ -109,6 +117,13 @@ def read_isolated(read: Read) -> tuple[TopoDS_Shape | None, dict]:
 
 def _child(read: Read, tmp: str, wfd: int):  # pragma: no cover - runs in the child
     """Run the read, write the shape to ``tmp`` and the report to ``wfd``; never return."""
+    # The parent's command line may have blocked SIGINT/SIGTERM for its
+    # watcher thread, which a fork does not copy. A Ctrl-C on the terminal
+    # reaches the child too: it leaves the parent to decide (the parent
+    # kills it, or is interrupted itself and kills it); SIGTERM ends it.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    signal.pthread_sigmask(signal.SIG_SETMASK, [])
     try:
         shape, info = read()
         if shape is not None:
@@ -121,8 +136,11 @@ def _child(read: Read, tmp: str, wfd: int):  # pragma: no cover - runs in the ch
     except BaseException as err:  # reported to the parent, never raised here
         msg = {"ok": False, "error": f"{type(err).__name__}: {err}"}
     data = json.dumps(msg).encode()
-    while data:
-        data = data[os.write(wfd, data):]
+    try:
+        while data:
+            data = data[os.write(wfd, data):]
+    except OSError:         # the parent is gone
+        os._exit(1)
     # Leave without running the parent's atexit handlers or flushing its
     # buffers a second time.
     os._exit(0)
