@@ -161,9 +161,14 @@ def test_step_product_names_become_components(tmp_path):
         assert cad.faces[i].surface_type == "sphere"
 
 
-def test_point_in_face_respects_trimming(cad_model, rng):
-    # onera-m6 faces 7.. are trimmed B-splines; plane faces are trimmed planes.
-    cad = cad_model("onera-m6-sharp-te.stp")
+@pytest.mark.parametrize("name", ["onera-m6-sharp-te.stp", "onera-m6-sharp-te.igs", "AileM6_with_sharp_TE.stp",
+                                  "fuse_solidworks.igs", "hemisph-cyl.stp", "test_pipe.iges"])
+def test_point_in_face_respects_trimming(cad_model, rng, name):
+    # onera-m6 faces 7.. are trimmed B-splines; plane faces are trimmed
+    # planes; the SolidWorks nose has a degenerated edge at its pole whose
+    # orientation flag runs against its pcurve (the polygon must follow the
+    # wire's continuity, or it crosses itself and leaves out a sliver).
+    cad = cad_model(name)
     for f in cad.faces:
         u0, u1, v0, v1 = f.surface_bounds if not any(f.periodic) else f.uv_bounds
         uv = np.c_[rng.uniform(u0, u1, 400), rng.uniform(v0, v1, 400)]

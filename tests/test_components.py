@@ -318,9 +318,14 @@ def test_an_intersection_with_no_vertices_to_move_is_told(cad_model, surface_mes
     cad = cad_model(f"{F6}.step")
     grid = surface_mesh(cad, 6000).grid
     faces, uv = np.array(grid.association.faces), np.array(grid.association.uv)
-    # Another tool's association, which knows one face per vertex only.
-    faces[:, 1:] = -1
-    uv[:, 1:] = np.nan
+    # An association whose junction vertices name one face only (its seams
+    # both: a grid with no vertex on two faces at all gets them by point
+    # inversion instead, test_hostile_inputs).
+    comp = np.array([f.component for f in cad.faces] + [None], dtype=object)
+    junction = (faces[:, 1] >= 0) & (comp[faces[:, 0]] != comp[faces[:, 1]])
+    faces[junction, 1:] = -1
+    uv[junction, 1:] = np.nan
+    assert (faces[:, 1] >= 0).any()
     bare = grid.with_points(grid.points, Association.from_slots(faces, uv))
     res = ca.Adapter(cad, bare).adapt(bump([0], 5.0, taper_axis=[0, 1, 0]))
     assert res.report["intersection"]["n_vertices"] <= 2                    # the two corners, restored

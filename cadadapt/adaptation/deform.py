@@ -98,6 +98,13 @@ def _number(value, name, where):
 
 def parse_deformations(spec: dict, *, base: Path | None = None, source: str = "spec") -> list[Deformation]:
     """Validate a parsed spec (``{"deform": [ {...}, ... ]}``)."""
+    if not isinstance(spec, dict):
+        raise DeformationSpecError(f"{source}: a spec is a table of [[deform]] tables, got {type(spec).__name__}")
+    # A typo'd or future top-level key must not vanish silently.
+    unknown = sorted(set(spec) - {"deform"})
+    if unknown:
+        raise DeformationSpecError(f"{source}: unknown top-level key(s) {', '.join(map(repr, unknown))}: "
+                                   "a spec holds only [[deform]] tables")
     tables = spec.get("deform")
     if not isinstance(tables, list) or not tables:
         raise DeformationSpecError(f"{source}: no [[deform]] table")
@@ -155,8 +162,11 @@ def parse_deformations(spec: dict, *, base: Path | None = None, source: str = "s
             for req in ("box", "shape"):
                 if req not in t:
                     raise DeformationSpecError(f"{where}: ffd needs {req}")
-            box = np.asarray(t["box"], dtype=float) if isinstance(t["box"], list) else None
-            if box is None or box.shape != (2, 3) or not np.all(box[1] > box[0]):
+            try:
+                box = np.asarray(t["box"], dtype=float) if isinstance(t["box"], list) else None
+            except (TypeError, ValueError):         # ragged, or not numbers
+                box = None
+            if box is None or box.shape != (2, 3) or not np.all(np.isfinite(box)) or not np.all(box[1] > box[0]):
                 raise DeformationSpecError(f"{where}: box must be [[x0, y0, z0], [x1, y1, z1]] with x1 > x0 ...")
             shape = t["shape"]
             if not (isinstance(shape, list) and len(shape) == 3 and all(isinstance(s, int) and s >= 2 for s in shape)):
@@ -171,6 +181,8 @@ def parse_deformations(spec: dict, *, base: Path | None = None, source: str = "s
 
 def _array_field(t, where, base, ndim):
     if "file" in t:
+        if not isinstance(t["file"], str) or not t["file"]:
+            raise DeformationSpecError(f"{where}: file must be the name of a .npy file, got {t['file']!r}")
         path = Path(t["file"])
         if not path.is_absolute() and base is not None:
             path = base / path

@@ -12,7 +12,6 @@ from __future__ import annotations
 import contextlib
 import logging
 import os
-import tempfile
 
 import numpy as np
 
@@ -28,6 +27,7 @@ from OCP.TopoDS import TopoDS_Compound
 from OCP.UnitsMethods import UnitsMethods
 
 from . import iges as _iges
+from ..files import temporary_folder
 from .kernel import length_unit, load_fails, map_faces, silence_messages
 from .units import OCCT_UNIT
 
@@ -232,7 +232,7 @@ def read_iges_tolerant(path, iges=None, surfaces=None, units=None):
 
 def _read(path, iges, surfs, wanted, expected, report):
     """The steps of :func:`read_iges_tolerant` (in the unit set by it)."""
-    with tempfile.TemporaryDirectory(prefix="cadadapt-iges-") as tmp:
+    with temporary_folder("cadadapt-iges-") as tmp:
         norm_path = os.path.join(tmp, "normalised.igs")
 
         def normalised():

@@ -17,12 +17,12 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from . import kernel, topology
 from ..coerce import as_points, as_uv
 from ..errors import ComponentError
 from ..tolerances import DEFAULT_TOLERANCES, Tolerances
+from ._kernels import TrimIndex
 from .evaluate import SplineSurface, full_knots, wrap_periodic
 
 log = logging.getLogger(__name__)
@@ -279,33 +279,20 @@ class Face:
 
 @dataclass(eq=False)
 class _LoopPolygons:
-    """A face's trimming loops as polygons in (u, v), with what the
-    point-in-face test reuses: matplotlib paths, the segments (a -> b), the
-    segment ending at each vertex, half the longest segment and a KD-tree
-    over the vertices."""
+    """A face's trimming loops as polygons in (u, v): the loops as sampled
+    and their segments binned for the compiled point-in-face test."""
 
-    paths: list
-    a: np.ndarray
-    b: np.ndarray
-    prev: np.ndarray
-    half: float
-    tree: cKDTree
+    loops: list
+    index: TrimIndex
 
     def __len__(self) -> int:
-        return len(self.paths)
+        return len(self.loops)
 
     @classmethod
     def of(cls, loops: list[np.ndarray]) -> "_LoopPolygons":
-        from matplotlib.path import Path as MplPath
-
         a = np.vstack(loops)
         b = np.vstack([np.roll(loop, -1, axis=0) for loop in loops])
-        sizes = np.array([len(loop) for loop in loops])
-        starts = np.r_[0, np.cumsum(sizes)[:-1]]
-        prev = np.arange(len(a)) - 1
-        prev[starts] = starts + sizes - 1
-        return cls([MplPath(loop, closed=False) for loop in loops], a, b, prev,
-                   0.5 * float(np.linalg.norm(b - a, axis=1).max()), cKDTree(a))
+        return cls(list(loops), TrimIndex(a, b))
 
 
 def _even_odd(uv: np.ndarray, loops: _LoopPolygons, scale: np.ndarray, band: np.ndarray, inside_too: bool = True):
@@ -314,41 +301,12 @@ def _even_odd(uv: np.ndarray, loops: _LoopPolygons, scale: np.ndarray, band: np.
     inside the polygon unless ``inside_too``).
 
     Distances are measured with the (u, v) axes scaled by the point's
-    ``scale`` (M, 2). The crossing test is matplotlib's
-    ``Path.contains_points`` (compiled); nearness is screened with a KD-tree
-    over the loops' vertices (a point farther than its band plus half the
-    longest segment from every vertex is farther than its band from every
-    segment) and only the rest are measured, against the segments at their
-    nearest vertices.
+    ``scale`` (M, 2), to the nearest segment (exactly, not to a vertex).
+    Both are one compiled pass (:func:`cadadapt.cad._kernels.point_in_loops`):
+    the crossing number counts only the segments of the point's horizontal
+    strip, the distance only those of the grid cells within the band.
     """
-    odd = np.zeros(len(uv), dtype=bool)
-    for path in loops.paths:
-        odd ^= path.contains_points(uv)
-    a, b, prev = loops.a, loops.b, loops.prev
-    with np.errstate(over="ignore"):
-        reach = band / scale.min(axis=1) + loops.half
-    need = np.flatnonzero(np.ones(len(uv), dtype=bool) if inside_too else ~odd)
-    dist = np.full(len(uv), np.inf)
-    if not len(need):
-        return odd, dist
-    d_vertex, _ = loops.tree.query(uv[need], distance_upper_bound=float(reach[need].max()))
-    maybe = need[d_vertex <= reach[need]]
-    if not len(maybe):
-        return odd, dist
-    # The nearest point of the polygon is on a segment at one of the
-    # nearest vertices (the polygon is dense: its sag is small): the
-    # segments on both sides of the k nearest, measured at each point's scale.
-    k = min(16, len(a))
-    _, near_v = loops.tree.query(uv[maybe], k=k)
-    near_v = near_v.reshape(len(maybe), k)
-    seg = np.concatenate([near_v, prev[near_v]], axis=1)                    # (m, 2k)
-    w = scale[maybe, None, :]
-    pa = (uv[maybe, None, :] - a[seg]) * w
-    abw = (b[seg] - a[seg]) * w
-    t = np.clip(np.einsum("mkj,mkj->mk", pa, abw) / np.maximum(np.einsum("mkj,mkj->mk", abw, abw), 1e-300), 0.0, 1.0)
-    d = np.linalg.norm(pa - t[..., None] * abw, axis=2).min(axis=1)
-    dist[maybe] = np.where(d <= band[maybe], d, np.inf)
-    return odd, dist
+    return loops.index.query(uv, scale, band, inside_too)
 
 
 @dataclass(frozen=True, eq=False)
@@ -575,30 +533,163 @@ class CadModel:
                 raise ComponentError(f"face {f} does not exist; the CAD has faces 0..{self.n_faces - 1}")
         return ids
 
+    def open_edges(self) -> list[str]:
+        """The shared edges along which the deformed faces no longer meet.
+
+        A deformation moves poles: the faces keep their trimming in (u, v).
+        Where both faces of an edge move alike (a bump away from the
+        junction, a component moved with everything it meets) the edge
+        stands; where one moves and the other does not (a wing translated
+        or rotated along a fixed fuselage, an FFD box cutting the junction)
+        the trimming curves no longer meet, and the intersection has to be
+        re-computed (:meth:`save_step` does). Measured at the edge's
+        samples, on the deformed faces: farther apart than as read by more
+        than the on-CAD tolerance or the edge's OCCT tolerance, whichever is
+        larger.
+
+        Returns
+        -------
+        list of str
+            One line per open edge, the worst first (empty: every edge stands).
+        """
+        return [f"faces {e.faces[0]} and {e.faces[1]} ({self.faces[e.faces[0]].component}, "
+                f"{self.faces[e.faces[1]].component}) no longer meet along their {e.kind} edge e{e.index}: "
+                f"{worst / self.size:.1e} L apart" for worst, e in self._open_shared_edges()]
+
+    def _open_shared_edges(self) -> list[tuple[float, SharedEdge]]:
+        """(how far apart, edge) per open edge (:meth:`open_edges`), the worst first."""
+        moved = set(self.deformed_faces)
+        tol = self.tolerances.absolute("on_cad", self.size)
+        out = []
+        for e in self.shared_edges:
+            a, b = e.faces
+            if not ({a, b} & moved) or not len(e.uv[0]):
+                continue
+            apart = np.linalg.norm(self.faces[a].evaluate(e.uv[0]) - self.faces[b].evaluate(e.uv[1]), axis=1)
+            allowed = e.gap + max(tol, float(self.pair_tolerance(a, b)))
+            worst = float(np.nanmax(apart)) if np.isfinite(apart).any() else np.inf
+            if not worst <= allowed:
+                out.append((worst, e))
+        return sorted(out, key=lambda t: -t[0])
+
+    def _junction(self, what: str) -> list[tuple[int, int]]:
+        """The face pairs whose intersection is re-computed: those of every
+        intersection edge between the two components an open edge joins,
+        on a face that an open intersection edge (or one of these) bounds
+        (the whole loop of a wing's root, where a bump moved part of it).
+        Each pair (a, b) has a in the first component, b in the second.
+
+        Raises
+        ------
+        DeformedCadInvalid
+            A seam (an edge within one component) is open, or open
+            intersections join more than two components.
+        """
+        from ..errors import DeformedCadInvalid
+
+        opened = self._open_shared_edges()
+        if not opened:
+            return []
+        seams = [e for _, e in opened if e.kind != "intersection"]
+        comps = {tuple(sorted((self.faces[e.faces[0]].component or "", self.faces[e.faces[1]].component or "")))
+                 for _, e in opened}
+        if seams or len(comps) > 1:
+            why = (f"its {seams[0].kind} edge e{seams[0].index} (faces {seams[0].faces[0]} and {seams[0].faces[1]}) "
+                   "is open, and only the intersection between two components is re-computed" if seams else
+                   f"the moved intersections join more than two components ({sorted(comps)}), and only the "
+                   "intersection between two components is re-computed")
+            raise DeformedCadInvalid(f"{what}: {self.open_edges()[0]}; {why}")
+        first, second = next(iter(comps))
+        joins = [e for e in self.shared_edges if e.kind == "intersection"
+                 and tuple(sorted((self.faces[e.faces[0]].component or "",
+                                   self.faces[e.faces[1]].component or ""))) == (first, second)]
+        faces = {f for _, e in opened for f in e.faces}
+        while True:
+            more = {f for e in joins if set(e.faces) & faces for f in e.faces} - faces
+            if not more:
+                break
+            faces |= more
+        pairs = []
+        for e in joins:
+            if set(e.faces) & faces:
+                a, b = e.faces
+                pairs.append((a, b) if (self.faces[a].component or "") == first else (b, a))
+        return sorted(set(pairs))
+
+    def _deformed_shape(self, what: str):
+        """The OCCT shape of the deformed model: the deformed surfaces on the
+        original topology, the moved intersections re-computed
+        (:func:`~cadadapt.cad.retrim.retrimmed_shape`)."""
+        from ..errors import DeformedCadInvalid
+        from .retrim import JunctionNotRecomputed, retrimmed_shape
+        from .step import shape_with_surfaces
+
+        if not self.deformed_faces:
+            return self._shape
+        junction = self._junction(what)
+        tol = self.tolerances.absolute("on_cad", self.size)
+        shape = shape_with_surfaces(self._shape, {i: kernel.bspline_surface(self.faces[i])
+                                                  for i in self.deformed_faces}, tol)
+        if not junction:
+            return shape
+        samples = {i: self.face_samples(i) for pair in junction for i in pair}
+        try:
+            return retrimmed_shape(shape, junction, samples, max(tol, self.edge_accuracy))
+        except JunctionNotRecomputed as err:
+            a, b = junction[0]
+            raise DeformedCadInvalid(f"{what}: the intersection of {self.faces[a].component} and "
+                                     f"{self.faces[b].component} (faces {sorted({p[0] for p in junction})} and "
+                                     f"{sorted({p[1] for p in junction})}) cannot be re-computed on the deformed "
+                                     f"surfaces: {err}") from None
+
     def save_step(self, path, *, inputs=()) -> None:
         """Write the model (deformed faces included) as STEP, atomically.
 
-        The deformed faces get their new NURBS surfaces; the trimming is the
-        original one in (u, v) and the edges' 3D curves are rebuilt from it,
-        so the faces' boundaries follow their deformed surfaces, but the
-        intersection edges between components are not re-computed (the
-        adapted grid's intersection vertices are the new intersection).
-        Component names are written as XCAF face names, and the numbers in
-        the model's units (labelled with them).
+        The deformed faces get their new NURBS surfaces; where their edges
+        stand (:meth:`open_edges`) the trimming is the original one in
+        (u, v), the edges' 3D curves rebuilt from it. Where a deformation
+        moved an intersection between two components (a bump at the wing's
+        root, a rigid move or FFD of the wing along the fuselage) the
+        intersection is re-computed on the deformed surfaces
+        (:func:`~cadadapt.cad.retrim.retrimmed_shape`): the wing's root
+        faces trimmed by the fuselage, the fuselage's hole cut by the wing,
+        the face numbering kept. The file written is read back and checked
+        before it is kept: OCCT's BRepCheck, the same faces in the same
+        numbering with the same areas, the deformed surfaces. Component
+        names are written as XCAF face names, and the numbers in the
+        model's units (labelled with them).
+
+        Raises
+        ------
+        DeformedCadInvalid
+            A seam no longer stands, the moved intersection cannot be
+            re-computed (the components no longer meet), or the file does
+            not read back as the model (no file is left; exit 3 on the
+            command line).
+        GridWriteError
+            Not a STEP suffix, an input file, or it cannot be written.
         """
+        from ..errors import DeformedCadInvalid, GridWriteError
         from ..files import atomic_path, refuse_inputs
         from .read import STEP_SUFFIXES
-        from .step import write_step_with_surfaces
-        from ..errors import GridWriteError
+        from .step import write_step, written_step_faults
 
         target = Path(path)
         if target.suffix.lower() not in STEP_SUFFIXES:
             raise GridWriteError(f"{path}: the deformed CAD is written as STEP (.step or .stp)")
         refuse_inputs(target, inputs, GridWriteError)
-        surfaces = {i: kernel.bspline_surface(self.faces[i]) for i in self.deformed_faces}
+        shape = self._deformed_shape(f"{path}: the deformed CAD is not written")
+        expected = {}
+        for i in self.deformed_faces:
+            uv = self.face_samples(i)[:64]
+            expected[i] = (uv, self.faces[i].evaluate(uv))
         with atomic_path(target, error=GridWriteError) as tmp:
-            write_step_with_surfaces(self._shape, surfaces, self.components, str(tmp),
-                                     self.tolerances.absolute("on_cad", self.size), units=self.units)
+            write_step(shape, self.components, str(tmp), units=self.units)
+            faults = written_step_faults(str(tmp), shape, self.units, expected,
+                                         max(1e-9 * self.size, self.edge_accuracy))
+            if faults:
+                raise DeformedCadInvalid(f"{path}: the deformed CAD is not written: {faults[0]}"
+                                         + (f" (and {len(faults) - 1} more faults)" if len(faults) > 1 else ""))
 
     def write_brep(self, path, *, tolerances: Tolerances | None = None) -> None:
         """Write the model as read, in the form gmsh should mesh, as OCCT BRep.
@@ -608,8 +699,9 @@ class CadModel:
         edges stay shared and each face gets the surface of its
         :class:`Face`); an IGES model of several faces, which arrives
         unsewn, is sewn. gmsh's parametric coordinates on the written faces
-        are then cadadapt's (u, v). Deformed poles are not written (see
-        :meth:`save_step`).
+        are then cadadapt's (u, v). Deformed faces are written with their
+        deformed surfaces and the moved intersections re-computed, as
+        :meth:`save_step` does.
 
         Parameters
         ----------
@@ -624,7 +716,7 @@ class CadModel:
             OCCT could not write the file.
         """
         tolerances = self.tolerances if tolerances is None else tolerances
-        shape = self._shape
+        shape = self._deformed_shape("the deformed CAD cannot be meshed")
         if any(f.surface_type not in ("bspline", "plane") for f in self.faces):
             shape = kernel.nurbs_shape(shape)
         if self.format == "iges" and self.n_faces > 1:

@@ -10,6 +10,8 @@ from __future__ import annotations
 import logging
 import re
 
+import numpy as np
+
 from OCP.BRep import BRep_Builder, BRep_Tool
 from OCP.BRepBuilderAPI import BRepBuilderAPI_Copy
 from OCP.BRepLib import BRepLib
@@ -31,9 +33,10 @@ from OCP.TCollection import TCollection_ExtendedString
 from OCP.TDataStd import TDataStd_Name
 from OCP.TDF import TDF_Label, TDF_LabelSequence
 from OCP.TDocStd import TDocStd_Document
-from OCP.TopAbs import TopAbs_FACE
+from OCP.TopAbs import TopAbs_EDGE, TopAbs_FACE, TopAbs_REVERSED
 from OCP.TopExp import TopExp
-from OCP.TopoDS import TopoDS_Shape
+from OCP.TopLoc import TopLoc_Location
+from OCP.TopoDS import TopoDS, TopoDS_Shape
 from OCP.TopTools import TopTools_IndexedMapOfShape
 from OCP.XCAFApp import XCAFApp_Application
 from OCP.XCAFDoc import XCAFDoc_DocumentTool
@@ -43,7 +46,7 @@ from .units import OCCT_UNIT, UNIT_MM, unit_of_mm
 
 log = logging.getLogger(__name__)
 
-__all__ = ["read_step", "write_step_with_surfaces"]
+__all__ = ["read_step", "write_step", "shape_with_surfaces"]
 
 
 def _xcaf_document():
@@ -271,20 +274,135 @@ def _xcaf_groups(doc, faces) -> dict[str, list[int]]:
 
 
 
-def write_step_with_surfaces(shape, surfaces: dict, names: dict, path: str, tol: float, units: str = "mm") -> None:
-    """Write ``shape`` as STEP with the surfaces of some faces replaced.
+def _edges(face) -> list:
+    from OCP.TopExp import TopExp_Explorer
+
+    out, exp = [], TopExp_Explorer(face, TopAbs_EDGE)
+    while exp.More():
+        out.append(TopoDS.Edge_s(exp.Current()))
+        exp.Next()
+    return out
+
+
+def _off_curve(edge, faces, n: int = 9) -> float:
+    """How far the edge's 3D curve is from its pcurves on ``faces`` (their
+    surfaces as they are now), at ``n`` parameters."""
+    from OCP.BRepAdaptor import BRepAdaptor_Curve, BRepAdaptor_Curve2d
+
+    c3 = BRepAdaptor_Curve(edge)
+    t = np.linspace(c3.FirstParameter(), c3.LastParameter(), n)
+    worst = 0.0
+    for f in faces:
+        c2 = BRepAdaptor_Curve2d(edge, f)
+        surf = BRep_Tool.Surface_s(f)
+        for x in t:
+            p2 = c2.Value(float(x))
+            worst = max(worst, c3.Value(float(x)).Distance(surf.Value(p2.X(), p2.Y())))
+    return worst
+
+
+def _move_vertices(builder, edges, faces_of_edge, tol: float) -> None:
+    """Put the vertices of ``edges`` where their faces (deformed surfaces)
+    put them: the mean of their points on every face, with the tolerance
+    that holds them all."""
+    from OCP.BRepAdaptor import BRepAdaptor_Curve2d
+    from OCP.gp import gp_Pnt
+    from OCP.TopExp import TopExp_Explorer
+    from OCP.TopAbs import TopAbs_VERTEX
+
+    seen = TopTools_IndexedMapOfShape()
+    for e in edges:
+        exp = TopExp_Explorer(e, TopAbs_VERTEX)
+        while exp.More():
+            v = TopoDS.Vertex_s(exp.Current())
+            exp.Next()
+            if seen.Contains(v):
+                continue
+            seen.Add(v)
+            pts = []
+            t = BRep_Tool.Parameter_s(v, e)
+            for f in faces_of_edge(e):
+                p2 = BRepAdaptor_Curve2d(e, f).Value(t)
+                pts.append(np.array(BRep_Tool.Surface_s(f).Value(p2.X(), p2.Y()).Coord()))
+            if not pts:
+                continue
+            pts = np.array(pts)
+            centre = pts.mean(axis=0)
+            vtol = max(tol, BRep_Tool.Tolerance_s(v), float(np.linalg.norm(pts - centre, axis=1).max()) * 1.01)
+            builder.UpdateVertex(v, gp_Pnt(*centre.tolist()), vtol)
+
+
+def shape_with_surfaces(shape, surfaces: dict, tol: float):
+    """A copy of ``shape`` whose faces ``i`` have the surfaces ``surfaces[i]``
+    (same parameterisation: their pcurves stand), the edges' 3D curves
+    rebuilt from the pcurves. Face numbering as ``shape``'s."""
+    copy = BRepBuilderAPI_Copy(shape, True, False).Shape()
+    faces = map_faces(copy)
+    builder = BRep_Builder()
+    moved = []
+    from OCP.TopTools import TopTools_IndexedDataMapOfShapeListOfShape
+
+    owners = TopTools_IndexedDataMapOfShapeListOfShape()
+    TopExp.MapShapesAndAncestors_s(copy, TopAbs_EDGE, TopAbs_FACE, owners)
+
+    def faces_of_edge(e):
+        return [TopoDS.Face_s(f) for f in owners.FindFromKey(e)] if owners.Contains(e) else []
+
+    for i, surf in surfaces.items():
+        f = faces[i]
+        # An edge keeps its pcurves per surface: read them on the old one,
+        # attach them to the new one (else the face has no boundary there).
+        pcurves = []
+        for e in _edges(f):
+            c1 = BRep_Tool.CurveOnSurface_s(e, f, 0.0, 0.0)
+            closed = BRep_Tool.IsClosed_s(e, f)
+            c2 = BRep_Tool.CurveOnSurface_s(TopoDS.Edge_s(e.Reversed()), f, 0.0, 0.0) if closed else None
+            pcurves.append((e, c1, c2, BRep_Tool.Range_s(e, f)))
+        ftol = max(tol, BRep_Tool.Tolerance_s(f))
+        loc = TopLoc_Location()
+        old = BRep_Tool.Surface_s(f, loc)
+        builder.UpdateFace(f, surf, f.Location(), ftol)
+        for e, *_ in pcurves:
+            # Dropped from the edge: the 3D curve is rebuilt from a pcurve,
+            # and it must be one on the new surface.
+            builder.UpdateEdge(e, None, old, loc, max(ftol, BRep_Tool.Tolerance_s(e)))
+        for e, c1, c2, (first, last) in pcurves:
+            etol = max(ftol, BRep_Tool.Tolerance_s(e))
+            if c2 is not None:
+                if e.Orientation() == TopAbs_REVERSED:
+                    c1, c2 = c2, c1
+                builder.UpdateEdge(e, c1, c2, f, etol)
+            else:
+                builder.UpdateEdge(e, c1, f, etol)
+            builder.Range(e, f, first, last)
+            moved.append(e)
+    # The 3D curves of the deformed faces' edges are rebuilt from their
+    # pcurves on the deformed surfaces (the old ones lie on the old faces).
+    # Only where the edge moved: an approximation where nothing moved would
+    # only lose accuracy.
+    rebuilt = False
+    for e in moved:
+        etol = max(tol, BRep_Tool.Tolerance_s(e))
+        if not BRep_Tool.Degenerated_s(e) and _off_curve(e, faces_of_edge(e)) > etol:
+            builder.UpdateEdge(e, None, etol)
+            rebuilt = True
+    if rebuilt:
+        _move_vertices(builder, moved, faces_of_edge, tol)
+        BRepLib.BuildCurves3d_s(copy, tol)
+        BRepLib.SameParameter_s(copy, tol)
+    return copy
+
+
+def write_step(shape, names: dict, path: str, units: str = "mm") -> None:
+    """Write ``shape`` as STEP, its faces in the same numbering.
 
     Parameters
     ----------
     shape : TopoDS_Shape
-        The shape as read (faces in the contract's numbering).
-    surfaces : dict of int to Geom_Surface
-        New surface of face i (same parameterisation, so its pcurves stand).
+        The (deformed) shape, faces in the contract's numbering.
     names : dict of str to list of int
         Components, written as XCAF names of the faces.
     path : str
-    tol : float
-        Tolerance given to the updated faces (at least their own).
     units : str
         The shape's length unit (canonical name), which the file is written in.
 
@@ -294,14 +412,8 @@ def write_step_with_surfaces(shape, surfaces: dict, names: dict, path: str, tol:
         OCCT's writer failed.
     """
     silence_messages()
-    copy = BRepBuilderAPI_Copy(shape, True, False).Shape()
+    copy = shape
     faces = map_faces(copy)
-    builder = BRep_Builder()
-    for i, surf in surfaces.items():
-        f = faces[i]
-        builder.UpdateFace(f, surf, f.Location(), max(tol, BRep_Tool.Tolerance_s(f)))
-    # The edges' 3D curves follow the deformed faces' pcurves where they can.
-    BRepLib.BuildCurves3d_s(copy)
     doc = _xcaf_document()
     tool = XCAFDoc_DocumentTool.ShapeTool_s(doc.Main())
     label = tool.AddShape(copy, False)
@@ -318,3 +430,45 @@ def write_step_with_surfaces(shape, surfaces: dict, names: dict, path: str, tol:
         if writer.Write(str(path)) != IFSelect_RetDone:
             raise OSError(f"OCCT could not write {path}")
 
+
+def written_step_faults(path: str, written, units: str, expected: dict, tol: float) -> list[str]:
+    """What is wrong with a STEP file just written from ``written``.
+
+    Read back with OCCT: the shape must pass ``BRepCheck_Analyzer``, have
+    as many faces in the same numbering (each face's area and centre as the
+    written shape's, to 1e-6 relative and ``tol``), and the faces of
+    ``expected`` (face index -> (uv (k, 2), points (k, 3)): samples of the
+    surfaces it must carry) must evaluate to those points within ``tol``.
+
+    Returns
+    -------
+    list of str
+        One line per fault (empty: the file is good).
+    """
+    from OCP.BRepCheck import BRepCheck_Analyzer
+
+    from .kernel import face_area, face_centre
+
+    try:
+        shape, _ = read_step(str(path), units)
+    except (OcctReadFailed, OSError, ValueError) as err:
+        return [f"OCCT cannot read it back ({err})"]
+    faults = []
+    if not BRepCheck_Analyzer(shape).IsValid():
+        faults.append("OCCT's BRepCheck calls the written shape invalid")
+    got, want = map_faces(shape), map_faces(written)
+    if len(got) != len(want):
+        return faults + [f"it reads back with {len(got)} faces instead of {len(want)}"]
+    for i, (g, w) in enumerate(zip(got, want)):
+        ag, aw = face_area(g, 1e-9), face_area(w, 1e-9)
+        if not abs(ag - aw) <= 1e-6 * max(aw, 1e-300) or aw <= 0:
+            faults.append(f"face {i} reads back with area {ag:.9g} instead of {aw:.9g}")
+        elif float(np.linalg.norm(face_centre(g) - face_centre(w))) > max(tol, 1e-6 * np.sqrt(aw)):
+            faults.append(f"face {i} reads back elsewhere (another face's place: the numbering changed)")
+    for i, (uv, pts) in expected.items():
+        surf = BRep_Tool.Surface_s(got[i])
+        off = max(float(np.linalg.norm(np.array(surf.Value(float(u), float(v)).Coord()) - p))
+                  for (u, v), p in zip(uv, pts))
+        if off > tol:
+            faults.append(f"face {i} reads back {off:.3g} off its deformed surface")
+    return faults
