@@ -9,6 +9,7 @@ The public API (see ``CONTRACT.md``)::
     grid = ca.associate(grid, cad)               # when the grid has no association
     res = ca.adapt(grid, cad, ca.read_deformations("bump.toml"), method="nurbs")   # or "rbf"
     res.grid, res.cad, res.report
+    runs = ca.sweep("surface.vtu", "wing_body.step", ["a.toml", "b.toml"], out="study")   # on Dask
     both = ca.compare_methods(grid, cad, deformations)   # {"nurbs": Result, "rbf": Result}
 
 Importing cadadapt is light: OCCT loads with the first CAD read, pyvista only
@@ -26,7 +27,8 @@ __version__ = "0.1.0"
 __all__ = [
     "load_cad", "CadModel", "Face", "Tolerances", "DEFAULT_TOLERANCES",
     "load_grid", "save_grid", "mesh", "associate", "adapt", "Result", "read_deformations", "Adapter",
-    "RBFAdapter", "RBFOptions", "compare_methods", "comparison_table",
+    "RBFAdapter", "RBFOptions", "compare_methods", "comparison_table", "sweep", "Sweep",
+    "design_vector", "design_names", "with_design",
     "CadadaptError", "UserInputError", "InputFileNotFound", "CadReadError", "FieldNotFound",
     "ComponentError", "GridReadError", "AdaptationInvalid",
 ]
@@ -36,7 +38,9 @@ _LAZY = {"load_cad": "cad", "CadModel": "cad", "Face": "cad",
          "mesh": "api", "associate": "api", "adapt": "api", "Result": "api",
          "compare_methods": "api", "comparison_table": "api",
          "read_deformations": "adaptation.deform", "Adapter": "adaptation.nurbs",
-         "RBFAdapter": "adaptation.rbf_method", "RBFOptions": "adaptation.rbf"}
+         "RBFAdapter": "adaptation.rbf_method", "RBFOptions": "adaptation.rbf",
+         "design_vector": "adaptation.design", "design_names": "adaptation.design",
+         "with_design": "adaptation.design", "sweep": "sweep", "Sweep": "sweep"}
 
 
 #: Modules reachable as attributes (``ca.viz.render_grid``, ``ca.deform.format_deformations``),

@@ -95,6 +95,26 @@ def rational_open_surface(rng) -> dict:
                 poles=poles, weights=weights)
 
 
+def lofted_fuselage_surface(rng) -> dict:
+    """A rational degree 13 x 6 fuselage-like surface, as a loft through 15
+    sections gives: u along the body (one interior knot), v around it
+    (three interior knots); radii and weights perturbed by ``rng``."""
+    knots_u, mults_u = [0.0, 0.45, 1.0], [14, 1, 14]       # 15 poles
+    knots_v, mults_v = [0.0, 0.2, 0.5, 0.8, 1.0], [7, 1, 1, 1, 7]   # 10 poles
+    nu, nv = 15, 10
+    x = np.linspace(0.0, 40.0, nu)
+    ang = np.linspace(-0.5 * np.pi, 0.5 * np.pi, nv)
+    r = 2.0 + 1.5 * np.sin(np.linspace(0.1, 3.0, nu)) + rng.uniform(-0.1, 0.1, nu)
+    poles = np.empty((nu, nv, 3))
+    for i in range(nu):
+        for j in range(nv):
+            rr = r[i] * (1.0 + rng.uniform(-0.03, 0.03))
+            poles[i, j] = (x[i] + rng.uniform(-0.2, 0.2), rr * np.cos(ang[j]), 1.2 * rr * np.sin(ang[j]))
+    weights = rng.uniform(0.7, 1.4, (nu, nv))
+    return dict(degree=(13, 6), knots_u=knots_u, mults_u=mults_u, knots_v=knots_v, mults_v=mults_v,
+                poles=poles, weights=weights)
+
+
 def patch(shift=0.0):
     """A bicubic x quadratic B-spline patch with integer poles and knots
     (exact in any real format): (degrees, knots u, knots v, poles). Patches

@@ -175,15 +175,21 @@ def test_occt_intersection_fallback_recovers_lost_vertices(f6):
     assert r.max() <= tol
 
 
-def test_deformed_cad_is_written_as_step(f6, tmp_path):
+def test_deformed_cad_with_a_moved_intersection_is_written_retrimmed(f6, tmp_path):
+    # The paper's bump moves the wing's root along the fuselage: the
+    # intersection is re-computed in the written file (test_cad_out: areas,
+    # the junction on both deformed surfaces).
+    from OCP.BRepCheck import BRepCheck_Analyzer
+
     cad, m, ad = f6
     res = ad.adapt(bump(cad))
+    assert res.valid and res.cad.open_edges()
     out = tmp_path / "deformed.step"
     res.cad.save_step(out)
     back = ca.load_cad(out)
-    assert back.n_faces == cad.n_faces and back.components == cad.components
-    np.testing.assert_allclose(back.faces[0].poles, res.cad.faces[0].poles, atol=1e-12 * cad.size)
-    np.testing.assert_array_equal(back.faces[8].poles, cad.faces[8].poles)
+    assert back.n_faces == cad.n_faces and BRepCheck_Analyzer(back._shape).IsValid()
+    uv = res.cad.face_samples(0)[:40]
+    assert np.abs(back.faces[0].evaluate(uv) - res.cad.faces[0].evaluate(uv)).max() <= 1e-9 * cad.size
 
 
 def test_the_fuselage_grid_moves_no_more_than_the_junction(f6):

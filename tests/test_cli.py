@@ -84,3 +84,36 @@ def test_demo_runs_on_the_bundled_model(tmp_path, capsys):
         assert img.std() > 5.0, name                       # not blank
     page = (out / "index.html").read_text()
     assert page.count("<img") == len(data["pictures"]) and "RBF" in page and "NURBS" in page
+
+
+def test_inspect_table_gives_each_faces_box_and_the_edge_summary(cad_model, capsys):
+    """Each face row ends with its bounding box (the one of the model's
+    summary), and the edges are counted by kind with the components each
+    intersection separates."""
+    path = REPO / "step_models" / "f6_wingbody_coarse.step"
+    assert main(["inspect", str(path)]) == 0
+    out = capsys.readouterr().out
+    rows = [ln for ln in out.splitlines() if ln[:4].strip().isdigit()]
+    cad = cad_model(path)
+    for row, face in zip(rows, cad.faces):
+        boxes = re.findall(r"\(([^()]*)\)", row)
+        lo, hi = (np.array([float(x) for x in b.split(",")]) for b in boxes[-2:])
+        np.testing.assert_allclose(lo, face.bbox[0], rtol=1e-3, atol=1e-3 * cad.size)
+        np.testing.assert_allclose(hi, face.bbox[1], rtol=1e-3, atol=1e-3 * cad.size)
+    kinds = {k: sum(e.kind == k for e in cad.shared_edges) for k in ("seam", "intersection")}
+    assert f"edges: {kinds['seam']} seam, {kinds['intersection']} intersection" in out
+    assert "intersections between fuselage-symmetry, fuselage-wing" in out
+
+
+@pytest.mark.parametrize("command,needles", [
+    ("adapt", ["default: nurbs", "Deformation spec", "default: linear", "default: 0.001"]),
+    ("mesh", ["default: 20000", "default: the size that gives"]),
+    ("associate", ["default: kdtree"]),
+    ("demo", ["default: cadadapt_demo"]),
+])
+def test_help_gives_every_default(capsys, command, needles):
+    with pytest.raises(SystemExit):
+        main([command, "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    for needle in needles:
+        assert needle in text, (command, needle)

@@ -21,6 +21,17 @@ CAD = STEP_MODELS / "f6_wingbody_coarse.step"
 #: The command line end to end, on a grid it meshed: slow (see conftest.py).
 pytestmark = pytest.mark.slow
 
+#: A deformation of the outboard wing only (the intersection stands): its
+#: deformed CAD can be written.
+OUTBOARD = """
+[[deform]]
+kind = "ffd"
+component = "wing"
+box = [[0, 300, -80], [1200, 600, 80]]
+shape = [2, 2, 2]
+displacements = [[[[1, 0, 2], [0, 1, -1]], [[-1, 0, 1], [2, 0, 0]]], [[[0, 0, 1], [1, -1, 0]], [[0, 2, -1], [-2, 0, 1]]]]
+"""
+
 BUMP = """
 [[deform]]
 kind = "bump"
@@ -40,6 +51,7 @@ def grids(tmp_path_factory):
     g = ca.grid.strip_association(ca.load_grid(d / "grid.vtu"))
     ca.save_grid(g, d / "bare.vtk")
     (d / "bump.toml").write_text(BUMP)
+    (d / "outboard.toml").write_text(OUTBOARD)
     return d
 
 
@@ -83,7 +95,7 @@ def test_adapt_with_and_without_association_agree(cad_model, grids, capsys):
 def test_adapt_json_output_is_pure_json(grids):
     env = dict(os.environ, PYTHONPATH=str(REPO))
     out = subprocess.run([sys.executable, "-m", "cadadapt", "adapt", str(CAD), str(grids / "grid.vtu"), "--deform",
-                          str(grids / "bump.toml"), "-o", str(grids / "a3.vtu"), "--json",
+                          str(grids / "outboard.toml"), "-o", str(grids / "a3.vtu"), "--json",
                           "--cad-out", str(grids / "deformed.step")],
                          capture_output=True, text=True, env=env, timeout=300)
     assert out.returncode == 0, out.stderr
@@ -116,7 +128,7 @@ def test_adapt_outputs_get_the_usual_mode(grids, capsys, tmp_path):
     # the report and the STEP file must get 0o666 less the user's umask.
     old = os.umask(0o027)
     try:
-        code = main(["adapt", str(CAD), str(grids / "grid.vtu"), "--deform", str(grids / "bump.toml"),
+        code = main(["adapt", str(CAD), str(grids / "grid.vtu"), "--deform", str(grids / "outboard.toml"),
                      "-o", str(tmp_path / "new" / "a.vtu"), "--report", str(tmp_path / "r.json"),
                      "--cad-out", str(tmp_path / "d.step")])
     finally:

@@ -31,12 +31,9 @@ MODELS = [
     pytest.param("onera-m6-sharp-te.igs", 4000, None, id="onera-m6-iges", marks=pytest.mark.slow),
     pytest.param("hemisph-cyl.stp", 2000, None, id="hemisphere-cylinder", marks=pytest.mark.slow),
     # The SolidWorks fuselage is in inches; read in mm as issue 15 measured
-    # it, and in its own inches, where two vertices by the nose's pole (on
-    # the face's u-bound) get one face of two.
+    # it, and in its own inches (vertices on the nose's edge by its pole).
     pytest.param("fuse_solidworks.igs", 2000, "mm", id="fuselage-iges", marks=pytest.mark.slow),
-    pytest.param("fuse_solidworks.igs", 2000, None, id="fuselage-iges-inch", marks=[pytest.mark.slow, pytest.mark.xfail(
-        strict=False, reason="in inches, two edge vertices at the nose's pole get one face: the point-in-face test "
-                             "puts them outside the nose")]),
+    pytest.param("fuse_solidworks.igs", 2000, None, id="fuselage-iges-inch", marks=pytest.mark.slow),
 ]
 
 

@@ -21,13 +21,9 @@ CASES = [
     pytest.param("fuse_solidworks.igs:mm", 2000, id="fuselage-iges"),
 ]
 
-#: The same fuselage in its own units: gmsh's grid of it has vertices on the
-#: nose's edge next to its pole (u there is degenerate) that the point-in-face
-#: test puts outside the nose, so they get one face of their two; issue 15
-#: reworks the association's trimming tolerance.
-INCH_FUSELAGE = pytest.param("fuse_solidworks.igs", 2000, id="fuselage-iges-inch", marks=pytest.mark.xfail(
-    strict=False, reason="issue 15: vertices on the nose's edge by its pole miss their second face (the "
-                         "association's trimming tolerance)"))
+#: The same fuselage in its own units (inches): gmsh puts vertices on the
+#: nose's edge next to its pole, where u degenerates; they must get both faces.
+INCH_FUSELAGE = pytest.param("fuse_solidworks.igs", 2000, id="fuselage-iges-inch")
 
 
 @pytest.fixture

@@ -133,12 +133,14 @@ def test_a_fuselage_vertex_under_the_wing_is_counted_covered(f6):
 @pytest.mark.slow
 @pytest.mark.parametrize("method", ["nurbs", "rbf"])
 def test_envelope_of_motions_on_the_coarse_model(f6, method):
-    """Translations up to 10 % of the root chord in any direction, rotations
-    up to 5 degrees about any axis through the root, root bumps up to 10 % of
-    the chord, FFD lattices up to 5 %: every case valid, and valid in fact."""
+    """Seeded cases of the envelope (3 a kind here; benchmarks/bench_envelope.py
+    runs 15): translations up to 10 % of the root chord in any direction,
+    rotations up to 5 degrees about any axis through the root, root bumps up
+    to 10 % of the chord, FFD lattices up to 5 %: every case valid, and valid
+    in fact."""
     cad, m, nurbs = f6
     ad = nurbs if method == "nurbs" else RBFAdapter(cad, m.grid)
-    cases = envelope_cases(cad, np.random.default_rng(2026), 5)
+    cases = envelope_cases(cad, np.random.default_rng(2026), 3)
     failed = []
     for kind, magnitude, defs in cases:
         res = ad.adapt(defs)

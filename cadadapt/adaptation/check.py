@@ -79,6 +79,14 @@ class Report(dict):
         largest displacement of its faces' surfaces, as deformed: holding
         seams takes some back), ``unheld_max`` (the same without holding),
         ``held_edges`` (the seams held on its faces).
+    derivatives : dict or None
+        Whether :meth:`~cadadapt.Adapter.jvp` / ``vjp`` differentiate
+        this adaptation on a smooth branch: ``differentiable`` (bool or None
+        where not known) and ``reasons`` (list of str), from what the
+        adaptation already knows (faces the spec targets but left in place,
+        OCCT's intersection fallback, vertices at a parameter bound);
+        jvp/vjp's own report adds what needs the tangents (a seam opened at
+        first order, a Newton step at a bound).
     component_source : str or None
         Where the CAD's components came from (:attr:`CadModel.component_source`).
     units : str
@@ -106,6 +114,7 @@ class Report(dict):
     deformations: list = field(default_factory=list)
     component_source: str | None = None
     units: str = "mm"
+    derivatives: dict | None = None
 
     def __post_init__(self):
         dict.update(self, self.to_dict())
@@ -147,37 +156,55 @@ class SurfaceCheck:
     notes: list
 
 
-def _gap(setup, dcad, uv, moving) -> float:
+def _gap(setup, dcad, uv, moving, faces) -> float:
     """Widest opening the deformation added along a seam: vertices on two or
     three faces (not the moving junction) whose points no longer meet, e.g. a
-    deformed patch beside an undeformed one (the CAD's own gap discounted)."""
-    faces, uv0 = setup.grid.association.faces, setup.grid.association.uv
-    seam = np.flatnonzero(faces[:, 1] >= 0)
+    deformed patch beside an undeformed one (the CAD's own gap discounted).
+    Vertices that changed face (handed over across a seam) are not on the
+    edge they were on and do not count."""
+    faces0, uv0 = setup.grid.association.faces, setup.grid.association.uv
+    seam = np.flatnonzero((faces0[:, 1] >= 0) & np.all(faces == faces0, axis=1))
     seam = seam[~np.isin(seam, moving)]
     if not len(seam):
         return 0.0
-    after = face_spread(dcad, faces, uv, seam)
-    before = face_spread(setup.cad, faces, uv0, seam)
+    after = face_spread(dcad, faces0, uv, seam)
+    before = face_spread(setup.cad, faces0, uv0, seam)
     return float(np.maximum(after - before, 0.0).max())
 
 
-def _covered(setup, dcad, uv) -> int:
+def _covered(setup, dcad, uv, faces=None, points=None) -> int:
     """Vertices of a fixed face inside the loop the moved component's
     junction draws on it, in that face's (u, v), that were outside the old
     loop: the region the moved component now covers (its wing root's
     footprint on the fuselage). The loop is the whole junction on the face,
-    its upper, lower and trailing-edge chains joined at the corners."""
-    faces, uv0 = setup.grid.association.faces, setup.grid.association.uv
+    its upper, lower and trailing-edge chains joined at the corners.
+
+    Where vertices changed face (the junction handed across a seam,
+    :mod:`cadadapt.adaptation.handover`) the loop is no longer in one face's
+    (u, v): it is measured in the plane of its old footprint instead
+    (:func:`_covered_glued`)."""
+    faces0 = setup.grid.association.faces
+    if faces is not None and np.any(faces != faces0):
+        return _covered_glued(setup, dcad, faces, uv, points)
+    faces, uv0 = faces0, setup.grid.association.uv
     n_faces = (faces >= 0).sum(axis=1)
     comp_of = setup.face_component
     moved_comps = {comp_of[f] for f in dcad.deformed_faces}
     moved_faces = {int(f) for f in np.flatnonzero(np.isin(comp_of, list(moved_comps)))}
     fixed = {int(f) for pair in setup.junction.pairs for f in pair} - moved_faces
     covered, crossing = 0, []
+    # junction_loops asks only whether two chain ends are joined by an edge:
+    # the edges between chain vertices answer that as all the grid's do, and
+    # its edge set is then a few thousand pairs, not every edge of the grid.
+    chained = np.zeros(len(faces), dtype=bool)
+    for ch in setup.junction.chains:
+        chained[ch] = True
+    edges = setup.grid.edges
+    edges = edges[chained[edges[:, 0]] & chained[edges[:, 1]]]
     for f in sorted(fixed):
         idx = np.flatnonzero((faces[:, 0] == f) & (n_faces == 1))
         face = dcad.faces[f]
-        for loop in junction_loops(setup.junction, f, moved_faces, setup.grid.edges):
+        for loop in junction_loops(setup.junction, f, moved_faces, edges):
             old_loop = _unwrap_path(face.wrap(uv_on_face(faces, uv0, f, loop)), face.period)
             new_loop = _unwrap_path(face.wrap(uv_on_face(faces, uv, f, loop)), face.period)
             if _self_crossing(new_loop) and not _self_crossing(old_loop):
@@ -188,6 +215,57 @@ def _covered(setup, dcad, uv) -> int:
             before = _inside(old_loop, face.wrap(uv0[idx, 0]), face.period)
             after = _inside(new_loop, face.wrap(uv[idx, 0]), face.period)
             covered += int(np.sum(after & ~before))
+    return covered, crossing
+
+
+def _covered_glued(setup, dcad, faces, uv, points):
+    """:func:`_covered` where vertices changed face: each junction loop on a
+    fixed face, old and new, is drawn in the plane through its old
+    footprint (normal: the face's mean normal along it), and the
+    single-face vertices of the fixed component on that side (their normal
+    within 60 degrees of it, within 1.5 times the footprint's radius) must
+    not enter the new loop from outside the old one. Returns the count and
+    the faces whose loop crosses itself."""
+    from matplotlib.path import Path as MplPath
+
+    from .handover import glued_union
+
+    faces0, uv0 = setup.grid.association.faces, setup.grid.association.uv
+    x0 = setup.grid.points
+    comp_of = setup.face_component
+    moved_comps = {comp_of[f] for f in dcad.deformed_faces}
+    moved_faces = {int(f) for f in np.flatnonzero(np.isin(comp_of, list(moved_comps)))}
+    fixed = {int(f) for pair in setup.junction.pairs for f in pair} - moved_faces
+    single = ((faces0 >= 0).sum(axis=1) == 1) & ((faces >= 0).sum(axis=1) == 1)
+    covered, crossing = 0, []
+    for f in sorted(fixed):
+        union = glued_union(setup.cad, [f])
+        cand = np.flatnonzero(single & np.isin(faces0[:, 0], union))
+        for loop in junction_loops(setup.junction, f, moved_faces, setup.grid.edges):
+            _, su, sv = setup.cad.faces[f].evaluate(uv_on_face(faces0, uv0, f, loop), 1)
+            n = np.cross(su, sv).sum(axis=0)
+            n /= np.linalg.norm(n)
+            e1 = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
+            e1 /= np.linalg.norm(e1)
+            basis = np.c_[e1, np.cross(n, e1)]
+            c = x0[loop].mean(axis=0)
+            radius = float(np.linalg.norm(x0[loop] - c, axis=1).max())
+            near = cand[np.linalg.norm(x0[cand] - c, axis=1) <= 1.5 * radius]
+            if len(near):
+                nv = np.empty((len(near), 3))
+                for g in np.unique(faces0[near, 0]):
+                    sel = faces0[near, 0] == g
+                    _, a, b = setup.cad.faces[int(g)].evaluate(uv0[near[sel], 0], 1)
+                    nv[sel] = np.cross(a, b)
+                nv /= np.maximum(np.linalg.norm(nv, axis=1, keepdims=True), 1e-300)
+                near = near[np.abs(nv @ n) >= 0.5]
+            old_loop, new_loop = (x0[loop] - c) @ basis, (points[loop] - c) @ basis
+            if _self_crossing(new_loop) and not _self_crossing(old_loop):
+                crossing.append(f)
+            if len(near):
+                before = MplPath(old_loop).contains_points((x0[near] - c) @ basis)
+                after = MplPath(new_loop).contains_points((points[near] - c) @ basis)
+                covered += int(np.sum(after & ~before))
     return covered, crossing
 
 
@@ -212,8 +290,15 @@ def _inside(loop: np.ndarray, uv: np.ndarray, period) -> np.ndarray:
     path = MplPath(loop)
     shifts = [[0.0] if not per else [-per, 0.0, per] for per in period]
     out = np.zeros(len(uv), dtype=bool)
+    lo, hi = loop.min(axis=0), loop.max(axis=0)
     for du, dv in product(*shifts):
-        out |= path.contains_points(uv + [du, dv])
+        q = uv + [du, dv]
+        # Outside the loop's bounding box is outside the loop: the crossing
+        # test only for the few points in it (the loop is a wing root's
+        # footprint, the points a whole fuselage face).
+        box = np.flatnonzero(np.all((q >= lo) & (q <= hi), axis=1))
+        if len(box):
+            out[box] |= path.contains_points(q[box])
     return out
 
 
@@ -274,7 +359,7 @@ def folded_faces(cad, dcad, per_span: int = 8, min_per_dir: int = 64) -> list:
     return out
 
 
-def cad_distances(setup, dcad, points, uv=None):
+def cad_distances(setup, dcad, points, uv=None, faces=None):
     """Fresh distance of every vertex to each of its components' deformed
     faces, independent of the association the adaptation moved it with.
 
@@ -327,7 +412,7 @@ def cad_distances(setup, dcad, points, uv=None):
     # face within the input's distance (plus half the limit) of the vertex
     # shows it on that component; any other vertex is projected afresh.
     accept = setup.input_cad_distance + 0.5 * setup.tolerances.absolute("on_cad", dcad.size)
-    witness = None if uv is None else (setup.grid.association.faces, uv)
+    witness = None if uv is None else (setup.grid.association.faces if faces is None else faces, uv)
     member = setup.member.copy()
     junction = np.zeros(len(points), dtype=bool)
     junction[setup.junction.vertices] = True
@@ -351,7 +436,8 @@ def cad_distances(setup, dcad, points, uv=None):
     return dist, face
 
 
-def check_surface(setup, dcad, points, uv, inter_info: dict, outside, moving, *, exempt=()) -> SurfaceCheck:
+def check_surface(setup, dcad, points, uv, inter_info: dict, outside, moving, *, exempt=(),
+                  faces=None) -> SurfaceCheck:
     """Measure an adapted surface grid.
 
     Parameters
@@ -374,12 +460,16 @@ def check_surface(setup, dcad, points, uv, inter_info: dict, outside, moving, *,
         Components whose distance to the CAD is reported but does not make
         the grid invalid (the paper's plain RBF moves fixed components off
         their CAD on purpose).
+    faces : (N, 3) int, optional
+        The working face slots where vertices changed face (handed over
+        across a seam); default the association's.
     """
     L = dcad.size
-    faces = setup.grid.association.faces
+    faces_in = faces
+    faces = setup.grid.association.faces if faces is None else faces
     comps = setup.components
     moved_comps = {setup.face_component[int(f)] for f in dcad.deformed_faces}
-    fresh, nearest = cad_distances(setup, dcad, points, uv)
+    fresh, nearest = cad_distances(setup, dcad, points, uv, faces=faces_in)
     dist = np.nanmax(np.where(setup.member, fresh, -np.inf), axis=1).clip(0.0)
     per_face, per_component = {}, {}
     for k, c in enumerate(comps):
@@ -403,10 +493,10 @@ def check_surface(setup, dcad, points, uv, inter_info: dict, outside, moving, *,
     excess = np.where(np.isnan(excess), -np.inf, excess)
     worst_i, worst_k = np.unravel_index(int(np.argmax(excess)), excess.shape) if excess.size else (0, 0)
     worst = float(max(excess[worst_i, worst_k], 0.0)) if excess.size else 0.0
-    gap = _gap(setup, dcad, uv, moving)
+    gap = _gap(setup, dcad, uv, moving, faces)
     orient = normal_signs(dcad, points, setup.grid.triangles, faces, uv)
     n_inverted = int(np.sum(orient * setup.orientation < 0))
-    n_covered, crossing = _covered(setup, dcad, uv)
+    n_covered, crossing = _covered(setup, dcad, uv, faces, points)
     q_after = setup.grid.quality(points)
     tol_cad = setup.tolerances.absolute("on_cad", L)
     tol_int = setup.tolerances.absolute("intersection", L)
@@ -455,7 +545,8 @@ def check_surface(setup, dcad, points, uv, inter_info: dict, outside, moving, *,
 
 
 def build_report(setup, method: str, dcad, inter_info: dict, outside, surface: SurfaceCheck | None, *,
-                 rbf: dict | None = None, volume: dict | None = None, timings_s: dict | None = None) -> Report:
+                 rbf: dict | None = None, volume: dict | None = None, timings_s: dict | None = None,
+                 derivatives: dict | None = None) -> Report:
     """The :class:`Report` of one adaptation.
 
     Parameters
@@ -473,6 +564,8 @@ def build_report(setup, method: str, dcad, inter_info: dict, outside, surface: S
         The RBF method's and the volume propagation's figures; inverted
         volume cells make the result invalid.
     timings_s : dict, optional
+    derivatives : dict, optional
+        :attr:`Report.derivatives`.
     """
     comp_of = setup.face_component
     reasons = list(surface.reasons) if surface is not None else []
@@ -502,6 +595,7 @@ def build_report(setup, method: str, dcad, inter_info: dict, outside, surface: S
         deformations=deformations,
         component_source=setup.cad.component_source,
         units=dcad.units,
+        derivatives=derivatives,
     )
 
 

@@ -40,7 +40,7 @@ from ..grid.carrier import SurfaceGrid
 from ..tolerances import DEFAULT_TOLERANCES, Tolerances
 from . import intersection
 from .deform import deform_cad
-from .rbf import LinearPlan, RBFOptions, reduce
+from .rbf import Factors, LinearPlan, RBFOptions, _reduce
 from .result import Result, finish
 from .setup import Setup
 from .slots import evaluate_slot, positions
@@ -86,12 +86,15 @@ class RBFProblem:
 
 @dataclass
 class _Plan:
-    """The last reduction's candidates, targets and greedy centres, and
-    its factorised coupling route once the same sets come again."""
+    """The last reduction's candidates, targets and greedy centres (and
+    its factorisations), and its factorised coupling route once the same
+    sets come again."""
 
     candidates: np.ndarray
     targets: np.ndarray
     selected: np.ndarray
+    options: RBFOptions
+    factors: Factors | None = None
     plan: LinearPlan | None = None
 
 
@@ -133,6 +136,19 @@ class RBFAdapter:
     def grid(self) -> SurfaceGrid:
         """The (undeformed) grid this adapter works on."""
         return self.setup.grid
+
+    def fresh(self) -> "RBFAdapter":
+        """An adapter sharing this one's set-up but not its last reduction.
+
+        This adapter reuses the greedy centres of its last deformation when
+        the next one has the same candidates and targets (an optimisation
+        loop's small steps), which changes the result within the greedy
+        tolerance; the fresh one reduces afresh, as a new adapter does, so
+        its result is that of one ``cadadapt adapt`` run (what a sweep of
+        independent cases needs)."""
+        new = RBFAdapter.__new__(RBFAdapter)
+        new.setup, new.options, new._plan = self.setup, self.options, None
+        return new
 
     def adapt(self, deformations=None, *, deformed_cad=None, check: bool = True, reproject: bool = True,
               volume=None, volume_options=None, volume_name: str = "volume grid", raise_invalid: bool = False,
@@ -195,9 +211,17 @@ class RBFAdapter:
         t["smooth"] = time.perf_counter() - t3
         exempt = () if reproject else sorted(set(s.face_component) - {s.face_component[f] for f in
                                                                        dcad.deformed_faces})
-        return finish(self, dcad, points, uv, inter_info, np.asarray(sorted(outside), dtype=int), moving,
+        from .derivatives import adapt_flags
+
+        outside = np.asarray(sorted(outside), dtype=int)
+        derivatives = adapt_flags(s, deformations if deformed_cad is None else None, dcad, inter_info, outside)
+        if not reproject:
+            derivatives = {**derivatives, "differentiable": None,
+                           "reasons": ["jvp/vjp differentiate the re-projecting adaptation (reproject=True) only"]}
+        return finish(self, dcad, points, uv, inter_info, outside, moving,
                       check=check, volume=volume, volume_options=volume_options, volume_name=volume_name,
-                      raise_invalid=raise_invalid, timings=t, before=timings, t_start=t0, exempt=exempt, rbf=info)
+                      raise_invalid=raise_invalid, timings=t, before=timings, t_start=t0, exempt=exempt, rbf=info,
+                      derivatives=derivatives)
 
     def problem(self, deformations=None, *, deformed_cad=None, reproject: bool = True) -> RBFProblem:
         """The interpolation :meth:`adapt` solves for ``deformations``: its
@@ -208,6 +232,69 @@ class RBFAdapter:
         moving = self.setup.moving(dcad.deformed_faces)
         exact, carried, _ = self._junction(dcad, uv, moving, reproject)
         return self._problem(dcad, exact, carried, moving, reproject)
+
+    # ------------------------------------------------------------ derivatives
+    def linear_plan(self, problem: RBFProblem, dcad) -> LinearPlan:
+        """The interpolation :meth:`adapt` applies to ``problem``, as the
+        linear map it is once its greedy centres are chosen (eq. 16, route
+        a): the last reduction's centres when the candidates and targets are
+        the same (as adapt reuses them), a new reduction otherwise."""
+        last = self._plan
+        if last is None or not (np.array_equal(last.candidates, problem.candidates)
+                                and np.array_equal(last.targets, problem.targets)):
+            self._interpolate(problem, dcad.size, {})
+            last = self._plan
+        if last.plan is None:
+            points0 = self.setup.grid.points
+            last.plan = LinearPlan(points0[problem.candidates], points0[problem.targets], last.selected,
+                                   self.options.for_model(dcad.size))
+        return last.plan
+
+    def jacobian(self, deformations):
+        """The adapted points (N, 3), their derivative (N, 3, n) with respect
+        to the design vector and the report, as for
+        :meth:`cadadapt.Adapter.jacobian` (the re-projecting adaptation)."""
+        from .derivatives import pole_jacobian, rbf_replay
+
+        dpoles, dcad = pole_jacobian(self.setup.cad, deformations)
+        n = next(iter(dpoles.values())).shape[-1] if dpoles else 0
+        return rbf_replay(self, dcad, dpoles, n)
+
+    def jvp(self, deformations, dx, *, return_report: bool = False):
+        """Derivative (N, 3) of the adapted points along the design direction
+        ``dx`` (n,) (:func:`cadadapt.design_vector`), no finite differences.
+
+        Of the re-projecting adaptation (``reproject=True``), on its smooth
+        branch: the seams and the moving intersection as for the NURBS
+        method (:meth:`cadadapt.Adapter.jvp`), the known displacements
+        through the interpolation's linear map G = A_as C_ss^-1 (eq. 16; its
+        greedy centres, candidates and interpolated vertices held: fix
+        ``RBFOptions.fixed_radius`` so that they stay the same in a loop),
+        and the re-projection by the implicit derivative of the foot point's
+        conditions (S - X) . S_u = (S - X) . S_v = 0. Not differentiable
+        (said in the report): the cases of the NURBS method, and a foot
+        point stopped at its face's parameter bound.
+        """
+        from .derivatives import pole_jacobian, rbf_replay
+        from .nurbs import _design_array
+
+        dx = _design_array(deformations, dx)
+        tang, dcad = pole_jacobian(self.setup.cad, deformations, seed=dx[:, None])
+        _, dpts, report = rbf_replay(self, dcad, tang, 1)
+        return (dpts[..., 0], report) if return_report else dpts[..., 0]
+
+    def vjp(self, deformations, w, *, return_report: bool = False):
+        """Gradient (n,) of ``sum(w * points)`` for w (N, 3): the transpose
+        of :meth:`jvp` by a reverse pass (the re-projection transposed, the
+        interpolation by G^T = C_ss^-T A_as^T, the positions by the
+        transposed spline basis)."""
+        from .derivatives import rbf_reverse
+
+        w = np.asarray(w, dtype=float)
+        if w.shape != (self.setup.n_vertices, 3):
+            raise ValueError(f"w must have shape {(self.setup.n_vertices, 3)}, got {w.shape}")
+        g, report = rbf_reverse(self, deformations, w)
+        return (g, report) if return_report else g
 
     # ------------------------------------------------------------------ steps
     def _junction(self, dcad, uv, moving, reproject):
@@ -302,16 +389,20 @@ class RBFAdapter:
             # The same centres and targets as last time (an optimisation
             # loop): the coupling route, factorised once (eq. 16, route a).
             if last.plan is None:
-                last.plan = LinearPlan(points0[cand], points0[fidx], last.selected, options)
+                # The reduction's own factorisations where its settings were
+                # these (a support taken from the model size may have moved).
+                reuse = last.factors if last.options == options else None
+                last.plan = LinearPlan(points0[cand], points0[fidx], last.selected, options, reuse)
+                last.factors = None                      # held by the plan now
             h, err = last.plan(known[cand])
             info.update(n_centres=int(len(last.selected)), max_error=err, route="coupling (reused)")
             return h
         log.info("RBF: reducing %d candidate centres for %d vertices (%s kernel)", len(cand), len(fidx),
                  options.kernel)
-        sel, interp, err = reduce(points0[cand], known[cand], options)
+        sel, interp, err, factors = _reduce(points0[cand], known[cand], options)
         log.info("RBF: %d greedy centres (error %.2g of the largest displacement) and the local level",
                  len(sel), interp.greedy_error / max(float(np.abs(known[cand]).max()), 1e-300))
-        self._plan = _Plan(cand, fidx, sel)
+        self._plan = _Plan(cand, fidx, sel, options, factors)
         info.update(n_centres=int(len(sel)), max_error=float(err), route="greedy + local")
         return interp(points0[fidx])
 

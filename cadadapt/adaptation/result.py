@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import AdaptationInvalid
-from ..grid.carrier import SurfaceGrid
+from ..grid.carrier import Association, SurfaceGrid
 from .check import Report, build_report, check_surface
 
 log = logging.getLogger(__name__)
@@ -99,25 +99,29 @@ def run_volume(setup, result_points, volume, volume_options, volume_name, timing
 
 
 def finish(adapter, dcad, points, uv, inter_info, outside, moving, *, check, volume, volume_options, volume_name,
-           raise_invalid, timings, before, t_start, exempt=(), rbf=None) -> Result:
+           raise_invalid, timings, before, t_start, exempt=(), rbf=None, faces=None, derivatives=None) -> Result:
     """The end both methods share: the checks, the volume, the report, the result.
 
     ``timings`` are the method's own stages (seconds since ``t_start``);
     ``before`` what the caller spent first (loading, associating, set-up),
-    counted in the total."""
+    counted in the total. ``faces`` (N, 3) are the working face slots
+    where vertices changed face (:mod:`cadadapt.adaptation.handover`;
+    default: the association's)."""
     s = adapter.setup
     surface_check = None
     if check:
         t3 = time.perf_counter()
-        surface_check = check_surface(s, dcad, points, uv, inter_info, outside, moving, exempt=exempt)
+        surface_check = check_surface(s, dcad, points, uv, inter_info, outside, moving, exempt=exempt,
+                                      faces=faces)
         timings["check"] = time.perf_counter() - t3
     moved_volume, vol_info = run_volume(s, points, volume, volume_options, volume_name, timings)
     timings.setdefault("rbf", 0.0)
     timings.setdefault("volume", 0.0)
     timings["total"] = time.perf_counter() - t_start + sum((before or {}).values())
     report = build_report(s, adapter.method, dcad, inter_info, outside, surface_check, rbf=rbf, volume=vol_info,
-                          timings_s={**(before or {}), **timings})
-    after = s.grid.with_points(points, s.grid.association.with_uv(uv))
+                          timings_s={**(before or {}), **timings}, derivatives=derivatives)
+    assoc = s.grid.association.with_uv(uv) if faces is None else Association.from_slots(faces, uv)
+    after = s.grid.with_points(points, assoc)
     result = Result(after, s.grid, dcad, report,
                     cad_distance=surface_check.cad_distance if surface_check is not None else None,
                     volume=moved_volume, adapter=adapter)

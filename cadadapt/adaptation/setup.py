@@ -57,6 +57,42 @@ def as_surface_grid(grid, cad, tolerances: Tolerances = DEFAULT_TOLERANCES) -> t
     return carrier.with_points(carrier.points, inv.association), time.perf_counter() - t0
 
 
+def complete_edges(cad, grid: SurfaceGrid, tolerances: Tolerances = DEFAULT_TOLERANCES) -> tuple[SurfaceGrid, int]:
+    """Give a grid associated with one face per vertex the other faces of
+    its vertices on edges, found by geometry.
+
+    A grid carrying ``cad_face``/``cad_uv`` but no ``cad_face2`` (another
+    tool's, a hand-made one) names one face even for the vertices on the
+    wing-fuselage intersection: adapted as it is, those would move with one
+    component only, off the other. When no vertex of the grid has a second
+    face while the CAD has shared edges, the vertices are inverted
+    (:func:`~cadadapt.adaptation.associate.invert_points`) and every vertex
+    the inversion puts on two or three faces, its own among them, takes
+    those faces and the (u, v) of their common point.
+
+    Returns
+    -------
+    SurfaceGrid, int
+        The grid (itself when nothing was missing) and how many vertices got
+        faces.
+    """
+    from .associate import invert_points
+
+    assoc = grid.association
+    if not grid.n_vertices or not len(cad.shared_edges) or assoc.n_faces.max(initial=0) > 1:
+        return grid, 0
+    inv = invert_points(cad, grid.points, tolerances=tolerances, refuse=False).association
+    own = assoc.faces[:, 0]
+    more = (inv.n_faces >= 2) & (inv.faces == own[:, None]).any(axis=1)
+    if not more.any():
+        return grid, 0
+    faces, uv = np.array(assoc.faces), np.array(assoc.uv)
+    faces[more], uv[more] = inv.faces[more], inv.uv[more]
+    log.info("the grid's association names one face per vertex: %d vertices on edges got their other faces "
+             "by point inversion", int(more.sum()))
+    return grid.with_points(grid.points, Association.from_slots(faces, uv)), int(more.sum())
+
+
 def complete_corners(cad, grid: SurfaceGrid, tolerances: Tolerances = DEFAULT_TOLERANCES) -> tuple[SurfaceGrid, int]:
     """Give the grid's vertices at the model's corners all the faces that
     meet there (up to three).
@@ -302,6 +338,7 @@ class Setup:
         # file's faces or (u, v), other units) is refused, not adapted into
         # that other shape.
         check_association(cad, carrier, tolerances)
+        carrier, _ = complete_edges(cad, carrier, tolerances)
         carrier, n_completed = complete_corners(cad, carrier, tolerances)
         carrier, _ = settle_edges(cad, carrier, tolerances)
         face_component = np.array([f.component for f in cad.faces], dtype=object)

@@ -37,6 +37,7 @@ import math
 import time
 
 import numpy as np
+from numba import njit
 from scipy.spatial import cKDTree
 
 from ..coerce import as_points
@@ -222,6 +223,52 @@ def signed_corner_volumes(points, grid) -> np.ndarray:
     return _corner_volumes(points, *_flat_cells(grid))
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _det6(p, o, a, b, c):
+    """det(a - o, b - o, c - o) / 6 of rows of ``p``, as :func:`_iter_corner_volumes` computes it."""
+    ax, ay, az = p[a, 0] - p[o, 0], p[a, 1] - p[o, 1], p[a, 2] - p[o, 2]
+    bx, by, bz = p[b, 0] - p[o, 0], p[b, 1] - p[o, 1], p[b, 2] - p[o, 2]
+    cx, cy, cz = p[c, 0] - p[o, 0], p[c, 1] - p[o, 1], p[c, 2] - p[o, 2]
+    return (ax * (by * cz - bz * cy) - ay * (bx * cz - bz * cx) + az * (bx * cy - by * cx)) / 6.0
+
+
+@njit(cache=True, nogil=True)
+def _inverted_kernel(p0, p1, nodes, corners, bad, degenerate):
+    """Per cell: inverted (a corner volume changed sign or vanished),
+    degenerate before; returns the smallest after / before ratio of the
+    corners nonzero before (inf if none). One pass, no (m, c) arrays."""
+    m, nc = nodes.shape[0], corners.shape[0]
+    v0 = np.empty(nc)
+    v1 = np.empty(nc)
+    min_ratio = np.inf
+    for i in range(m):
+        total = 0.0
+        for j in range(nc):
+            o, a, b, c = nodes[i, corners[j, 0]], nodes[i, corners[j, 1]], nodes[i, corners[j, 2]], \
+                nodes[i, corners[j, 3]]
+            v0[j] = _det6(p0, o, a, b, c)
+            v1[j] = _det6(p1, o, a, b, c)
+            total += v0[j]
+        cell_sign = np.sign(total)
+        is_bad = False
+        is_deg = False
+        for j in range(nc):
+            if v0[j] != 0.0:
+                sign = np.sign(v0[j])
+                r = v1[j] / v0[j]
+                if r < min_ratio:
+                    min_ratio = r
+            else:
+                sign = cell_sign
+            if sign * v1[j] <= 0.0:
+                is_bad = True
+            if v0[j] == 0.0 or np.sign(v0[j]) != cell_sign:
+                is_deg = True
+        bad[i] = is_bad
+        degenerate[i] = is_deg
+    return min_ratio
+
+
 def _count_inverted(points0, points1, celltypes, connectivity, offset, name="volume grid", cells=None) -> dict:
     if cells is None:
         cells = _cells_by_type(celltypes, connectivity, offset, name)
@@ -229,16 +276,19 @@ def _count_inverted(points0, points1, celltypes, connectivity, offset, name="vol
     bad = np.zeros(n, dtype=bool)
     degenerate = np.zeros(n, dtype=bool)
     min_ratio = np.inf
-    for ids, (v0, v1) in _iter_corner_volumes([np.asarray(points0, float), np.asarray(points1, float)], cells):
+    p0 = np.ascontiguousarray(points0, dtype=np.float64)
+    p1 = np.ascontiguousarray(points1, dtype=np.float64)
+    for t, (ids, nodes) in cells.items():
         # Reference sign per corner: its own before; a corner degenerate
         # before (volume 0) takes the sign of its cell's total volume.
-        cell_sign = np.sign(v0.sum(axis=1))[:, None]
-        sign = np.where(v0 != 0, np.sign(v0), cell_sign)
-        bad[ids] = (sign * v1 <= 0).any(axis=1)
-        degenerate[ids] = ((v0 == 0) | (np.sign(v0) != cell_sign)).any(axis=1)
-        nz = v0 != 0
-        if nz.any():
-            min_ratio = min(min_ratio, float((v1[nz] / v0[nz]).min()))
+        # Compiled: the vectorised form gathered 2 x 3 x 4 coordinate columns
+        # per corner of 6M cells (15-20 s of a 1M-node propagation).
+        b = np.empty(len(ids), dtype=bool)
+        d = np.empty(len(ids), dtype=bool)
+        r = _inverted_kernel(p0, p1, np.ascontiguousarray(nodes, dtype=np.int64),
+                             np.asarray(CORNER_TETS[t], dtype=np.int64), b, d)
+        bad[ids], degenerate[ids] = b, d
+        min_ratio = min(min_ratio, r)
     per_type = {_type_name(t): int(bad[ids].sum()) for t, (ids, _) in cells.items()}
     return {
         "n_inverted": int(bad.sum()),
@@ -331,11 +381,15 @@ def _boundary_mask(n_nodes: int, cells: dict) -> tuple[np.ndarray, int]:
     """
     if n_nodes >= 1 << _BITS:
         return _boundary_mask_large(n_nodes, cells)
-    tris, quads = _sorted_faces(cells)
-    keys = [(a << (2 * _BITS)) | (b << _BITS) | c for a, b, c, *_ in tris + quads]
+    others = {t: v for t, v in cells.items() if t != C.TETRA}
+    tris, quads = _sorted_faces(others)
+    keys = [(a << (2 * _BITS)) | (b << _BITS) | c for a, b, c, *_ in tris]
+    if C.TETRA in cells:
+        keys.append(_tet_face_keys(np.ascontiguousarray(cells[C.TETRA][1], dtype=np.int64)))
+    keys += [(a << (2 * _BITS)) | (b << _BITS) | c for a, b, c, *_ in quads]
     if not keys:
         return np.zeros(n_nodes, dtype=bool), 0
-    s = np.sort(np.concatenate(keys))
+    s = _sort_keys(np.concatenate(keys), n_nodes)
     same = s[1:] == s[:-1]
     single_keys = s[~(np.r_[False, same] | np.r_[same, False])]
     triple = same[1:] & same[:-1]
@@ -347,10 +401,68 @@ def _boundary_mask(n_nodes: int, cells: dict) -> tuple[np.ndarray, int]:
     mask[single_keys & low] = True
     # A quad's fourth (largest) node is not in its key: look the quads up.
     if len(single_keys):
-        for q, k in zip(quads, keys[len(tris):]):
+        for q, k in zip(quads, keys[len(keys) - len(quads):]):
             pos = np.minimum(np.searchsorted(single_keys, k), len(single_keys) - 1)
             mask[q[3][single_keys[pos] == k]] = True
     return mask, n_nonmanifold
+
+
+@njit(cache=True, nogil=True)
+def _tet_face_keys(nodes):
+    """The four face keys (a << 42 | b << 21 | c, a < b < c) of each
+    tetrahedron, (4 m,) int64: one pass per cell instead of the sorting
+    network's dozen full-array passes."""
+    m = nodes.shape[0]
+    out = np.empty(4 * m, dtype=np.int64)
+    for i in range(m):
+        a, b, c, d = nodes[i, 0], nodes[i, 1], nodes[i, 2], nodes[i, 3]
+        if a > b:
+            a, b = b, a
+        if c > d:
+            c, d = d, c
+        if a > c:
+            a, c = c, a
+        if b > d:
+            b, d = d, b
+        if b > c:
+            b, c = c, b
+        out[i] = (a << 42) | (b << 21) | c
+        out[m + i] = (a << 42) | (b << 21) | d
+        out[2 * m + i] = (a << 42) | (c << 21) | d
+        out[3 * m + i] = (b << 42) | (c << 21) | d
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _sort_keys(keys, n_nodes):
+    """``np.sort(keys)`` of face keys whose top bits (>> 42) are a node id
+    below ``n_nodes``: a counting sort on that id, then each bucket (the
+    faces whose smallest node it is, a few dozen) sorted in place -- one
+    pass over the keys instead of an O(n log n) sort of 24M of them."""
+    count = np.zeros(n_nodes + 1, dtype=np.int64)
+    for k in keys:
+        count[(k >> 42) + 1] += 1
+    for i in range(n_nodes):
+        count[i + 1] += count[i]
+    pos = count[:-1].copy()
+    out = np.empty_like(keys)
+    for k in keys:
+        a = k >> 42
+        out[pos[a]] = k
+        pos[a] += 1
+    for a in range(n_nodes):
+        lo, hi = count[a], count[a + 1]
+        if hi - lo > 32:
+            out[lo:hi] = np.sort(out[lo:hi])
+            continue
+        for i in range(lo + 1, hi):            # insertion sort of a short bucket
+            v = out[i]
+            j = i - 1
+            while j >= lo and out[j] > v:
+                out[j + 1] = out[j]
+                j -= 1
+            out[j + 1] = v
+    return out
 
 
 def _boundary_mask_large(n_nodes: int, cells: dict) -> tuple[np.ndarray, int]:
@@ -465,7 +577,8 @@ def _flatten(volume, name: str):
         t, c, o = _flat_cells(ug)
         pts.append(np.asarray(ug.points, dtype=np.float64).reshape(-1, 3))
         types.append(np.asarray(t, dtype=np.uint8))
-        conns.append(np.asarray(c, dtype=np.int64) + n0)
+        # No shifted copy of the first leaf's (often only) connectivity.
+        conns.append(np.asarray(c, dtype=np.int64) + n0 if n0 else np.asarray(c, dtype=np.int64))
         offs.append(np.asarray(o[1:], dtype=np.int64) + c0)
         n0 += ug.n_points
         c0 += len(c)
@@ -476,7 +589,7 @@ def _flatten(volume, name: str):
     bad = ~np.isfinite(points).all(axis=1)
     if bad.any():
         raise GridReadError(f"{name}: node {int(np.flatnonzero(bad)[0])} has a non-finite coordinate")
-    return points, np.concatenate(types), np.concatenate(conns), offset
+    return points, np.concatenate(types), conns[0] if len(conns) == 1 else np.concatenate(conns), offset
 
 
 def _with_points(volume, points: np.ndarray):
@@ -530,10 +643,53 @@ def _spaced_subset(points, cap: int, h0: float, distance=None) -> np.ndarray:
     c = 1.0
     while True:
         key = np.c_[level, np.floor((points - lo) / (c * spacing)[:, None]).astype(np.int64)]
-        _, idx = np.unique(key, axis=0, return_index=True)
+        idx = _first_of_rows(key)
         if len(idx) <= cap:
             return np.sort(idx)
         c *= math.sqrt(2.0)
+
+
+def _level_distance(wall, wtree, x, h0: float) -> np.ndarray:
+    """Distances of ``x`` to the nearest of ``wall`` that give the same
+    grading levels floor(log2(max(d, h0) / h0)) of :func:`_spaced_subset`
+    as the exact ones, exact where it matters.
+
+    A nearest-neighbour query far from a surface's points visits much of the
+    tree (100 us per far-field node: 9 s for the benchmark's 89k). Against
+    every 32nd wall point instead, the distance u bounds the exact d by
+    u - r_c <= d <= u (r_c: the farthest any wall point is from that subset,
+    triangle inequality); where both bounds give one level, u serves, and
+    only the nodes whose bounds straddle a level are queried exactly.
+    """
+    sub = cKDTree(wall[::32])
+    r_c = float(sub.query(wall, workers=-1)[0].max())
+    u = sub.query(x, workers=-1)[0]
+    lower = u - r_c * (1.0 + 1e-9) - 1e-12 * u
+
+    def level(d):
+        return np.floor(np.log2(np.maximum(d, h0) / h0))
+
+    unsure = np.flatnonzero(level(lower) != level(u))
+    if len(unsure):
+        u[unsure] = wtree.query(x[unsure], workers=-1)[0]
+    return u
+
+
+def _first_of_rows(key: np.ndarray) -> np.ndarray:
+    """The first index of each distinct row of a (n, k) int64 array, in the
+    rows' lexicographic order (``np.unique(key, axis=0, return_index=True)[1]``):
+    the rows packed into one int64 in mixed radix where they fit, a stable
+    argsort of that (np.unique's row sort was 10x slower)."""
+    key = key - key.min(axis=0)
+    span = key.max(axis=0).astype(np.float64) + 1.0
+    if np.prod(span) >= 2.0 ** 62:
+        return np.unique(key, axis=0, return_index=True)[1]
+    flat = np.zeros(len(key), dtype=np.int64)
+    for j in range(key.shape[1]):
+        flat = flat * np.int64(span[j]) + key[:, j]
+    order = np.argsort(flat, kind="stable")
+    s = flat[order]
+    return order[np.r_[True, s[1:] != s[:-1]]]
 
 
 def _correction_radius(r_max: float) -> float:
@@ -650,7 +806,7 @@ def propagate(volume, surface_points0, surface_points1, *, model_size: float, op
     uid, first = _merge_coincident(tree, n, tolerances.absolute("on_cad", L))
     nu = len(first)
     pu = points[first]
-    merged = {t: (ids, uid[nodes]) for t, (ids, nodes) in cells.items()}
+    merged = cells if nu == n else {t: (ids, uid[nodes]) for t, (ids, nodes) in cells.items()}
     on_boundary, n_nonmanifold = _boundary_mask(nu, merged)
     del merged
     if n_nonmanifold:
@@ -722,7 +878,7 @@ def propagate(volume, surface_points0, surface_points1, *, model_size: float, op
         # half evenly spread (the far field between sparse zero centres
         # bulged by 1.6 mm with the graded half alone on the benchmark).
         if len(fixed_u):
-            f_dist = wtree.query(pu[fixed_u], workers=-1)[0]
+            f_dist = _level_distance(wall_pts, wtree, pu[fixed_u], h0)
             f_idx = np.union1d(_spaced_subset(pu[fixed_u], FIXED_CANDIDATES // 2, h0, f_dist),
                                _spaced_subset(pu[fixed_u], FIXED_CANDIDATES // 2, h0))
         else:

@@ -80,9 +80,11 @@ def edges(types: np.ndarray, cells: np.ndarray) -> np.ndarray:
     a, b = a[keep], b[keep]
     lo, hi = np.minimum(a, b), np.maximum(a, b)
     # A 1-D key: np.unique(axis=0) sorts rows lexicographically, several
-    # times slower than on one integer column.
+    # times slower than on one integer column; and a sort, not np.unique,
+    # whose hash-based path in numpy 2.4 is ~20x slower than a sort here.
     n = int(hi.max(initial=0)) + 1
-    key = np.unique(lo * n + hi)
+    key = np.sort(lo * n + hi)
+    key = key[np.r_[True, key[1:] != key[:-1]]] if len(key) else key
     return np.column_stack([key // n, key % n]).astype(np.int64)
 
 
@@ -177,27 +179,41 @@ def normal_signs(cad, points, triangles, faces, uv, triangle_face=None) -> np.nd
     sign = np.zeros(len(tri))
     from .carrier import uv_on_face
 
-    for f in np.unique(faces[tri] if triangle_face is None else triangle_face):
-        if f < 0:
+    if triangle_face is None:
+        # Each triangle's faces carried by all three corners, ascending
+        # (-1 padded): tried in that order, the lowest first, as one pass per
+        # face over every triangle did (the cost was T x faces).
+        big = np.iinfo(np.int64).max
+        ft = np.asarray(faces, dtype=np.int64)[tri]                   # (T, 3, K)
+        on_all = np.all(np.any(ft[:, :1, :, None] == ft[:, :, None, :], axis=3), axis=1) & (ft[:, 0] >= 0)
+        common = np.sort(np.where(on_all, ft[:, 0], big), axis=1)
+        common[:, 1:][common[:, 1:] == common[:, :-1]] = big          # a face in two slots once
+        common = np.sort(common, axis=1)
+        common[common == big] = -1
+    else:
+        common = np.asarray(triangle_face, dtype=np.int64)[:, None]
+    for rank in range(common.shape[1]):
+        todo = np.flatnonzero((sign == 0) & (common[:, rank] >= 0))
+        if not len(todo):
             continue
-        if triangle_face is None:
-            has = np.all(np.any(faces[tri] == f, axis=2), axis=1)
-        else:
-            has = triangle_face == f
-        sel = np.flatnonzero(has & (sign == 0))
-        if not len(sel):
-            continue
-        corner = tri[sel].ravel()
-        cuv = uv_on_face(faces, uv, int(f), corner)
-        face = cad.faces[int(f)]
-        # A corner of a mesher's triangle may not carry its face (a vertex
-        # on three faces of which two are stored): the others place it.
-        known = np.isfinite(cuv[:, 0])
-        cuv[known] = face.wrap(cuv[known])
-        centre = np.nanmean(unwrap_corners(cuv.reshape(-1, 3, 2), face.period), axis=1)
-        ok = np.isfinite(centre[:, 0])
-        sel, centre = sel[ok], centre[ok]
-        s = np.sign(np.einsum("ij,ij->i", n_tri[sel], face.normal(centre)))
-        sign[sel] = np.where(s == 0, 1.0, s)
+        fr = common[todo, rank]
+        order = np.argsort(fr, kind="stable")
+        todo, fr = todo[order], fr[order]
+        starts = np.flatnonzero(np.r_[True, fr[1:] != fr[:-1]])
+        for lo, hi in zip(starts, np.r_[starts[1:], len(fr)]):
+            f = int(fr[lo])
+            sel = todo[lo:hi]
+            corner = tri[sel].ravel()
+            cuv = uv_on_face(faces, uv, f, corner)
+            face = cad.faces[f]
+            # A corner of a mesher's triangle may not carry its face (a vertex
+            # on three faces of which two are stored): the others place it.
+            known = np.isfinite(cuv[:, 0])
+            cuv[known] = face.wrap(cuv[known])
+            centre = np.nanmean(unwrap_corners(cuv.reshape(-1, 3, 2), face.period), axis=1)
+            ok = np.isfinite(centre[:, 0])
+            sel, centre = sel[ok], centre[ok]
+            s = np.sign(np.einsum("ij,ij->i", n_tri[sel], face.normal(centre)))
+            sign[sel] = np.where(s == 0, 1.0, s)
     sign[sign == 0] = 1.0
     return sign

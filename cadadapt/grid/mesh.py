@@ -18,7 +18,6 @@ from __future__ import annotations
 import contextlib
 import logging
 import math
-import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,6 +25,8 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import UserInputError
+from ..files import temporary_folder
+from ..resources import check_memory
 from ..cad.pairs import solve_points
 from .carrier import SLOTS, SurfaceGrid, uv_on_face
 from .cells import normal_signs, unwrap_corners
@@ -371,8 +372,10 @@ def mesh_surface(cad, *, size: float | None = None, vertices: int | None = None,
         raise UserInputError(f"--size must be a positive length, got {size}")
     if vertices is not None and not (int(vertices) >= 20):
         raise UserInputError(f"--vertices must be at least 20, got {vertices}")
+    if vertices is not None:
+        check_memory(int(vertices), "--vertices")
     t0 = time.perf_counter()
-    with tempfile.TemporaryDirectory(prefix="cadadapt-mesh-") as tmp, gmsh_session(threads=2) as gmsh:
+    with temporary_folder("cadadapt-mesh-") as tmp, gmsh_session(threads=2) as gmsh:
         brep = str(Path(tmp) / "model.brep")
         # The NURBS form cadadapt evaluates, sewn where the file is not.
         cad.write_brep(brep, tolerances=tolerances)
@@ -382,6 +385,10 @@ def mesh_surface(cad, *, size: float | None = None, vertices: int | None = None,
         mapping = _match_surfaces(gmsh, cad, 1e-9 * cad.size)
         smallest = _face_sizes(gmsh, mapping, face_sizes)
         area = sum(gmsh.model.occ.getMass(2, t) for t in mapping)
+        if size is not None:
+            # The count a size gives: the area over a triangle's, twice over
+            # for the refinement at the edges; refused before gmsh meshes.
+            check_memory(int(min(4.0 * area / (math.sqrt(3.0) * size * size), 1e18)), "--size")
         gmsh.option.setNumber("Mesh.Algorithm", 6)
         gmsh.option.setNumber("Mesh.MaxNumThreads2D", 2)
         target = int(vertices) if vertices is not None else None
