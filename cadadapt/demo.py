@@ -19,12 +19,13 @@ import time
 from pathlib import Path
 
 import numpy as np
+from dataclasses import dataclass
 
 from .files import atomic_write_text, json_default
 
 log = logging.getLogger(__name__)
 
-__all__ = ["bundled_model", "paper_bump", "run_demo"]
+__all__ = ["bundled_model", "paper_bump", "run_demo", "JunctionBump", "junction_bump", "junction_faces"]
 
 _MODELS = Path(__file__).resolve().parents[1] / "step_models"
 
@@ -85,6 +86,7 @@ def run_demo(out_dir="cadadapt_demo", *, coarse: bool = False, vertices: int | N
     from .api import adapt, comparison_table, mesh
     from .cad import load_cad
     from .grid import save_grid
+    from . import viz
     from .viz import (compare_fields, is_blank, parametric_before_after, quality_histograms,
                       render_before_after, render_grid)
 
@@ -121,28 +123,31 @@ def run_demo(out_dir="cadadapt_demo", *, coarse: bool = False, vertices: int | N
     fus = cad.components.get("fuselage", [])
     junction = np.asarray(grid.points)[np.isin(grid.point_data["cad_face2"], fus)
                                        & (grid.point_data["cad_face"] == 0)]
-    focus = junction.mean(axis=0) if len(junction) else None
-    # Close enough to see the cells at any grid size (5x suits 6,000 vertices).
-    zoom = 5.0 * min(3.0, max(1.0, (grid.n_points / 6000) ** 0.5))
-    fuselage_only = {label: _faces_only(r.grid, fus) for label, r in results.items()}
-    fuselage_before = _faces_only(grid, fus)
+    bump = junction_bump(cad, 0)
+    view = viz.view_of(junction if len(junction) else bump.junction, bump.direction, bump.taper_axis,
+                       along=bump.chord_axis)
+    overall = viz.View(focus=np.asarray(grid.center), direction=view.direction, up=view.up)
+    comps = cad.components
+    fuselage_only = {label: faces_only(r.grid, fus) for label, r in results.items()}
+    fuselage_before = faces_only(grid, fus)
     pics = {
-        "model_grid.png": (render_grid(grid, out / "model_grid.png", view=((-0.45, 1.0, 0.8), (0, 0, 1)),
-                                       zoom=1.3, title=f"F6-like wing-body, {grid.n_points:,} vertices"),
-                           "The bundled F6-like wing-body and its grid, coloured by CAD face (the paper's figure 2)."),
+        "model_grid.png": (render_grid(grid, out / "model_grid.png", view=overall, components=comps,
+                                       title=f"F6-like wing-body, {grid.n_points:,} vertices"),
+                           "The bundled F6-like wing-body and its grid, coloured by component (the paper's figure 2)."),
         "junction_before_after.png": (
             render_before_after(grid, {"NURBS": nurbs.grid, "RBF": rbf.grid}, out / "junction_before_after.png",
-                                focus=focus, zoom=zoom),
-            "The junction before (figure 3), adapted by NURBS (figure 4) and by RBF (figure 6)."),
+                                view=view, components=comps, inset=True),
+            "The junction before (figure 3), adapted by NURBS (figure 4) and by RBF (figure 6); the inset shows "
+            "where on the aircraft (red)."),
         "cad_distance_nurbs_rbf.png": (
             compare_fields({k: fuselage_only[k] for k in results}, "cad_distance", out / "cad_distance_nurbs_rbf.png",
-                           log_scale=True, floor=1e-16 * cad.size, focus=focus, zoom=0.6 * zoom,
-                           view=((-0.3, 0.8, 1.0), (0, 0, 1))),
+                           log_scale=True, floor=1e-16 * cad.size, view=view, units=cad.units, inset=grid,
+                           components=comps),
             "Distance of the fuselage vertices to the fuselage CAD: NURBS, RBF re-projected, and the paper's "
             "plain RBF (which moves the fuselage off its CAD)."),
         "displacement_nurbs_rbf.png": (
             compare_fields({"NURBS": nurbs.grid, "RBF": rbf.grid}, "displacement", out / "displacement_nurbs_rbf.png",
-                           focus=focus, zoom=0.6 * zoom, view=((-0.3, 0.8, 1.0), (0, 0, 1))),
+                           view=view, units=cad.units, inset=True, components=comps),
             "Vertex displacement, NURBS and RBF, in one colour range."),
         "quality_histograms.png": (
             quality_histograms({"before": fuselage_before, "NURBS": fuselage_only["NURBS"],
@@ -163,11 +168,17 @@ def run_demo(out_dir="cadadapt_demo", *, coarse: bool = False, vertices: int | N
             name = f"fuselage_face{f}_uv_{label.lower()}.png"
             pics[name] = (parametric_before_after(
                 f, tri, a["cad_uv"], b["cad_uv"], a["cad_face"], out / name, face2_of_vertex=a["cad_face2"],
-                uv2_before=a["cad_uv2"], uv2_after=b["cad_uv2"],
-                title=f"fuselage face {f} in its own (u, v), before and after {label} (the paper's figure 5); "
-                      "red: intersection vertices"),
+                uv2_before=a["cad_uv2"], uv2_after=b["cad_uv2"], intersection_faces=wing,
+                title=f"fuselage face {f} in its own (u, v), before and after {label} (the paper's figure 5)"),
                 f"The fuselage grid in its own (u, v) before and after {label} (figure 5).")
     blank = sorted(name for name in pics if is_blank(out / name))
+    # The same junction, rotatable in a browser (vtk.js, self-contained), when trame-pyvista is there.
+    interactive = None
+    try:
+        interactive = viz.export_html(render_before_after(grid, {"NURBS": nurbs.grid, "RBF": rbf.grid}, view=view,
+                                                          components=comps), out / "junction_3d.html").name
+    except ImportError as err:
+        log.info("demo: no interactive page (%s)", err)
     if blank:
         log.warning("demo: blank pictures: %s", ", ".join(blank))
     bar.update()
@@ -202,7 +213,7 @@ def run_demo(out_dir="cadadapt_demo", *, coarse: bool = False, vertices: int | N
         "nurbs": {k: nurbs.report[k] for k in ("valid", "reasons", "n_covered", "max_gap")},
         "nurbs_cad_deviation_over_L": nurbs.report["cad_deviation"]["max_over_L"],
         "nurbs_intersection_residual_over_L": nurbs.report["intersection"]["max_residual"] / L,
-        "pictures": list(pics), "blank_pictures": blank,
+        "pictures": list(pics), "blank_pictures": blank, "interactive": interactive,
         "total_seconds": time.perf_counter() - t0,
     }
     atomic_write_text(out / "demo.json", json.dumps(summary, indent=2, default=json_default) + "\n")
@@ -212,7 +223,7 @@ def run_demo(out_dir="cadadapt_demo", *, coarse: bool = False, vertices: int | N
     return summary
 
 
-def _faces_only(grid, faces):
+def faces_only(grid, faces):
     """The cells of ``grid`` on ``faces`` (by the cell array ``cad_cell_face``,
     else by their vertices' first face), as a new grid."""
     cd = grid.cell_data
@@ -246,6 +257,9 @@ def _html(s: dict, captions: dict) -> str:
     notes = "".join(f"<li>{esc(label)}: {esc(n)}</li>" for label, m in s["methods"].items() for n in m["notes"])
     imgs = "\n".join(f'<figure><img src="{p}" style="max-width:100%"><figcaption>{esc(c)}</figcaption></figure>'
                      for p, c in captions.items())
+    if s.get("interactive"):
+        imgs = (f'<p><a href="{esc(s["interactive"])}">The junction in 3D</a> (rotate, zoom: one self-contained '
+                'page, opens offline)</p>\n' + imgs)
     return ("<!doctype html><html><head><meta charset='utf-8'><title>cadadapt demo</title>"
             "<style>body{font-family:sans-serif;max-width:1500px;margin:auto;padding:0 1em}"
             "th{text-align:left;padding-right:1em}td{padding-right:1.5em}table{border-collapse:collapse;margin:1em 0}"
@@ -253,3 +267,269 @@ def _html(s: dict, captions: dict) -> str:
             "<h1>cadadapt demo: F6-like wing-body, NURBS and RBF adaptation</h1>"
             f"<table>{fact_rows}</table><h2>The two methods side by side</h2><table>{cmp_rows}</table>"
             f"<ul>{notes}</ul><h2>Pictures</h2>{imgs}</body></html>\n")
+
+
+# ----------------------------------------------------------------------------
+# A bump and a camera chosen from the model (the notebook on a user's file)
+# ----------------------------------------------------------------------------
+
+#: Components of the domain's boundary: never the one a bump deforms.
+DOMAIN_BOUNDARY = ("farfield", "symmetry")
+
+
+@dataclass(frozen=True)
+class JunctionBump:
+    """The paper's bump (eq. 18) placed on one face where it meets a fixed
+    component, with every axis taken from the geometry.
+
+    Attributes
+    ----------
+    face : int
+        The deformed face.
+    component : str
+        Its component (it moves; every other component is fixed).
+    fixed_faces : tuple of int
+        The faces of other components it shares an intersection edge with.
+    junction : (k, 3) float
+        Samples along those intersection edges.
+    chord_axis : (3,) float
+        Unit principal direction of ``junction`` (the chord at a wing root).
+    direction : (3,) float
+        Unit displacement direction: the face's outward normal along the
+        junction, made orthogonal to ``chord_axis``.
+    taper_axis : (3,) float
+        Unit direction from the junction into the face, orthogonal to the two
+        others: the bump is largest at the junction and fades away from it.
+    chord : float
+        Extent of ``junction`` along ``chord_axis`` (model units).
+    profile : str
+        ``"sine"`` (leading and trailing edges stay) when the face's rows of
+        poles along the chord have at least 4 poles, else ``"linear"`` (a
+        row of 2 or 3 poles, a cylinder's straight side: the sine would move
+        none of them).
+    """
+
+    face: int
+    component: str
+    fixed_faces: tuple
+    junction: np.ndarray
+    chord_axis: np.ndarray
+    direction: np.ndarray
+    taper_axis: np.ndarray
+    chord: float
+    profile: str
+
+    def spec(self, fraction: float) -> dict:
+        """The deformation spec (a dict, as a TOML file reads) of a sine bump
+        whose amplitude is ``fraction`` of the chord."""
+        return {"deform": [{"kind": "bump", "faces": [self.face], "amplitude": float(fraction * self.chord),
+                            "direction": self.direction.tolist(), "chord_axis": self.chord_axis.tolist(),
+                            "profile": self.profile, "taper_axis": self.taper_axis.tolist()}]}
+
+
+def _fixed_intersections(cad, face: int):
+    """The intersection edges of ``face`` with faces of other components."""
+    comp = cad.faces[face].component
+    return [e for e in cad.shared_edges if e.kind == "intersection" and face in e.faces
+            and cad.faces[e.other(face)].component != comp]
+
+
+def junction_faces(cad) -> dict:
+    """Faces that meet a fixed component along an intersection edge, outside
+    the domain's boundary: ``{face: total length of those edges}``, in the
+    order :func:`junction_bump` prefers them. Empty when no component meets
+    another (one body alone: no deformation moves an intersection).
+
+    Preferred first: faces of a component that does not meet the domain's
+    boundary (a wing on a fuselage, not the fuselage on the symmetry plane),
+    then the longest junction; among faces within 5 % of it, the one whose
+    normal along the junction points most along +z (the upper surface, in
+    aircraft axes).
+    """
+    scores = {}
+    for f in range(cad.n_faces):
+        comp = cad.faces[f].component
+        if comp in DOMAIN_BOUNDARY:
+            continue
+        edges = _fixed_intersections(cad, f)
+        if edges:
+            uv = np.concatenate([e.uv[e.side(f)] for e in edges])
+            scores[f] = (float(sum(e.length for e in edges)), float(cad.faces[f].normal(uv)[:, 2].mean()))
+    touches_boundary = {cad.faces[f].component for f in scores
+                        if any(cad.faces[e.other(f)].component in DOMAIN_BOUNDARY
+                               for e in _fixed_intersections(cad, f))}
+    inner = {f for f in scores if cad.faces[f].component not in touches_boundary}
+    longest = {grp: max((scores[f][0] for f in scores if (f in inner) == grp), default=0.0) for grp in (True, False)}
+    order = sorted(scores, key=lambda f: (f not in inner, scores[f][0] < 0.95 * longest[f in inner],
+                                          -scores[f][1], -scores[f][0]))
+    return {f: scores[f][0] for f in order}
+
+
+def _unit(v):
+    v = np.asarray(v, dtype=float)
+    n = float(np.linalg.norm(v))
+    return v / n if n > 0 else v
+
+
+def _sign_fixed(v):
+    """``v`` or ``-v``: its largest coordinate positive (a deterministic sign)."""
+    return v if v[np.argmax(np.abs(v))] >= 0 else -v
+
+
+def junction_bump(cad, face: int | None = None) -> JunctionBump:
+    """Place the paper's bump on ``face`` (default: the face with the longest
+    intersection with a fixed component, :func:`junction_faces`).
+
+    Raises
+    ------
+    UserInputError
+        ``face`` is not a face of the model, or meets no fixed component
+        (the message lists the faces that do), or the model has none.
+    """
+    from .errors import UserInputError
+
+    candidates = junction_faces(cad)
+    if face is None:
+        if not candidates:
+            raise UserInputError(
+                f"{cad.path}: no face meets another component along an intersection (components: "
+                + ", ".join(f"{k} {v}" for k, v in cad.components.items())
+                + "): a deformation here moves no intersection; name components with COMPONENTS")
+        face = next(iter(candidates))
+    face = int(face)
+    if not 0 <= face < cad.n_faces:
+        raise UserInputError(f"face {face}: the model has faces 0..{cad.n_faces - 1}")
+    edges = _fixed_intersections(cad, face)
+    if not edges or cad.faces[face].component in DOMAIN_BOUNDARY:
+        raise UserInputError(f"face {face} ({cad.faces[face].component}) meets no fixed component along an "
+                             f"intersection; faces that do: {list(candidates) or 'none'}")
+    f = cad.faces[face]
+    pts = np.concatenate([e.points for e in edges])
+    uv = np.concatenate([e.uv[e.side(face)] for e in edges])
+    centre = pts.mean(axis=0)
+    # The junction's principal direction: the chord at a wing root.
+    chord_axis = _sign_fixed(np.linalg.svd(pts - centre, full_matrices=False)[2][0])
+    chord = float(np.ptp((pts - centre) @ chord_axis))
+    direction = f.normal(uv).mean(axis=0)
+    direction = _unit(direction - direction.dot(chord_axis) * chord_axis)
+    # Along a fixed plane, not across it: a root lying on a symmetry plane
+    # must stay on it (a bump with a component across the plane lifts the
+    # root off, and the wing no longer meets the plane). A root inside a
+    # curved fuselage may move across its surface.
+    for e in edges:
+        other = e.other(face)
+        if cad.faces[other].surface_type != "plane":
+            continue
+        n_fix = cad.faces[other].normal(e.uv[e.side(other)])
+        n_fix = _unit((n_fix * np.sign(n_fix @ n_fix[0])[:, None]).mean(axis=0))
+        direction = _unit(direction - direction.dot(n_fix) * n_fix)
+    direction = _outward(cad, face, centre, direction, chord)
+    inward = f.poles.reshape(-1, 3).mean(axis=0) - centre
+    taper = inward - inward.dot(chord_axis) * chord_axis - inward.dot(direction) * direction
+    if np.linalg.norm(taper) < 1e-9 * cad.size:
+        # The face's poles sit on the junction's plane: across it in the face.
+        taper = np.cross(direction, chord_axis)
+    taper = _unit(taper)
+    # bump.taper_axis: weight 1 at the poles' minimum along it (the junction side).
+    along = f.poles @ chord_axis
+    # The rows run along the parametric direction in which the chord coordinate varies most (eq. 18).
+    row = int(np.ptp(along, axis=1).mean() > np.ptp(along, axis=0).mean())
+    profile = "sine" if f.poles.shape[row] >= 4 else "linear"
+    return JunctionBump(profile=profile, face=face, component=f.component, fixed_faces=tuple(sorted({e.other(face) for e in edges})),
+                        junction=pts, chord_axis=chord_axis, direction=direction, taper_axis=taper, chord=chord)
+
+
+def _outward(cad, face: int, centre, direction, chord: float):
+    """``direction`` (a unit vector across ``face`` at the junction's
+    ``centre``) turned away from its component's inside.
+
+    A face's orientation flag is outward only on a consistently oriented
+    solid; unsewn IGES faces carry any orientation (the ONERA M6 IGES upper
+    face's normal points into the wing, the STEP file's out of it). The
+    inside is where the component's other faces lie across the face: their
+    sampled points within a fifth of the chord of the normal line through
+    the centre, on one side of it.
+    """
+    comp = cad.faces[face].component
+    others = [g for g in cad.components.get(comp, []) if g != face]
+    samples = {g: cad.face_samples(g) for g in others}
+    pts = [cad.faces[g].evaluate(uv) for g, uv in samples.items() if len(uv)]
+    if not pts:
+        return direction
+    q = np.concatenate(pts) - centre
+    t = q @ direction
+    near = np.linalg.norm(q - t[:, None] * direction, axis=1) <= 0.2 * max(chord, 1e-12 * cad.size)
+    if near.sum() and np.median(t[near]) > 0:
+        return -direction
+    return direction
+
+
+def body_faces(cad) -> list:
+    """Faces outside the domain's boundary (the bodies)."""
+    return [f for f in range(cad.n_faces) if cad.faces[f].component not in DOMAIN_BOUNDARY]
+
+
+def mesh_model(cad, vertices: int):
+    """A surface grid of ``cad`` with about ``vertices`` vertices, sized for
+    the model: uniformly when the bodies fill the model's box; with a far
+    field (a body a few per cent of the sphere), the bodies at the size that
+    gives ``vertices`` and the far field at a twentieth of the model size
+    (the symmetry plane grades between them from its edges).
+
+    Returns
+    -------
+    (pyvista.UnstructuredGrid, dict)
+        The grid, association included, and gmsh's statistics.
+    """
+    from .api import mesh
+    from .grid.mesh import mesh_surface
+
+    if not any(c == "farfield" for c in cad.components):
+        return mesh(cad, vertices=vertices, return_report=True)
+    bodies = body_faces(cad)
+    lo = np.min([cad.faces[f].bbox[0] for f in bodies], axis=0)
+    hi = np.max([cad.faces[f].bbox[1] for f in bodies], axis=0)
+    h, far = float(np.linalg.norm(hi - lo)) / 40.0, cad.size / 20.0
+    for _ in range(3):
+        m = mesh_surface(cad, size=far, face_sizes={f: h for f in bodies})
+        n = m.to_pyvista().n_points
+        if abs(n - vertices) <= 0.1 * vertices:
+            break
+        # The vertex count scales as 1 / h^2 on the bodies, which hold most.
+        h *= float(np.sqrt(n / vertices))
+    return m.to_pyvista(), m.stats
+
+
+def place_bump(cad, fraction: float, face: int | None = None):
+    """The bump of :func:`junction_bump` with amplitude ``fraction`` of the
+    chord, on ``face`` or on the first face of :func:`junction_faces` whose
+    surface it really moves (holding a component's seams closed may keep
+    a face still: a cylinder's side held by its end caps).
+
+    Returns
+    -------
+    (JunctionBump, list of Deformation, dict)
+        The placement, the parsed deformations, and the deformation's record
+        (``requested_max``, ``realised_max``: model units).
+
+    Raises
+    ------
+    UserInputError
+        No face meets a fixed component, or none (or not ``face``) can be
+        moved by more than a quarter of what was asked for.
+    """
+    from .adaptation.deform import deform_cad, parse_deformations
+    from .errors import UserInputError
+
+    if not (np.isfinite(fraction) and fraction > 0):
+        raise UserInputError(f"AMPLITUDE must be a positive fraction of the chord, not {fraction!r}")
+    tried = []
+    for f in ([face] if face is not None else list(junction_faces(cad)) or [None]):
+        bump = junction_bump(cad, f)
+        defs = parse_deformations(bump.spec(fraction), source=f"bump on face {bump.face}")
+        record = dict(deform_cad(cad, defs).deformation_records[0])
+        if record["realised_max"] >= 0.25 * record["requested_max"] > 0:
+            return bump, defs, record
+        tried.append(f"face {bump.face}: {record['realised_max']:.3g} of {record['requested_max']:.3g}")
+    raise UserInputError("the bump moves no face at a junction (holding the seams closed keeps it): "
+                         + "; ".join(tried) + ": give DEFORM_FILE, or BUMP_FACE, or COMPONENTS")

@@ -5,7 +5,7 @@
 Runs ``cadadapt demo`` into DIR (default: a temporary folder) unless DIR
 already holds one, then copies its figure-5 plots (the fuselage grid in its
 own (u, v) before and after, for each method) and the junction picture into
-docs/, and renders the demo's HTML page to ``docs/demo_page.png``.
+docs/ (full-colour PNGs, no palette), and renders the demo's HTML page to ``docs/demo_page.png``.
 
 The page is rendered by WeasyPrint (HTML to PDF) and pypdfium2 (PDF to PNG),
 which are not dependencies of cadadapt: ``pip install weasyprint pypdfium2``
@@ -46,9 +46,10 @@ def render_page(index: Path, png: Path, width_px: int = 1500) -> None:
 
 
 def _save_small(image, png: Path) -> None:
-    """Write ``image`` with a 128-colour palette (a quarter of the size)."""
+    """Write ``image`` as a full-colour RGB PNG (no palette: colour bars keep
+    their gradients), compressed losslessly."""
     tmp_png = png.with_suffix(".tmp.png")
-    image.convert("RGB").quantize(colors=128).save(tmp_png, optimize=True)
+    image.convert("RGB").save(tmp_png, optimize=True)
     tmp_png.replace(png)
 
 
@@ -62,7 +63,9 @@ def main(argv=None):
     for src, dst in (("fuselage_face8_uv_nurbs.png", "fuselage_uv_nurbs.png"),
                      ("fuselage_face8_uv_rbf.png", "fuselage_uv_rbf.png"),
                      ("junction_before_after.png", "junction_before_after.png"),
-                     ("cad_distance_nurbs_rbf.png", "cad_distance_nurbs_rbf.png")):
+                     ("cad_distance_nurbs_rbf.png", "cad_distance_nurbs_rbf.png"),
+                     ("displacement_nurbs_rbf.png", "displacement_nurbs_rbf.png"),
+                     ("model_grid.png", "model_grid.png")):
         from PIL import Image
 
         _save_small(Image.open(demo / src), DOCS / dst)

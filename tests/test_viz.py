@@ -61,12 +61,13 @@ def case(cad_model, surface_mesh):
 
 
 def _mappers(plotter):
-    """The scalar mappers of every subplot, in subplot order."""
+    """The scalar mappers of every subplot showing a grid, in subplot order
+    (the colour bar's own column, which shows none, left out)."""
     out = []
     for renderer in plotter.renderers:
         out.append([a.mapper for a in renderer.actors.values()
                     if getattr(a, "mapper", None) is not None and a.mapper.scalar_visibility])
-    return out
+    return [m for m in out if m]
 
 
 def _snapshot_not_blank(plotter, path):
@@ -300,3 +301,44 @@ print(matplotlib.get_backend(), "matplotlib.pyplot" in sys.modules)
     from cadadapt.viz import is_blank
 
     assert not is_blank(tmp_path / "q.png") and not is_blank(tmp_path / "uv.png")
+
+
+# ---------------------------------------------------------------------------
+# The interactive page (pyvista export_html), loaded in a headless browser
+# ---------------------------------------------------------------------------
+
+def _chromium():
+    import shutil
+
+    return next((shutil.which(n) for n in ("chromium", "chromium-browser", "google-chrome") if shutil.which(n)), None)
+
+
+def test_exported_html_renders_in_headless_chromium(case, tmp_path):
+    """The self-contained page of the before/after scene, opened from disk by
+    Chromium (no server, software WebGL): its screenshot shows the scene,
+    not a blank page, in many colours (the components and the edges)."""
+    import importlib.util
+
+    from cadadapt.viz import export_html, is_blank, render_before_after
+
+    browser = _chromium()
+    if browser is None:
+        pytest.skip("no Chromium on this machine (Debian: apt-get install chromium)")
+    if importlib.util.find_spec("trame_pyvista") is None and importlib.util.find_spec("trame_vtk") is None:
+        pytest.skip("trame-pyvista not installed: pyvista cannot export HTML (pip install -e '.[test]')")
+    res = case["res"]
+    page = export_html(render_before_after(res.before, res.grid, components=case["cad"].components,
+                                           window_size=(2 * SMALL[0], SMALL[1])), tmp_path / "scene.html")
+    text = page.read_text()
+    assert "<script" in text and "http://" not in text.split("<script", 1)[0]
+    shot = tmp_path / "shot.png"
+    run = subprocess.run([browser, "--headless=new", "--no-sandbox", "--disable-gpu", "--use-gl=swiftshader",
+                          "--enable-unsafe-swiftshader", "--window-size=1000,600", "--virtual-time-budget=20000",
+                          f"--screenshot={shot}", page.as_uri()], capture_output=True, text=True, timeout=180,
+                         env={**os.environ, "HOME": str(tmp_path)})
+    assert run.returncode == 0 and shot.is_file(), run.stderr[-2000:]
+    assert not is_blank(shot)
+    from PIL import Image
+
+    img = np.asarray(Image.open(shot).convert("RGB")).reshape(-1, 3)
+    assert len(np.unique(img // 16, axis=0)) > 20, "the page shows no rendered grid"
