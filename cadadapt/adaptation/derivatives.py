@@ -55,7 +55,7 @@ from scipy.interpolate import NdBSpline
 from scipy.sparse import csr_array
 from scipy.special import comb
 
-from ..cad.pairs import line_search_scaled, parameter_bounds, spread
+from ..cad.pairs import POLISH_STEPS, line_search_scaled, parameter_bounds, spread
 from ..grid.carrier import set_uv_on_face, uv_on_face
 from .deform import _bump, _hold, _rotation, deform_cad
 from .design import design_sizes
@@ -374,10 +374,12 @@ def solve_points_tangent(dcad, T, faces, uv, duv, *, tol, max_iter, flags):
         r, J, p = residual(x)
         norm = np.linalg.norm(r, axis=1)
         active = spread(p) > tol
+        polished = np.where(active, 0, POLISH_STEPS)
         for _ in range(1, max_iter + 1):
             if not active.any():
                 break
             a = np.flatnonzero(active)
+            polishing = spread(p[a]) <= tol
             Ja, ra, xa = J[a], r[a], x[a]
             Jp = np.linalg.pinv(Ja, rcond=1e-12)
             step = -np.einsum("mij,mj->mi", Jp, ra)
@@ -391,9 +393,9 @@ def solve_points_tangent(dcad, T, faces, uv, duv, *, tol, max_iter, flags):
             dJ = np.where(blocked[:, None, :, None], 0.0, dJ)
             dstep = -_dpinv_apply(Jt, Jp, dJ, ra, dr)
             xt, _, _, pt, nt, better, scale = line_search_scaled(residual, xa, step, lo, hi, norm[a])
-            if not better.all():
+            if not (better | polishing).all():
                 # The active-set finish (a bound reached): not differentiated.
-                w = np.flatnonzero(~better)
+                w = np.flatnonzero(~better & ~polishing)
                 from ..cad.pairs import _active_set_step, _line_search as ls0
                 s2 = _active_set_step(Ja[w], ra[w], xa[w], lo, hi, 1e-12 * np.where(np.isfinite(hi - lo), hi - lo, 1.0))
                 x2, r2, J2, p2, n2, b2 = ls0(residual, xa[w], s2, lo, hi, norm[a[w]])
@@ -409,7 +411,8 @@ def solve_points_tangent(dcad, T, faces, uv, duv, *, tol, max_iter, flags):
             dx[ok] = dnew[better]
             r[ok], J[ok], p[ok] = residual(xt[better])
             norm[ok] = nt[better]
-            active[a] = better & (spread(pt) > tol)
+            polished[a] += polishing
+            active[a] = better & ((spread(pt) > tol) | (polished[a] < POLISH_STEPS))
         x_all[idx], dx_all[idx] = x, dx
         _, _, dp = tangent(x, dx) if len(x) else (None, None, np.zeros((0, k, 3, D)))
         pts[idx], dpts[idx] = p.mean(axis=1), dp.mean(axis=1)
@@ -1186,6 +1189,8 @@ def _plan_transpose(plan, g):
     out^T g = v . (z + E_sel^T C^-T (A_t^T g - A_p^T z)), z = K^-T B^T g."""
     from scipy.linalg import lu_solve
 
+    from .rbf import scaled_poly_rows
+
     g = np.asarray(g, dtype=float)
     out = np.zeros((len(plan._points), g.shape[1]))
     t = _evaluation_transpose(plan, plan._targets, g)
@@ -1193,7 +1198,8 @@ def _plan_transpose(plan, g):
         z = plan._local.solve(np.ascontiguousarray(plan._B.T @ g), trans="T")
         out += z
         t = t - _evaluation_transpose(plan, plan._points, z)
-    y = lu_solve(plan._lu, t, trans=1)
+    n = len(plan.selected)
+    y = lu_solve(plan._lu, np.vstack([t[:n], scaled_poly_rows(t[n:], plan._basis)]), trans=1)
     out[plan.selected] += y[:len(plan.selected)]
     return out
 

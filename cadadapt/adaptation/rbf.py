@@ -197,10 +197,40 @@ def _blas_threads(n: int):
     return threadpool_limits(1 if n <= _ONE_THREAD else None, user_api="blas")
 
 
+def poly_basis(centres) -> tuple[np.ndarray, float]:
+    """Centre c (3,) and scale s of the polynomial basis [1, (x - c) / s]
+    the saddle systems are solved in.
+
+    The interpolant is the same in any basis of the linear polynomials (the
+    zero conditions (13) hold for one exactly when they hold for another),
+    but with [1, x] in model units (x ~ 1e3 mm against kernel values ~ 1e3)
+    the system's rcond was 3e-17: a solve and its transpose then differed by
+    ~5e-9 relative, and by ~3e-10 L between one and two BLAS threads.
+    Coefficients are handed out in [1, x] (:func:`to_monomial`).
+    """
+    lo, hi = centres.min(axis=0), centres.max(axis=0)
+    return 0.5 * (lo + hi), float((hi - lo).max()) or 1.0
+
+
+def to_monomial(a, basis) -> np.ndarray:
+    """Coefficients (4, k) in [1, (x - c) / s] -> in [1, x]."""
+    c, s = basis
+    return np.vstack([a[:1] - (c / s) @ a[1:], a[1:] / s])
+
+
+def scaled_poly_rows(t, basis) -> np.ndarray:
+    """The transpose of :func:`to_monomial`: rows (4, k) [sum g; x^T g] of
+    [1, x]^T g -> [1, (x - c) / s]^T g (for transposed solves)."""
+    c, s = basis
+    return np.vstack([t[:1], (t[1:] - c[:, None] * t[:1]) / s])
+
+
 def _system(centres, kernel, support):
-    """The saddle-point matrix C_ss of eq. (14)."""
+    """The saddle-point matrix C_ss of eq. (14), its polynomial block in
+    the basis of :func:`poly_basis`."""
     n = len(centres)
-    P = _poly(centres)
+    c, s = poly_basis(centres)
+    P = _poly((centres - c) / s)
     C = np.zeros((n + 4, n + 4))
     C[:n, :n] = kernel_matrix(centres, centres, kernel, support)
     C[:n, n:] = P
@@ -209,12 +239,14 @@ def _system(centres, kernel, support):
 
 
 def _evaluation_matrix(x, centres, kernel, support):
-    """A_as of eq. (16): [phi(|x - x_i|), Pi(x)] at (m, 3) points."""
+    """A_as of eq. (16): [phi(|x - x_i|), Pi(x)] at (m, 3) points, Pi in the
+    basis of :func:`poly_basis` (that of :func:`_system`)."""
     n = len(centres)
+    c, s = poly_basis(centres)
     A = np.empty((len(x), n + 4))
     A[:, :n] = kernel_matrix(x, centres, kernel, support)
     A[:, n] = 1.0
-    A[:, n + 1:] = x
+    A[:, n + 1:] = (x - c) / s
     return A
 
 
@@ -274,7 +306,7 @@ def _fit_factored(centres, values, kernel, support):
         if np.any(np.diag(lu[0]) == 0):
             raise np.linalg.LinAlgError("Matrix is singular.")
         sol = scipy.linalg.lu_solve(lu, rhs, check_finite=False)
-    return RBFInterpolant(centres, sol[:n], sol[n:], kernel, support), lu
+    return RBFInterpolant(centres, sol[:n], to_monomial(sol[n:], poly_basis(centres)), kernel, support), lu
 
 
 def coupling_matrix(centres, x, *, kernel: str = "linear", support: float | None = None) -> np.ndarray:
@@ -524,6 +556,7 @@ class LinearPlan:
         self.options = options
         self._points, self._targets = points, targets
         self._centres = points[self.selected]
+        self._basis = poly_basis(self._centres)
         if factors is not None:
             self._lu = factors.lu
         else:
@@ -553,6 +586,7 @@ class LinearPlan:
         with _blas_threads(len(self.selected)):
             w = scipy.linalg.lu_solve(self._lu, rhs)
         n, o = len(self.selected), self.options
+        w = np.vstack([w[:n], to_monomial(w[n:], self._basis)])
         # A_as [w; c] evaluated (eq. 16), never formed: the two (N, n) and
         # (m, n) matrices were ~400 MB each on the 56k grid.
         at_points = _evaluate(self._points, self._centres, w[:n], w[n:], o.kernel, o.support)

@@ -221,6 +221,11 @@ def _active_set_step(J, r, x, lo, hi, eps):
     return step
 
 
+#: Steps a point of :func:`solve_points` takes after it reached the target
+#: (one quadratic step from ``tol`` reaches rounding level).
+POLISH_STEPS = 1
+
+
 def solve_points(cad, faces, uv, *, tol: float, max_iter: int = 30) -> PointSolution:
     """Points that must lie on k faces at once: an edge (k = 2) or a corner (k = 3).
 
@@ -233,6 +238,11 @@ def solve_points(cad, faces, uv, *, tol: float, max_iter: int = 30) -> PointSolu
     never grows. At a degenerate point of a surface (a pole, an apex: Su or
     Sv vanishes) the Jacobian loses rank and the minimum-norm step still
     moves the other parameters, so the iteration converges to the point.
+    A point that reached ``tol`` takes :data:`POLISH_STEPS` more steps (while
+    they reduce the residual), which leaves it at rounding level: stopping
+    at ``tol`` itself made the solution jump by ~``tol`` where the number of
+    iterations changes, and central differences of the adaptation saw those
+    jumps (1e-12 L over a step of 2e-7 L: 2e-6 relative).
 
     Parameters
     ----------
@@ -282,12 +292,16 @@ def solve_points(cad, faces, uv, *, tol: float, max_iter: int = 30) -> PointSolu
 
         r, J, p = residual(x)
         norm = np.linalg.norm(r, axis=1)
+        # Points already within tol are left as they are (a zero deformation
+        # is the identity); the others are polished past it.
         active = spread(p) > tol
+        polished = np.where(active, 0, POLISH_STEPS)
         worst_by_iter[0] = max(worst_by_iter[0], float(norm.max()))
         for it in range(1, max_iter + 1):
             if not active.any():
                 break
             a = np.flatnonzero(active)
+            polishing = spread(p[a]) <= tol
             Ja, ra, xa = J[a], r[a], x[a]
             step = -np.einsum("mij,mj->mi", np.linalg.pinv(Ja, rcond=1e-12), ra)
             blocked = ((xa <= lo) & (step < 0)) | ((xa >= hi) & (step > 0))
@@ -295,19 +309,21 @@ def solve_points(cad, faces, uv, *, tol: float, max_iter: int = 30) -> PointSolu
                 Jb = np.where(blocked[:, None, :], 0.0, Ja)
                 step = -np.einsum("mij,mj->mi", np.linalg.pinv(Jb, rcond=1e-12), ra)
             xt, rt, Jt, pt, nt, better = _line_search(residual, xa, step, lo, hi, norm[a])
-            if not better.all():
+            if not (better | polishing).all():
                 # The clipped step bent off the Gauss-Newton direction at a
                 # bound (seen: a trailing-edge corner stalled 4e-5 off, one
                 # parameter 1e-15 inside its bound): an active-set step then.
-                w = np.flatnonzero(~better)
+                w = np.flatnonzero(~better & ~polishing)
                 s2 = _active_set_step(Ja[w], ra[w], xa[w], lo, hi, eps)
                 x2, r2, J2, p2, n2, b2 = _line_search(residual, xa[w], s2, lo, hi, norm[a[w]])
                 xt[w], rt[w], Jt[w], pt[w], nt[w], better[w] = x2, r2, J2, p2, n2, b2
             ok = a[better]
             x[ok], r[ok], J[ok], p[ok], norm[ok] = xt[better], rt[better], Jt[better], pt[better], nt[better]
             iters[ok] += 1
-            # Converged, or no step reduces the residual any more (a true gap).
-            active[a] = better & (spread(pt) > tol)
+            polished[a] += polishing
+            # Converged and polished, or no step reduces the residual any
+            # more (rounding, or a true gap).
+            active[a] = better & ((spread(pt) > tol) | (polished[a] < POLISH_STEPS))
             worst_by_iter[it] = max(worst_by_iter[it], float(norm.max()))
         x_all[idx] = x
         res[idx] = spread(p)

@@ -348,9 +348,12 @@ def strip_association(grid):
 
 def as_unstructured(grid):
     """``grid`` as a ``pyvista.UnstructuredGrid`` (itself when it is one;
-    polygons of a PolyData kept in order)."""
+    polygons of a PolyData kept in order; a :class:`SurfaceGrid` with its
+    association as point data)."""
     import pyvista as pv
 
+    if isinstance(grid, SurfaceGrid):
+        return grid.to_pyvista()
     if isinstance(grid, pv.UnstructuredGrid):
         return grid
     if isinstance(grid, pv.PolyData):
