@@ -165,6 +165,54 @@ def test_envelope_on_the_fine_model(cad_model, surface_mesh):
     assert failed == []
 
 
+def test_rbf_moves_the_neighbours_of_a_sliding_seam(f6):
+    """The wing's trailing- and leading-edge seams slide along themselves
+    with the junction's corners, to their far ends (a rotation through the
+    root: mm at the root, less towards the tip). The RBF method moves the
+    seams' single-face neighbours with them: one whose seam vertex slid by
+    more than a quarter of the edge between them is moved off the place
+    its (u, v) give it on the deformed wing by at least a tenth of that
+    slide (held there, the cells between them fold once the slide is about
+    a cell long: seen on the fine model, a 3.7-degree rotation)."""
+    from cadadapt.adaptation.slots import positions
+
+    cad, m, _ = f6
+    kind, _, defs = envelope_cases(cad, np.random.default_rng(2026), 3)[3]
+    assert kind == "rotate"
+    ad = RBFAdapter(cad, m.grid)
+    res = ad.adapt(defs)
+    assert res.valid, res.report["reasons"]
+    assert independent_check(cad, res, sample=300) == []
+    g, s = m.grid, ad.setup
+    carried = positions(res.cad, g.association.faces, g.association.uv) + s.offsets(res.cad)
+    rel = np.linalg.norm(res.points - carried, axis=1)
+    n_faces = g.association.n_faces
+    seam = (n_faces == 2) & ~np.isin(np.arange(g.n_vertices), s.junction.vertices)
+    e = np.r_[g.edges, g.edges[:, ::-1]]
+    e = e[seam[e[:, 0]] & (n_faces[e[:, 1]] == 1)]
+    e = e[rel[e[:, 0]] > 0.25 * np.linalg.norm(g.points[e[:, 0]] - g.points[e[:, 1]], axis=1)]
+    assert len(e) >= 10                                   # the seams did slide, by more than cells' quarters
+    assert (rel[e[:, 1]] >= 0.1 * rel[e[:, 0]]).all()
+
+
+@pytest.mark.slow
+def test_rbf_rotations_on_the_fine_model(cad_model, surface_mesh):
+    """The envelope's rotations by RBF at 20,000 vertices (cells of 3-5 mm
+    at the trailing edge, which its seam's slide outgrew)."""
+    cad = cad_model("f6_wingbody.step")
+    m = surface_mesh(cad, 20000)
+    ad = RBFAdapter(cad, m.grid)
+    failed = []
+    for kind, magnitude, defs in envelope_cases(cad, np.random.default_rng(12), 5):
+        if kind != "rotate":
+            continue
+        res = ad.adapt(defs)
+        problems = list(res.report["reasons"]) if not res.valid else independent_check(cad, res, sample=300)
+        if problems:
+            failed.append((kind, round(magnitude, 2), problems[0]))
+    assert failed == []
+
+
 # ---------------------------------------------------------------------------
 # Degenerate points and self-crossing junctions
 # ---------------------------------------------------------------------------

@@ -15,9 +15,11 @@ from its original geometry"). Here, by default:
    centres on the fixed components far from the junction and on their
    edges, so the grid re-arranges only around the junction;
    the greedy reduction of :mod:`cadadapt.rbf` keeps the centres that matter;
-3. the fixed components' vertices near the junction, and the moved
-   component's vertices in the band the intersection slid across, move by
-   the interpolated displacement and are then projected back onto their
+3. the fixed components' vertices near the junction, the moved
+   component's vertices in the band the intersection slid across, and
+   those near a seam or corner vertex of the moved component that slid
+   along its edge (the seams leaving a moving corner slide with it), move
+   by the interpolated displacement and are then projected back onto their
    face (deformed or not), seeded by their old (u, v).
 
 ``reproject=False`` is the paper's plain RBF: the intersection vertices
@@ -43,7 +45,7 @@ from .deform import deform_cad
 from .rbf import Factors, LinearPlan, RBFOptions, _reduce
 from .result import Result, finish
 from .setup import Setup
-from .slots import evaluate_slot, positions
+from .slots import evaluate_slot, positions, slot_points
 
 log = logging.getLogger(__name__)
 
@@ -341,7 +343,8 @@ class RBFAdapter:
     def _problem(self, dcad, exact, carried, moving, reproject) -> RBFProblem:
         """Who is interpolated: fixed single-face vertices near the junction,
         and (re-projecting) the moved component's single-face vertices in
-        the band the intersection slid across."""
+        the band the intersection slid across and near the seam vertices
+        that slid (:meth:`_seam_band`)."""
         s = self.setup
         points0 = s.grid.points
         n = len(points0)
@@ -367,6 +370,7 @@ class RBFAdapter:
                 band = 0.25 * self.options.fixed_radius if self.options.fixed_radius else 4.0 * slide
                 if band > 0:
                     free |= single & on_moved & (d_I < band)
+                free |= self._seam_band(dcad, exact, single & on_moved)
         known = np.zeros((n, 3))
         known[on_moved] = disp_exact[on_moved]
         known[I] = disp_exact[I]
@@ -377,6 +381,59 @@ class RBFAdapter:
             d_free, _ = cKDTree(points0[free]).query(points0, distance_upper_bound=radius)
             cand = np.flatnonzero(~free & (d_free < radius))
         return RBFProblem(cand, np.flatnonzero(free), known, radius, slide)
+
+    def _seam_band(self, dcad, exact, eligible) -> np.ndarray:
+        """(N,) bool: the ``eligible`` vertices (the moved component's
+        single-face ones) near a seam or corner vertex of the moved component
+        that the solve slid away from where the deformed faces carry its old
+        (u, v).
+
+        The seams that start at a moving corner slide along their own curve
+        with it (:func:`cadadapt.adaptation.intersection.solve`), along their
+        whole length to the far end, and an opened seam is closed
+        (:func:`~cadadapt.adaptation.intersection.close_seams`): a seam
+        vertex moves along the seam by its slide, farther from the junction
+        than the band around the junction reaches. Its single-face
+        neighbours must follow or the cells between them fold once the slide
+        is about a cell long (seen: a 3.7-degree rotation slid the F6 wing's
+        trailing-edge seam 4 mm, 21 mm from the junction, past a neighbour
+        of a 3-5 mm cell). Each slid vertex takes the vertices within four of
+        its own slides (the junction's band, made local), or a quarter of a
+        fixed radius when the user fixed one (as the junction's band).
+
+        Parameters
+        ----------
+        dcad : CadModel
+        exact : (N, 3) float
+            Every vertex at its (u, v) after the solve.
+        eligible : (N,) bool
+
+        Returns
+        -------
+        (N,) bool
+        """
+        s = self.setup
+        faces = s.grid.association.faces
+        out = np.zeros(len(faces), dtype=bool)
+        multi = np.flatnonzero((s.grid.association.n_faces >= 2) & np.isin(faces, dcad.deformed_faces).any(axis=1))
+        cand = np.flatnonzero(eligible)
+        if not len(multi) or not len(cand):
+            return out
+        # Where the deformed faces carry their old (u, v) (the mean over
+        # their faces, as the positions are taken).
+        pts = slot_points(dcad, faces, s.grid.association.uv, multi)
+        carried = np.nanmean(pts, axis=1) + s.offsets(dcad, multi)
+        slide = np.linalg.norm(exact[multi] - carried, axis=1)
+        slid = slide > s.tolerances.absolute("intersection", dcad.size)
+        if not slid.any():
+            return out
+        reach = (np.full(int(slid.sum()), 0.25 * self.options.fixed_radius) if self.options.fixed_radius
+                 else 4.0 * slide[slid])
+        points0 = s.grid.points
+        near = cKDTree(points0[cand]).query_ball_point(points0[multi[slid]], reach, return_sorted=False)
+        hit = np.fromiter((k for ks in near for k in ks), dtype=np.int64)
+        out[cand[hit]] = True
+        return out
 
     def _interpolate(self, problem: RBFProblem, model_size: float, info: dict) -> np.ndarray:
         """The interpolated displacement (m, 3) of the targets; the route
