@@ -4,7 +4,8 @@
 
 :class:`AdaptComp` takes the design vector of a deformation spec
 (:func:`cadadapt.design_vector`) as its input ``x`` and gives the adapted
-surface points as its output ``points`` (N, 3). Its derivatives are
+surface points as its output ``points`` (N, 3), and, given a volume grid,
+its moved nodes as ``volume_points`` (V, 3). Its derivatives are
 matrix-free: ``compute_jacvec_product`` calls the adapter's exact
 :meth:`~cadadapt.Adapter.jvp` (forward mode) and
 :meth:`~cadadapt.Adapter.vjp` (reverse mode, one reverse pass whatever the
@@ -49,6 +50,13 @@ class AdaptComp(om.ExplicitComponent):
         Check every adapted grid; an invalid one raises
         :class:`openmdao.api.AnalysisError` (the optimiser can step back)
         instead of being passed on.
+    volume : pyvista.DataSet, str, Path or None
+        A volume grid whose wall nodes are the surface grid's vertices (or
+        its file): moved with the surface, output as ``volume_points``, its
+        derivatives through the propagation's linear map
+        (:func:`cadadapt.adaptation.volume.linearise`).
+    volume_options : RBFOptions or None
+        The volume propagation's RBF settings (default: its own).
 
     Inputs
     ------
@@ -59,6 +67,8 @@ class AdaptComp(om.ExplicitComponent):
     -------
     points : (N, 3) float
         The adapted surface points (model units).
+    volume_points : (V, 3) float
+        With ``volume``: its moved nodes (a MultiBlock's leaves stacked).
 
     Attributes
     ----------
@@ -69,11 +79,14 @@ class AdaptComp(om.ExplicitComponent):
     last_report : Report or None
         The report of the last adaptation (``["derivatives"]`` says whether
         the derivatives there are those of a smooth branch).
+    volume_grid : pyvista.DataSet or None
+        The volume grid (read in :meth:`setup` when given as a file).
     """
 
     adapter: object = None
     deformations: list | None = None
     last_report: object = None
+    volume_grid: object = None
 
     def initialize(self):
         self.options.declare("cad", desc="the undeformed CadModel")
@@ -82,6 +95,8 @@ class AdaptComp(om.ExplicitComponent):
         self.options.declare("method", default="nurbs", values=("nurbs", "rbf"))
         self.options.declare("rbf_options", default=None, allow_none=True)
         self.options.declare("check", default=True, types=bool)
+        self.options.declare("volume", default=None, allow_none=True)
+        self.options.declare("volume_options", default=None, allow_none=True)
 
     def setup(self):
         from .api import _adapter_class
@@ -103,22 +118,53 @@ class AdaptComp(om.ExplicitComponent):
         self.add_input("x", val=x0, desc="design vector: " + ", ".join(design_names(self.deformations)))
         self.add_output("points", val=self.adapter.grid.points.copy(), units=None,
                         desc="adapted surface points (model units)")
+        vol = self.options["volume"]
+        if vol is not None and self.volume_grid is None:
+            from .grid import load_grid
+
+            self.volume_grid = load_grid(vol) if isinstance(vol, (str, Path)) else vol
+        if self.volume_grid is not None:
+            from .adaptation.volume import _flatten
+
+            self.add_output("volume_points", val=_flatten(self.volume_grid, "volume grid")[0], units=None,
+                            desc="the volume grid's moved nodes (model units)")
 
     def _defs(self, inputs):
         return with_design(self.deformations, np.asarray(inputs["x"], dtype=float))
 
+    def _volume(self) -> dict:
+        """adapt's, jvp's and vjp's volume keywords."""
+        if self.volume_grid is None:
+            return {}
+        return {"volume": self.volume_grid, "volume_options": self.options["volume_options"]}
+
     def compute(self, inputs, outputs):
-        res = self.adapter.adapt(self._defs(inputs), check=self.options["check"])
+        res = self.adapter.adapt(self._defs(inputs), check=self.options["check"], **self._volume())
         self.last_report = res.report
         if self.options["check"] and res.report["valid"] is False:
             raise om.AnalysisError("the adapted grid is not valid: " + "; ".join(res.report["reasons"]))
         outputs["points"] = res.points
+        if self.volume_grid is not None:
+            from .adaptation.volume import _flatten
+
+            outputs["volume_points"] = _flatten(res.volume, "volume grid")[0]
 
     def compute_jacvec_product(self, inputs, d_inputs, d_outputs, mode):
-        if "x" not in d_inputs or "points" not in d_outputs:
+        names = [k for k in ("points", "volume_points") if k in d_outputs]
+        if "x" not in d_inputs or not names:
             return
         defs = self._defs(inputs)
+        vol = self._volume()
         if mode == "fwd":
-            d_outputs["points"] += self.adapter.jvp(defs, np.asarray(d_inputs["x"], dtype=float))
+            out = self.adapter.jvp(defs, np.asarray(d_inputs["x"], dtype=float), **vol)
+            out = dict(zip(("points", "volume_points"), out if vol else (out,)))
+            for k in names:
+                d_outputs[k] += out[k]
         else:
-            d_inputs["x"] += self.adapter.vjp(defs, np.asarray(d_outputs["points"], dtype=float))
+            w = np.asarray(d_outputs["points"], dtype=float) if "points" in d_outputs else \
+                np.zeros((self.adapter.setup.n_vertices, 3))
+            if vol:
+                wv = np.asarray(d_outputs["volume_points"], dtype=float) if "volume_points" in d_outputs else \
+                    np.zeros((self.volume_grid.n_points, 3))
+                vol["w_volume"] = wv
+            d_inputs["x"] += self.adapter.vjp(defs, w, **vol)

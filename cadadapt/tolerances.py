@@ -36,6 +36,14 @@ class Tolerances:
         Points per trimming edge used to build the (u, v) boundary polygon.
     newton_max_iter : int
         Iteration cap of every Newton solve.
+    linearisation : float
+        A jvp or vjp with ``volume=`` reuses the volume's last linearisation
+        (:class:`~cadadapt.adaptation.volume.VolumeMap`, its greedy
+        reduction) when it was made at surface points this close to the
+        jvp's: the RBF method's tangent replay re-projects to its own noise
+        (~1e-10 L) and must use adapt's map, not a second one, for its vjp
+        to stay the jvp's transpose; a map made this close differs by about
+        this much relative, far below the derivatives' 1e-6.
     """
 
     on_cad: float = 1e-10
@@ -46,6 +54,7 @@ class Tolerances:
     trim_boundary: float = 1e-9
     trim_samples: int = 64
     newton_max_iter: int = 50
+    linearisation: float = 1e-8
 
     def absolute(self, name: str, model_size: float) -> float:
         """Tolerance ``name`` in model units for a model of size ``model_size``."""

@@ -547,3 +547,152 @@ def test_cgns_tet_volume(f6, f6_bump, tmp_path):
     vol = load_grid(tmp_path / "v.cgns")
     out, rep = propagate(vol, surf.points, res.grid.points, model_size=cad.size, name="v.cgns")
     assert rep["n_inverted"] == 0 and rep["n_wall_nodes"] == surf.n_points
+
+
+# ---------------------------------------------------------------------------
+# Derivatives: the propagation's linear map (VolumeMap) and jvp / vjp with volume=
+# ---------------------------------------------------------------------------
+
+@pytest.mark.parametrize("correct", [False, True])
+def test_volume_map_is_the_derivative_of_propagate(rng, correct):
+    # The thin-layer block with an inexact RBF: the near-wall correction (and
+    # its radius, set by the largest miss) is active, so every part of the
+    # map is exercised; with ``correct`` the local Wendland level too.
+    from cadadapt.adaptation.volume import linearise
+
+    g, _ = _thin_layer_block()
+    p = np.asarray(g.points)
+    s0 = p[p[:, 2] == 0.0]
+    x, y = s0[:, 0], s0[:, 1]
+    bump = np.where((x > 0.5) & (x < 1.5), np.sin(np.pi * (x - 0.5)) ** 2, 0.0) * np.sin(np.pi * y)
+    s1 = s0 + np.c_[0.01 * bump, np.zeros_like(x), 0.05 * bump]
+    opts = RBFOptions(tolerance=0.2, max_centres=40, correct=correct)
+    out, rep, vm = linearise(g, s0, s1, model_size=3.0, options=opts)
+    np.testing.assert_array_equal(out.points, propagate(g, s0, s1, model_size=3.0, options=opts)[0].points)
+    assert vm.correction is not None and vm.report()["differentiable"]
+    ds = rng.normal(size=s0.shape) * bump[:, None]
+    dv = vm.tangent(ds)
+    eps = 1e-6
+    fd = (np.asarray(propagate(g, s0, s1 + eps * ds, model_size=3.0, options=opts)[0].points)
+          - np.asarray(propagate(g, s0, s1 - eps * ds, model_size=3.0, options=opts)[0].points)) / (2 * eps)
+    assert np.abs(fd[p[:, 2] > 0]).max() > 0.1 * np.abs(ds).max()          # the interior follows the wall
+    assert np.abs(dv - fd).max() <= 1e-6 * np.abs(fd).max()
+    w = rng.normal(size=(g.n_points, 3))
+    lhs, rhs = float(np.sum(w * dv)), float(np.sum(vm.adjoint(w) * ds))
+    assert abs(lhs - rhs) <= 1e-10 * abs(lhs)
+    # D directions at once are D single ones.
+    both = vm.tangent(np.stack([ds, 2 * ds], axis=-1))
+    np.testing.assert_allclose(both[..., 1], 2 * dv, rtol=0, atol=1e-9 * np.abs(dv).max())   # C_ss^-1 round-off
+
+
+def test_volume_map_without_wall_motion_is_reported(rng):
+    from cadadapt.adaptation.volume import linearise
+
+    g, _ = _thin_layer_block()
+    p = np.asarray(g.points)
+    s0 = p[p[:, 2] == 0.0]
+    _, _, vm = linearise(g, s0, s0, model_size=3.0)
+    assert not vm.report()["differentiable"] and "does not move" in vm.report()["reasons"][0]
+    dv = vm.tangent(rng.normal(size=s0.shape))
+    assert not np.any(dv[p[:, 2] > 0])
+
+
+_VOLUME_SPEC = [{"kind": "bump", "faces": [0], "amplitude": 8.0, "direction": [0, 0, 1], "chord_axis": [1, 0, 0],
+                 "profile": "sine", "taper_axis": [0, 1, 0]},
+                {"kind": "rotate", "component": "wing", "axis": [0, 1, 0], "angle_deg": 0.5, "center": [0, 0, 0]}]
+
+
+@pytest.fixture(scope="module")
+def f6_adapters(f6):
+    from cadadapt.adaptation.nurbs import Adapter
+    from cadadapt.adaptation.rbf_method import RBFAdapter
+
+    cad, volume, surf, nodes = f6
+    return {"nurbs": Adapter(cad, surf), "rbf": RBFAdapter(cad, surf, options=RBFOptions(fixed_radius=0.1 * cad.size))}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("method", ["nurbs", "rbf"])
+def test_volume_jvp_matches_central_differences_of_adapt(f6, f6_adapters, rng, method):
+    from test_derivatives import _polished
+
+    cad, volume, surf, nodes = f6
+    ad = f6_adapters[method]
+    defs = parse_deformations({"deform": _VOLUME_SPEC})
+    x = ca.design_vector(defs)
+    dx = rng.normal(size=x.shape)
+    dx /= np.linalg.norm(dx)
+    res = ad.adapt(defs, volume=volume, check=False)
+    assert "greedy selection" in res.report["derivatives"]["volume"]["switches"]
+    (dP, dV), report = ad.jvp(defs, dx, volume=volume, return_report=True)
+    assert report["differentiable"], report["reasons"]
+    assert dV.shape == (volume.n_points, 3)
+    np.testing.assert_array_equal(dV[nodes], dP)                   # wall nodes are the surface's vertices
+    # A relative step of 1e-5: at 1e-4 the volume's greedy reduction already
+    # picks other centres on one side (a switch of the branch, not noise).
+    h = 1e-5 * np.abs(x).max()
+    sides = []
+    for sign in (1, -1):
+        d = ca.with_design(defs, x + sign * h * dx)
+        if method == "nurbs":
+            r = ad.adapt(d, volume=volume, check=False)
+            sides.append((np.asarray(r.volume.points), ad.volume_state[4]))
+        else:
+            # adapt's re-projection fixes a foot point to sqrt(eps) times its
+            # distance only (see test_derivatives._polished): the volume of
+            # the polished surface, as adapt(volume=) propagates it.
+            from cadadapt.adaptation.volume import linearise
+
+            out, _, vm = linearise(volume, surf.points, _polished(ad, d), model_size=cad.size)
+            sides.append((np.asarray(out.points), vm))
+    # The same branch on both sides: the same greedy centres.
+    np.testing.assert_array_equal(sides[0][1].interpolation[2], sides[1][1].interpolation[2])
+    fd = (sides[0][0] - sides[1][0]) / (2 * h)
+    interior = np.ones(volume.n_points, dtype=bool)
+    interior[nodes] = False
+    assert np.abs(fd[interior]).max() > 0.1 * np.abs(fd).max()      # the volume follows, not only the wall
+    assert np.abs(dV - fd).max() <= 1e-6 * np.abs(fd).max()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("method", ["nurbs", "rbf"])
+def test_volume_vjp_is_the_transpose_of_jvp(f6, f6_adapters, rng, method):
+    cad, volume, surf, nodes = f6
+    ad = f6_adapters[method]
+    defs = parse_deformations({"deform": _VOLUME_SPEC})
+    n = len(ca.design_vector(defs))
+    w, wv = rng.normal(size=(surf.n_points, 3)), rng.normal(size=(volume.n_points, 3))
+    dx = rng.normal(size=n)
+    g, report = ad.vjp(defs, w, volume=volume, w_volume=wv, return_report=True)
+    assert g.shape == (n,) and report["volume"]["differentiable"]
+    dP, dV = ad.jvp(defs, dx, volume=volume)
+    lhs, rhs = float(np.sum(w * dP) + np.sum(wv * dV)), float(g @ dx)
+    assert abs(lhs - rhs) <= 1e-10 * max(abs(lhs), abs(rhs))
+    with pytest.raises(ValueError, match="w_volume"):
+        ad.vjp(defs, w, volume=volume)
+
+
+@pytest.mark.slow
+def test_openmdao_component_outputs_and_differentiates_the_volume(f6):
+    om = pytest.importorskip("openmdao.api", reason="openmdao not installed (pip install -e '.[openmdao]')")
+    from cadadapt.openmdao import AdaptComp
+
+    cad, volume, surf, nodes = f6
+    defs = parse_deformations({"deform": _VOLUME_SPEC})
+    p = om.Problem(reports=False)
+    p.model.add_subsystem("adapt", AdaptComp(cad=cad, grid=surf, spec=defs, method="nurbs", check=False,
+                                             volume=volume), promotes=["*"])
+    p.setup()
+    p.run_model()
+    np.testing.assert_array_equal(p.get_val("volume_points")[nodes], p.get_val("points"))
+    res = p.model.adapt.adapter.adapt(defs, volume=volume, check=False)
+    np.testing.assert_array_equal(p.get_val("volume_points"), np.asarray(res.volume.points))
+    x = ca.design_vector(defs)
+    p.model.adapt.set_check_partial_options("x", method="fd", form="central", step=1e-5 * np.abs(x).max(),
+                                            directional=True)
+    d = p.check_partials(out_stream=None, compact_print=True)["adapt"][("volume_points", "x")]
+    fwd, fd = np.asarray(d["J_fwd"]), np.asarray(d["J_fd"])
+    assert np.abs(fd).max() > 0
+    assert np.abs(fwd - fd).max() <= 1e-6 * np.abs(fd).max()
+    fwd_dot, rev_dot = d["directional_fwd_rev"]
+    assert abs(fwd_dot - rev_dot) <= 1e-10 * abs(fwd_dot)

@@ -64,7 +64,7 @@ from .slots import face_spread, positions
 from .smooth import _affine_fit, _periodic_delta
 
 __all__ = ["pole_jacobian", "Tangents", "replay", "reverse", "positions_adjoint", "adapt_flags", "rbf_replay",
-           "rbf_reverse"]
+           "rbf_reverse", "volume_map", "volume_tangent", "volume_weights"]
 
 
 # ----------------------------------------------------------------------------
@@ -1008,7 +1008,7 @@ def _smooth_adjoint(smoothing, setup, dcad, uv, g_uv, moving):
         g_uv[fx, k] += g_fixed
 
 
-def reverse(adapter, deformations, w):
+def reverse(adapter, deformations, w, extra=None):
     """The gradient of ``sum(w * points)`` with respect to the design vector.
 
     The large parts run backwards: the positions by the transposed spline
@@ -1024,6 +1024,10 @@ def reverse(adapter, deformations, w):
     adapter : Adapter
     deformations : list of Deformation
     w : (N, 3) float
+    extra : callable, optional
+        ``extra(points)`` -> (N, 3) weights added to ``w`` once the adapted
+        points are known (a volume's nodes' weights carried to the surface,
+        :func:`volume_weights`).
 
     Returns
     -------
@@ -1038,6 +1042,8 @@ def reverse(adapter, deformations, w):
     faces = s.grid.association.faces
     uv, duv, moving, flags = _junction_tangent(adapter, dcad, T)
     adapter.smoothing.apply(s, dcad, uv, moving)                       # the primal (u, v) adapt ends with
+    if extra is not None:
+        w = w + extra(positions(dcad, faces, uv) + s.offsets(dcad))
     g_uv, g_poles = positions_adjoint(dcad, dpoles, faces, uv, w)
     _smooth_adjoint(adapter.smoothing, s, dcad, uv, g_uv, moving)
     grad = np.zeros(n)
@@ -1138,8 +1144,11 @@ def rbf_replay(adapter, dcad, dpoles: dict, D: int):
     faces = s.grid.association.faces
     points0 = s.grid.points
     uv, duv, moving, carried, flags = _rbf_junction(adapter, dcad, T)
-    exact, dexact = positions_tangent(dcad, T, faces, uv, duv)
-    exact = exact + s.offsets(dcad)
+    _, dexact = positions_tangent(dcad, T, faces, uv, duv)
+    # The primal as rbf_reverse computes it (the same calls, bit for bit):
+    # the re-projection turns a difference of round-off in its targets into
+    # one of its own tolerance, which the dot-product test would see.
+    exact = positions(dcad, faces, uv) + s.offsets(dcad)
     problem = adapter._problem(dcad, exact, carried, moving, True)
     rows = _known_rows(s, dcad, moving)
     dpts = np.where(rows[:, None, None], dexact, 0.0)
@@ -1147,9 +1156,8 @@ def rbf_replay(adapter, dcad, dpoles: dict, D: int):
     tg, cand = problem.targets, problem.candidates
     if len(tg):
         plan = adapter.linear_plan(problem, dcad)
-        both, _ = plan(np.c_[problem.known[cand], dpts[cand].reshape(len(cand), 3 * D)])   # linear: one pass
-        points[tg] = points0[tg] + both[:, :3]
-        dX = both[:, 3:].reshape(len(tg), 3, D)
+        points[tg] = points0[tg] + plan(problem.known[cand])[0]
+        dX = plan(dpts[cand].reshape(len(cand), 3 * D))[0].reshape(len(tg), 3, D)
         for f, r, sel, new_uv in _reproject(adapter, dcad, uv, points, tg, flags):
             S, Su, Sv, H, t = _foot_system(dcad.faces[f], T, f, new_uv, points[sel], D)
             res = S - points[sel]
@@ -1198,12 +1206,13 @@ def _plan_transpose(plan, g):
     return out
 
 
-def rbf_reverse(adapter, deformations, w):
+def rbf_reverse(adapter, deformations, w, extra=None):
     """The gradient of ``sum(w * points)`` of :meth:`RBFAdapter.adapt` with
     respect to the design vector: the re-projection's implicit derivative
     transposed, the interpolation by G^T = C_ss^-T A_as^T (and the local
     level's K^-T), the positions by the transposed spline basis; the poles
-    and the junction forward with every direction at once.
+    and the junction forward with every direction at once. ``extra`` as
+    :func:`reverse`'s.
 
     Returns
     -------
@@ -1220,15 +1229,15 @@ def rbf_reverse(adapter, deformations, w):
     problem = adapter._problem(dcad, exact, carried, moving, True)
     rows = _known_rows(s, dcad, moving)
     w = np.asarray(w, dtype=float)
-    g_known = w.copy()
     grad = np.zeros(n)
     tg, cand = problem.targets, problem.candidates
+    points = points0 + problem.known
+    final = points.copy()
+    feet = []
     if len(tg):
         plan = adapter.linear_plan(problem, dcad)
         h, _ = plan(problem.known[cand])
-        points = points0 + problem.known
         points[tg] = points0[tg] + h
-        g_X = np.zeros((len(tg), 3))
         for f, r, sel, new_uv in _reproject(adapter, dcad, uv, points, tg, flags):
             moves = T.moves(f)
             face = dcad.faces[f]
@@ -1241,11 +1250,20 @@ def rbf_reverse(adapter, deformations, w):
                 h12 = dot(Su, Sv) + dot(res, Suv)
                 H = np.stack([np.stack([dot(Su, Su) + dot(res, Suu), h12], -1),
                               np.stack([h12, dot(Sv, Sv) + dot(res, Svv)], -1)], 1)
+                t = None
+            final[sel] = S + s.offsets(dcad, sel)
+            feet.append((r, sel, S, Su, Sv, H, t))
+    if extra is not None:
+        w = w + extra(final)
+    g_known = w.copy()
+    if len(tg):
+        g_X = np.zeros((len(tg), 3))
+        for r, sel, S, Su, Sv, H, t in feet:
             g = w[sel]
             q = np.linalg.solve(H, np.stack([np.einsum("mc,mc->m", Su, g), np.einsum("mc,mc->m", Sv, g)],
                                             -1)[..., None])[..., 0]            # H symmetric
             g_X[r] = q[:, :1] * Su + q[:, 1:] * Sv
-            if moves:
+            if t is not None:
                 res = S - points[sel]
                 grad += (np.einsum("mc,mcn->n", g - q[:, :1] * Su - q[:, 1:] * Sv, t[0])
                          - np.einsum("m,mc,mcn->n", q[:, 0], res, t[1]) - np.einsum("m,mc,mcn->n", q[:, 1], res, t[2]))
@@ -1259,3 +1277,55 @@ def rbf_reverse(adapter, deformations, w):
     if len(multi):
         grad += np.einsum("isc,iscn->n", g_uv[multi], duv[multi])
     return grad, _report(adapter, dcad, T, dpoles, flags)
+
+
+# ----------------------------------------------------------------------------
+# A volume grid moved with the surface (volume=)
+# ----------------------------------------------------------------------------
+
+def volume_map(adapter, points, volume, options=None, name: str = "volume grid"):
+    """The :class:`~cadadapt.adaptation.volume.VolumeMap` of ``volume``
+    moved with the adapted surface ``points`` (N, 3): the adapter's last one
+    (kept by :meth:`adapt` with ``volume=``, or by an earlier jvp or vjp)
+    when it is of the same volume and options and its surface points agree
+    to ``Tolerances.linearisation``, a new propagation otherwise (one greedy
+    reduction)."""
+    from .volume import linearise
+
+    s = adapter.setup
+    last = adapter.volume_state
+    if last is not None and last[0] is volume and last[1] == options and last[2] == name \
+            and float(np.abs(last[3] - points).max(initial=0.0)) <= s.tolerances.absolute("linearisation", s.cad.size):
+        return last[4]
+    _, _, vm = linearise(volume, s.grid.points, points, model_size=s.cad.size, options=options,
+                         tolerances=s.tolerances, name=name)
+    adapter.volume_state = (volume, options, name, np.array(points), vm)
+    return vm
+
+
+def _with_volume_report(report: dict, vm) -> dict:
+    vol = vm.report()
+    return {**report, "volume": vol, "differentiable": report["differentiable"] and vol["differentiable"],
+            "reasons": list(report["reasons"]) + [f"volume: {r}" for r in vol["reasons"]]}
+
+
+def volume_tangent(adapter, points, dpoints, report, volume, options, name):
+    """The volume's node tangents (V, 3, D) for the surface's ``dpoints``
+    (N, 3, D) at the adapted ``points``, and the report with the volume's."""
+    vm = volume_map(adapter, points, volume, options, name)
+    return vm.tangent(dpoints), _with_volume_report(report, vm)
+
+
+def volume_weights(adapter, volume, options, name, w_volume):
+    """``extra`` for :func:`reverse` and :func:`rbf_reverse`: the volume
+    nodes' weights ``w_volume`` (V, 3) carried to the surface's vertices by
+    the transposed :class:`~cadadapt.adaptation.volume.VolumeMap`; and a
+    function giving the report with the volume's once it ran."""
+    used = []
+
+    def extra(points):
+        vm = volume_map(adapter, points, volume, options, name)
+        used.append(vm)
+        return vm.adjoint(np.asarray(w_volume, dtype=float))
+
+    return extra, lambda report: _with_volume_report(report, used[0])

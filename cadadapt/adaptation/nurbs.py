@@ -62,9 +62,16 @@ class Adapter:
         The set-up shared with the RBF method.
     smoothing : Smoothing
         The factorised spring systems of the faces the junction touches.
+    volume_state : tuple or None
+        The last volume grid moved with this adapter's surface (by
+        :meth:`adapt` with ``volume=``, or a jvp or vjp with one): (volume,
+        options, name, surface points, :class:`~cadadapt.adaptation.volume.VolumeMap`),
+        so that a jvp or vjp at the same point reuses its greedy reduction.
+        A cache only: used when the volume, options and points are the same.
     """
 
     method = "nurbs"
+    volume_state: tuple | None = None
 
     def __init__(self, cad, grid, *, tolerances: Tolerances = DEFAULT_TOLERANCES):
         self.setup = Setup.build(cad, grid, tolerances)
@@ -210,7 +217,8 @@ class Adapter:
         n = next(iter(dpoles.values())).shape[-1] if dpoles else 0
         return replay(self, dcad, dpoles, n)
 
-    def jvp(self, deformations, dx, *, return_report: bool = False):
+    def jvp(self, deformations, dx, *, volume=None, volume_options=None, volume_name: str = "volume grid",
+            return_report: bool = False):
         """Derivative of the adapted points along a design direction.
 
         Exact derivative of what :meth:`adapt` computes (no finite
@@ -240,22 +248,34 @@ class Adapter:
             The spec at the design point.
         dx : (n,) float
             Direction in the design vector (:func:`cadadapt.design_vector`).
+        volume, volume_options, volume_name
+            As for :meth:`adapt`: also the derivative of the volume grid's
+            nodes, moved with the surface
+            (:func:`cadadapt.adaptation.volume.linearise`: the
+            propagation's linear map on its branch, the greedy selection of
+            its centres held, applied to the surface's derivative).
         return_report : bool
-            Also return the report (``differentiable``, ``reasons``).
+            Also return the report (``differentiable``, ``reasons``; with a
+            volume, ``volume``: a change of its greedy selection is a
+            non-differentiable switch).
 
         Returns
         -------
         (N, 3) float
             d points / d x . dx.
+        (V, 3) float
+            With ``volume``: d nodes / d x . dx (the nodes in the volume's
+            order, a MultiBlock's leaves stacked).
         """
         from .derivatives import pole_jacobian, replay
 
         dx = _design_array(deformations, dx)
         tang, dcad = pole_jacobian(self.setup.cad, deformations, seed=dx[:, None])
-        _, dpts, report = replay(self, dcad, tang, 1)
-        return (dpts[..., 0], report) if return_report else dpts[..., 0]
+        pts, dpts, report = replay(self, dcad, tang, 1)
+        return _with_volume_tangent(self, pts, dpts, report, volume, volume_options, volume_name, return_report)
 
-    def vjp(self, deformations, w, *, return_report: bool = False):
+    def vjp(self, deformations, w, *, volume=None, w_volume=None, volume_options=None,
+            volume_name: str = "volume grid", return_report: bool = False):
         """Gradient of ``sum(w * points)`` with respect to the design vector.
 
         The transpose of :meth:`jvp`, by a reverse pass for the large parts
@@ -270,18 +290,50 @@ class Adapter:
         deformations : list of Deformation
         w : (N, 3) float
             Weights of the adapted points (dJ/dpoints of an objective J).
+        volume, volume_options, volume_name
+            As for :meth:`jvp`.
+        w_volume : (V, 3) float
+            With ``volume``: weights of its moved nodes; the gradient is then
+            that of ``sum(w * points) + sum(w_volume * nodes)`` (the nodes'
+            weights carried to the surface by the transposed propagation).
 
         Returns
         -------
         (n,) float
         """
-        w = np.asarray(w, dtype=float)
-        if w.shape != (self.setup.n_vertices, 3):
-            raise ValueError(f"w must have shape {(self.setup.n_vertices, 3)}, got {w.shape}")
         from .derivatives import reverse
 
-        g, report = reverse(self, deformations, w)
+        w, extra, finish_report = _volume_weights(self, w, volume, w_volume, volume_options, volume_name)
+        g, report = reverse(self, deformations, w, extra)
+        report = finish_report(report)
         return (g, report) if return_report else g
+
+
+def _with_volume_tangent(adapter, pts, dpts, report, volume, options, name, return_report):
+    """What jvp returns: the surface's tangent (and the volume's with ``volume``)."""
+    out = dpts[..., 0]
+    if volume is not None:
+        from .derivatives import volume_tangent
+
+        dvol, report = volume_tangent(adapter, pts, dpts, report, volume, options, name)
+        out = (out, dvol[..., 0])
+    return (out, report) if return_report else out
+
+
+def _volume_weights(adapter, w, volume, w_volume, options, name):
+    """The surface weights checked, and vjp's ``extra`` and report for a volume."""
+    w = np.asarray(w, dtype=float)
+    if w.shape != (adapter.setup.n_vertices, 3):
+        raise ValueError(f"w must have shape {(adapter.setup.n_vertices, 3)}, got {w.shape}")
+    if volume is None:
+        if w_volume is not None:
+            raise ValueError("w_volume needs the volume grid (volume=)")
+        return w, None, lambda report: report
+    if w_volume is None:
+        raise ValueError("a vjp with volume= needs the weights of its nodes (w_volume=)")
+    from .derivatives import volume_weights
+
+    return (w,) + volume_weights(adapter, volume, options, name, w_volume)
 
 
 def _design_array(deformations, dx) -> np.ndarray:

@@ -115,9 +115,12 @@ class RBFAdapter:
     setup : Setup
         The set-up shared with the NURBS method (no spring systems here).
     options : RBFOptions
+    volume_state : tuple or None
+        As :attr:`cadadapt.Adapter.volume_state`.
     """
 
     method = "rbf"
+    volume_state: tuple | None = None
 
     def __init__(self, cad, grid, *, tolerances: Tolerances = DEFAULT_TOLERANCES,
                  options: RBFOptions = RBFOptions()):
@@ -147,7 +150,7 @@ class RBFAdapter:
         its result is that of one ``cadadapt adapt`` run (what a sweep of
         independent cases needs)."""
         new = RBFAdapter.__new__(RBFAdapter)
-        new.setup, new.options, new._plan = self.setup, self.options, None
+        new.setup, new.options, new._plan, new.volume_state = self.setup, self.options, None, None
         return new
 
     def adapt(self, deformations=None, *, deformed_cad=None, check: bool = True, reproject: bool = True,
@@ -260,7 +263,8 @@ class RBFAdapter:
         n = next(iter(dpoles.values())).shape[-1] if dpoles else 0
         return rbf_replay(self, dcad, dpoles, n)
 
-    def jvp(self, deformations, dx, *, return_report: bool = False):
+    def jvp(self, deformations, dx, *, volume=None, volume_options=None, volume_name: str = "volume grid",
+            return_report: bool = False):
         """Derivative (N, 3) of the adapted points along the design direction
         ``dx`` (n,) (:func:`cadadapt.design_vector`), no finite differences.
 
@@ -273,27 +277,32 @@ class RBFAdapter:
         and the re-projection by the implicit derivative of the foot point's
         conditions (S - X) . S_u = (S - X) . S_v = 0. Not differentiable
         (said in the report): the cases of the NURBS method, and a foot
-        point stopped at its face's parameter bound.
+        point stopped at its face's parameter bound. With ``volume`` (and
+        ``volume_options``, ``volume_name``), also the volume's nodes, as
+        for :meth:`cadadapt.Adapter.jvp`: returns (surface, volume) tangents.
         """
         from .derivatives import pole_jacobian, rbf_replay
-        from .nurbs import _design_array
+        from .nurbs import _design_array, _with_volume_tangent
 
         dx = _design_array(deformations, dx)
         tang, dcad = pole_jacobian(self.setup.cad, deformations, seed=dx[:, None])
-        _, dpts, report = rbf_replay(self, dcad, tang, 1)
-        return (dpts[..., 0], report) if return_report else dpts[..., 0]
+        pts, dpts, report = rbf_replay(self, dcad, tang, 1)
+        return _with_volume_tangent(self, pts, dpts, report, volume, volume_options, volume_name, return_report)
 
-    def vjp(self, deformations, w, *, return_report: bool = False):
+    def vjp(self, deformations, w, *, volume=None, w_volume=None, volume_options=None,
+            volume_name: str = "volume grid", return_report: bool = False):
         """Gradient (n,) of ``sum(w * points)`` for w (N, 3): the transpose
         of :meth:`jvp` by a reverse pass (the re-projection transposed, the
         interpolation by G^T = C_ss^-T A_as^T, the positions by the
-        transposed spline basis)."""
+        transposed spline basis). With ``volume`` and ``w_volume`` (V, 3),
+        of ``sum(w * points) + sum(w_volume * nodes)``, as for
+        :meth:`cadadapt.Adapter.vjp`."""
         from .derivatives import rbf_reverse
+        from .nurbs import _volume_weights
 
-        w = np.asarray(w, dtype=float)
-        if w.shape != (self.setup.n_vertices, 3):
-            raise ValueError(f"w must have shape {(self.setup.n_vertices, 3)}, got {w.shape}")
-        g, report = rbf_reverse(self, deformations, w)
+        w, extra, finish_report = _volume_weights(self, w, volume, w_volume, volume_options, volume_name)
+        g, report = rbf_reverse(self, deformations, w, extra)
+        report = finish_report(report)
         return (g, report) if return_report else g
 
     # ------------------------------------------------------------------ steps

@@ -83,19 +83,23 @@ class Result:
         return render_before_after(self.before.to_pyvista(), self.grid, path=path, **kwargs)
 
 
-def run_volume(setup, result_points, volume, volume_options, volume_name, timings):
+def run_volume(adapter, result_points, volume, volume_options, volume_name, timings):
     """Move ``volume`` with the adapted surface (both methods); returns the
-    moved grid and its report, or (None, None) without a volume."""
+    moved grid, its report and its :class:`~cadadapt.adaptation.volume.VolumeMap`
+    (kept as the adapter's ``volume_state`` for a jvp or vjp at the same
+    point), or (None, None, None) without a volume."""
     if volume is None:
-        return None, None
-    from .volume import propagate
+        return None, None, None
+    from .volume import linearise
 
+    setup = adapter.setup
     t0 = time.perf_counter()
     log.info("moving the volume grid (%d nodes) with the surface", volume.n_points)
-    moved, info = propagate(volume, setup.grid.points, result_points, model_size=setup.cad.size,
-                            options=volume_options, tolerances=setup.tolerances, name=volume_name)
+    moved, info, vmap = linearise(volume, setup.grid.points, result_points, model_size=setup.cad.size,
+                                  options=volume_options, tolerances=setup.tolerances, name=volume_name)
+    adapter.volume_state = (volume, volume_options, volume_name, np.array(result_points), vmap)
     timings["volume"] = time.perf_counter() - t0
-    return moved, info
+    return moved, info, vmap
 
 
 def finish(adapter, dcad, points, uv, inter_info, outside, moving, *, check, volume, volume_options, volume_name,
@@ -114,7 +118,11 @@ def finish(adapter, dcad, points, uv, inter_info, outside, moving, *, check, vol
         surface_check = check_surface(s, dcad, points, uv, inter_info, outside, moving, exempt=exempt,
                                       faces=faces)
         timings["check"] = time.perf_counter() - t3
-    moved_volume, vol_info = run_volume(s, points, volume, volume_options, volume_name, timings)
+    moved_volume, vol_info, vmap = run_volume(adapter, points, volume, volume_options, volume_name, timings)
+    if vmap is not None and derivatives is not None:
+        from .derivatives import _with_volume_report
+
+        derivatives = _with_volume_report(derivatives, vmap)
     timings.setdefault("rbf", 0.0)
     timings.setdefault("volume", 0.0)
     timings["total"] = time.perf_counter() - t_start + sum((before or {}).values())

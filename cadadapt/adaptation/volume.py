@@ -35,6 +35,7 @@ from __future__ import annotations
 import logging
 import math
 import time
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numba import njit
@@ -43,12 +44,12 @@ from scipy.spatial import cKDTree
 from ..coerce import as_points
 from ..errors import GridReadError, UserInputError
 from ..grid import cells as C
-from .rbf import RBFOptions, reduce, wendland_c2
+from .rbf import RBFOptions, _reduce, wendland_c2
 from ..tolerances import DEFAULT_TOLERANCES, Tolerances
 
 log = logging.getLogger(__name__)
 
-__all__ = ["propagate", "signed_corner_volumes", "count_inverted", "boundary_nodes", "VOLUME_RBF", "CORNER_TETS",
+__all__ = ["propagate", "linearise", "VolumeMap", "signed_corner_volumes", "count_inverted", "boundary_nodes", "VOLUME_RBF", "CORNER_TETS",
            "CELL_FACES"]
 
 
@@ -724,6 +725,168 @@ def _correction_radius(r_max: float) -> float:
 
 
 # ---------------------------------------------------------------------------
+# The derivative of a propagation
+# ---------------------------------------------------------------------------
+
+def _gather_transpose(index, values, size: int) -> np.ndarray:
+    """out[index[i]] += values[i] (repeated indices summed) for values (m, ...) -> (size, ...)."""
+    from scipy.sparse import csr_array
+
+    m = len(index)
+    if not m:
+        return np.zeros((size,) + values.shape[1:])
+    S = csr_array((np.ones(m), (np.asarray(index, dtype=np.int64), np.arange(m))), shape=(size, m))
+    return (S @ values.reshape(m, -1)).reshape((size,) + values.shape[1:])
+
+
+@dataclass(eq=False)
+class VolumeMap:
+    """The derivative of :func:`propagate`'s moved nodes with respect to the
+    surface's vertices (``surface_points1``), on the branch it took.
+
+    With the discrete choices of the propagation held (the wall nodes and
+    candidates, the greedy centres and the factorisation of their system
+    C_ss, the nearest boundary node of every interior node, the boundary
+    node of the largest miss), the moved nodes are a smooth function of the
+    surface's vertices s1, and its derivative is the linear map
+
+        wall node:       d x = d s1 (of its surface vertex)
+        fixed boundary:  d x = 0
+        interior:        d x = G [d s1 (wall candidates); 0] + d c
+
+    with G the interpolation's map A_as C_ss^-1 (eq. 16, and the local
+    level's K^-1 where one was made) and c = r_k W(d_k / R_c) the near-wall
+    correction: d c = d r_k W + r_k W'(t) (-t / R_c) d R_c, R_c =
+    |r_top| / CORRECTION_STRAIN, d R_c = r_top . d r_top / (|r_top|
+    CORRECTION_STRAIN), r = (the boundary's displacement) - G (...) the
+    miss. (The correction makes the propagation positively homogeneous in
+    the displacement, not linear: this is its derivative at the point.)
+
+    Not differentiable there (a switch of the branch): a change of the
+    greedy selection (the centres are the candidates with the largest error
+    at each step, so a tie between two of them switches the interpolant), a
+    change of the boundary node of the largest miss (the one that sets R_c:
+    ``residual_runner_up`` is the second largest miss over the largest, a
+    switch at 1), and a wall that does not move (no RBF at all).
+
+    Attributes
+    ----------
+    n_points, n_surface, n_unique : int
+        Volume nodes, surface vertices, distinct (merged) nodes.
+    uid : (n_points,) int
+        The distinct node of every node.
+    wall_u, sv_of_wall : (w,) int
+        Wall nodes (distinct) and their surface vertices.
+    interior_u, bnd_u : int arrays
+        Interior nodes; boundary nodes (the wall's, then the fixed ones).
+    w_idx : (c,) int or None
+        The wall nodes among the RBF's candidates (the fixed candidates follow, zero).
+    interpolation : tuple or None
+        (candidates (n_c, 3), evaluation points (interior then boundary),
+        greedy centres, :class:`~cadadapt.adaptation.rbf.Factors`, options).
+    correction : tuple or None
+        (interior rows corrected, their boundary node, W, r_k, dW/dR_c,
+        boundary row of the largest miss, r_top / (|r_top| CORRECTION_STRAIN)).
+    residual_runner_up : float
+    reasons : list of str
+        Why the propagation is not differentiable at its point (empty if it is).
+    """
+
+    n_points: int
+    n_surface: int
+    n_unique: int
+    uid: np.ndarray
+    wall_u: np.ndarray
+    sv_of_wall: np.ndarray
+    interior_u: np.ndarray
+    bnd_u: np.ndarray
+    w_idx: np.ndarray | None = None
+    interpolation: tuple | None = None
+    correction: tuple | None = None
+    residual_runner_up: float = 0.0
+    reasons: list = field(default_factory=list)
+    plan_: object = field(default=None, repr=False)
+
+    def plan(self):
+        """The interpolation as a :class:`~cadadapt.adaptation.rbf.LinearPlan`
+        (candidates' values -> evaluation points'), made the first time."""
+        from .rbf import LinearPlan
+
+        if self.plan_ is None:
+            cand, targets, selected, factors, options = self.interpolation
+            self.plan_ = LinearPlan(cand, targets, selected, options, factors)
+        return self.plan_
+
+    def report(self) -> dict:
+        """What ``report["derivatives"]["volume"]`` says of this propagation."""
+        return {"differentiable": not self.reasons, "reasons": list(self.reasons),
+                "residual_runner_up": self.residual_runner_up,
+                "switches": "the volume's greedy centres, the boundary node of the largest miss (sets the "
+                            "correction radius) and the wall nodes are held: a change of the greedy selection "
+                            "is a non-differentiable switch"}
+
+    def tangent(self, ds: np.ndarray) -> np.ndarray:
+        """d nodes for surface vertex tangents ``ds`` (S, 3) or (S, 3, D):
+        (n_points, 3) or (n_points, 3, D)."""
+        ds = np.asarray(ds, dtype=float)
+        single = ds.ndim == 2
+        ds = ds[..., None] if single else ds
+        if ds.shape[:2] != (self.n_surface, 3):
+            raise ValueError(f"surface tangents must have shape ({self.n_surface}, 3[, D]), got {ds.shape}")
+        D = ds.shape[-1]
+        dd = np.zeros((self.n_unique, 3, D))
+        dwall = ds[self.sv_of_wall]
+        dd[self.wall_u] = dwall
+        if self.interpolation is not None:
+            ni = len(self.interior_u)
+            cand = self.interpolation[0]
+            dv = np.zeros((len(cand), 3, D))
+            dv[:len(self.w_idx)] = dwall[self.w_idx]
+            dh = self.plan()(dv.reshape(len(cand), 3 * D))[0].reshape(-1, 3, D)
+            dres = dd[self.bnd_u] - dh[ni:]                      # before the correction: wall d s1, fixed 0
+            dd[self.interior_u] = dh[:ni]
+            if self.correction is not None:
+                close, k, W, r_k, dW_dR, top, g_top = self.correction
+                dR = g_top @ dres[top]                                               # (D,)
+                dd[self.interior_u[close]] += dres[k] * W[:, None, None] + \
+                    r_k[:, :, None] * dW_dR[:, None, None] * dR[None, None, :]
+        out = dd[self.uid]
+        return out[..., 0] if single else out
+
+    def adjoint(self, g: np.ndarray) -> np.ndarray:
+        """The transpose of :meth:`tangent`: weights ``g`` (n_points, 3[, D])
+        of the nodes -> (S, 3[, D]) of the surface vertices."""
+        g = np.asarray(g, dtype=float)
+        single = g.ndim == 2
+        g = g[..., None] if single else g
+        if g.shape[:2] != (self.n_points, 3):
+            raise ValueError(f"volume node weights must have shape ({self.n_points}, 3[, D]), got {g.shape}")
+        D = g.shape[-1]
+        gu = _gather_transpose(self.uid, g, self.n_unique)
+        nw = len(self.wall_u)
+        g_wall = gu[self.wall_u].copy()
+        if self.interpolation is not None:
+            from .derivatives import _plan_transpose
+
+            ni = len(self.interior_u)
+            g_int = gu[self.interior_u]
+            g_res = np.zeros((len(self.bnd_u), 3, D))
+            if self.correction is not None:
+                close, k, W, r_k, dW_dR, top, g_top = self.correction
+                gc = g_int[close]
+                g_res += _gather_transpose(k, gc * W[:, None, None], len(self.bnd_u))
+                g_R = np.einsum("mcD,mc,m->D", gc, r_k, dW_dR)
+                g_res[top] += g_top[:, None] * g_R[None]
+            g_h = np.concatenate([g_int, -g_res]).reshape(ni + len(self.bnd_u), 3 * D)
+            g_v = _plan_transpose(self.plan(), g_h).reshape(-1, 3, D)
+            g_wall += g_res[:nw]
+            g_wall[self.w_idx] += g_v[:len(self.w_idx)]
+        out = np.zeros((self.n_surface, 3, D))
+        out[self.sv_of_wall] = g_wall                          # one wall node per surface vertex
+        return out[..., 0] if single else out
+
+
+# ---------------------------------------------------------------------------
 # Propagation
 # ---------------------------------------------------------------------------
 
@@ -779,6 +942,35 @@ def propagate(volume, surface_points0, surface_points1, *, model_size: float, op
         ``surface_points0`` and ``surface_points1`` of different lengths
         (:class:`GridReadError` for the arrays; one line naming the volume or
         the field).
+    """
+    out, report, _ = linearise(volume, surface_points0, surface_points1, model_size=model_size, options=options,
+                               tolerances=tolerances, name=name)
+    return out, report
+
+
+def linearise(volume, surface_points0, surface_points1, *, model_size: float, options: RBFOptions | None = None,
+              tolerances: Tolerances = DEFAULT_TOLERANCES, name: str = "volume grid"):
+    """:func:`propagate`, and its derivative as a :class:`VolumeMap`.
+
+    The set-up (topology, wall nodes, candidates, the greedy choice of
+    centres and the factorisation of their system, the nearest boundary
+    node of every interior node) is made once, by the propagation itself;
+    the map then carries surface displacement tangents to volume node
+    tangents (and back, transposed) at the cost of one evaluation of the
+    interpolant, with no greedy reduction.
+
+    Parameters
+    ----------
+    As :func:`propagate`.
+
+    Returns
+    -------
+    grid, report
+        As :func:`propagate`'s.
+    map : VolumeMap
+        The derivative of the moved nodes with respect to
+        ``surface_points1``, on the branch of this propagation's discrete
+        choices.
     """
     t_start = time.perf_counter()
     timings = {}
@@ -860,6 +1052,8 @@ def propagate(volume, surface_points0, surface_points1, *, model_size: float, op
     dmax = float(np.linalg.norm(disp_wall, axis=1).max())
     n_centres, rbf_err, r_max, radius = 0, 0.0, 0.0, 0.0
     n_cand = {"wall": 0, "fixed": 0}
+    vmap = VolumeMap(n_points=n, n_surface=len(s0), n_unique=nu, uid=uid, wall_u=wall_u, sv_of_wall=sv_of_wall,
+                     interior_u=interior_u, bnd_u=np.r_[wall_u, fixed_u])
     if dmax > 0 and len(interior_u):
         wall_pts = pu[wall_u]
         wtree = cKDTree(wall_pts)
@@ -886,7 +1080,7 @@ def propagate(volume, surface_points0, surface_points1, *, model_size: float, op
         n_cand = {"wall": int(len(w_idx)), "fixed": int(len(f_idx))}
         cand = np.r_[wall_u[w_idx], fixed_u[f_idx]]
         values = np.r_[disp_wall[w_idx], np.zeros((len(f_idx), 3))]
-        selected, interp, rbf_err = reduce(pu[cand], values, options)
+        selected, interp, rbf_err, factors = _reduce(pu[cand], values, options)
         n_centres = int(len(selected))
         if rbf_err > options.tolerance * dmax * (1 + 1e-9):
             log.info("%s: the RBF stopped at %d centres with an error of %.3g (%.2g of the largest "
@@ -901,6 +1095,11 @@ def propagate(volume, surface_points0, surface_points1, *, model_size: float, op
         disp[interior_u] = h[:len(interior_u)]
         residual = disp[bnd_u] - h[len(interior_u):]
         timings["evaluate"] = time.perf_counter() - t0
+        # The branch this propagation took, for its derivative: the greedy
+        # centres and their factors (the local level only where reduce made it).
+        vmap.interpolation = (pu[cand], pu[need], selected, factors,
+                              options if interp.local is not None else replace(options, correct=False))
+        vmap.w_idx = w_idx
 
         t0 = time.perf_counter()
         r_norm = np.linalg.norm(residual, axis=1)
@@ -917,10 +1116,20 @@ def propagate(volume, surface_points0, surface_points1, *, model_size: float, op
             btree = cKDTree(pu[bnd_u])
             d, k = btree.query(pu[interior_u], distance_upper_bound=radius, workers=-1)
             close = np.flatnonzero(d < radius)
-            disp[interior_u[close]] += residual[k[close]] * wendland_c2(d[close] / radius)[:, None]
+            t_close = d[close] / radius
+            disp[interior_u[close]] += residual[k[close]] * wendland_c2(t_close)[:, None]
+            top = int(np.argmax(r_norm))
+            vmap.correction = (close, k[close], wendland_c2(t_close), residual[k[close]],
+                               # dW(d / R_c) / dR_c = W'(t) (-t / R_c), W'(t) = -20 t (1 - t)^3
+                               20.0 * t_close ** 2 * (1.0 - t_close) ** 3 / radius,
+                               top, residual[top] / (r_max * CORRECTION_STRAIN))
+            vmap.residual_runner_up = float(np.partition(r_norm, -2)[-2] / r_max) if len(r_norm) > 1 else 0.0
         timings["correct"] = time.perf_counter() - t0
     else:
         timings.update(rbf=0.0, evaluate=0.0, correct=0.0)
+        if len(interior_u):
+            vmap.reasons.append("the wall does not move at this point: the volume's RBF (its greedy centres) is "
+                                "not defined there, the interior's derivative is left zero")
 
     # -- new points ---------------------------------------------------------
     new = points + disp[uid]
@@ -965,4 +1174,4 @@ def propagate(volume, surface_points0, surface_points1, *, model_size: float, op
     if inv["n_inverted"]:
         log.warning("%s: %d cells inverted by the propagation (%s)", name, inv["n_inverted"],
                     ", ".join(f"{k} {v}" for k, v in inv["inverted_per_type"].items() if v))
-    return out, report
+    return out, report, vmap
