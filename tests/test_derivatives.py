@@ -214,3 +214,18 @@ def test_an_empty_spec_has_no_design_variables(f6, rng):
     w = rng.normal(size=(ad.setup.n_vertices, 3))
     assert ad.vjp([], w).shape == (0,)
     assert not np.any(ad.jvp([], np.zeros(0)))
+
+
+def test_the_springs_cap_is_reported(f6, rng):
+    # The bump's junction stretches the root loop: the springs cap the affine
+    # part's extrapolation at some free vertices (a kink where a vertex's
+    # ratio crosses 1, held at the point); the report gives how many and
+    # how far the nearest free vertex is from switching. Both passes agree.
+    cad, ad = f6
+    defs = parse_deformations({"deform": specs(cad, rng)["bump"]})
+    _, rep = ad.jvp(defs, np.ones(1), return_report=True)
+    _, rep_v = ad.vjp(defs, np.zeros((ad.setup.n_vertices, 3)), return_report=True)
+    cap = rep["springs_cap"]
+    assert cap["n_capped"] > 0 and 0 < cap["margin"] < 1
+    assert rep_v["springs_cap"]["n_capped"] == cap["n_capped"]
+    assert rep["differentiable"]                    # away from the kink: test_jvp_matches_... checks it

@@ -618,7 +618,20 @@ def _close_seams_tangent(setup, dcad, T, uv, duv, flags):
             uv[sel, :k], duv[sel, :k] = u, du
 
 
-def _displace_tangent(sm, uv_fixed0, delta_fixed, ddelta, moving, uv_free0, affine_share=0.1):
+#: A free vertex whose cap ratio is this close to 1 (relative) sits on the
+#: cap's kink to round-off: the point is reported not differentiable.
+_AT_CAP = 1e-9
+
+
+def _cap_flags(flags, capped, ratio):
+    """The springs' cap min(1, ratio) on the affine part: the free vertices
+    it limits and how close any free vertex is to its switch (ratio = 1)."""
+    if flags is not None and len(ratio):
+        flags["capped"] = flags.get("capped", 0) + int(capped.sum())
+        flags["cap_margin"] = min(flags.get("cap_margin", np.inf), float(np.abs(ratio - 1.0).min()))
+
+
+def _displace_tangent(sm, uv_fixed0, delta_fixed, ddelta, moving, uv_free0, affine_share=0.1, flags=None):
     """:meth:`FaceSmoother.displace` and its tangent (n_free, 2), (n_free, 2, D)."""
     D = ddelta.shape[-1]
     nf = int(sm.free.sum())
@@ -669,13 +682,14 @@ def _displace_tangent(sm, uv_fixed0, delta_fixed, ddelta, moving, uv_free0, affi
     capped = ratio < 1.0
     dnorm = np.einsum("pc,pcD->pD", a, da) / np.maximum(norm, 1e-300)[:, None]
     dratio = dcap[None] / np.maximum(norm, 1e-300)[:, None] - cap * dnorm / np.maximum(norm, 1e-300)[:, None] ** 2
+    _cap_flags(flags, capped, ratio)
     fac = np.minimum(1.0, ratio)
     da_c = da * fac[:, None, None] + np.where(capped[:, None, None], a[:, :, None] * dratio[:, None, :], 0.0)
     a_c = a * fac[:, None]
     return out[:, :2] + out[:, 2:3] * a_c, dout + out[:, 2:3, None] * da_c
 
 
-def _smooth_tangent(smoothing, setup, dcad, uv, duv, moving):
+def _smooth_tangent(smoothing, setup, dcad, uv, duv, moving, flags=None):
     """:meth:`Smoothing.apply` with tangents (in place)."""
     faces = setup.grid.association.faces
     uv0 = setup.grid.association.uv
@@ -687,7 +701,7 @@ def _smooth_tangent(smoothing, setup, dcad, uv, duv, moving):
         delta = _periodic_delta(face, face.wrap(cur) - face.wrap(old))
         fixed = ~sm.free
         d_free, dd_free = _displace_tangent(sm, face.wrap(old[fixed]), delta[fixed], dcur[fixed],
-                                            np.isin(idx[fixed], moving), face.wrap(old[sm.free]))
+                                            np.isin(idx[fixed], moving), face.wrap(old[sm.free]), flags=flags)
         set_uv_on_face(faces, uv, f, idx[sm.free], old[sm.free] + d_free)
         set_uv_on_face(faces, duv, f, idx[sm.free], dd_free)
 
@@ -817,14 +831,25 @@ def _report(adapter, dcad, T, dpoles, flags) -> dict:
         reasons.append(f"{flags['outside']} re-projected vertices stopped at their face's parameter bound")
     if flags.get("active_set"):
         reasons.append(f"{flags['active_set']} Newton steps reached a parameter bound (active-set finish)")
+    if flags.get("cap_margin", np.inf) <= _AT_CAP:
+        reasons.append(f"a free vertex sits at the springs' cap min(1, ratio) on the affine part's extrapolation "
+                       f"(|ratio - 1| = {flags['cap_margin']:.2g}): a kink of the map")
     opening = _opening_seams(s.cad, dcad, T)
     if opening:
         reasons.append(f"seams (edges) {sorted(opening)}: closed and not held at this design point, opened at "
                        "first order along the direction(s) "
                        f"{sorted(set().union(*opening.values()))}: adapt holds a seam once its opening passes its "
                        "tolerance (the derivative given is that of the seam left free)")
-    return {"differentiable": not reasons, "reasons": reasons, "n_directions": int(T.D),
-            "method": "tangent replay of adapt's iterations (no finite differences)"}
+    out = {"differentiable": not reasons, "reasons": reasons, "n_directions": int(T.D),
+           "method": "tangent replay of adapt's iterations (no finite differences)"}
+    if "cap_margin" in flags:
+        # The cap is a kink wherever a vertex's ratio crosses 1: the branch
+        # (which vertices are capped) is held; the margin says how far the
+        # nearest free vertex is from switching.
+        out["springs_cap"] = {"n_capped": flags["capped"], "margin": flags["cap_margin"],
+                              "note": "the springs' cap min(1, ratio) (a kink where a vertex's ratio crosses 1) is "
+                                      "held at the branch of the point; margin: the smallest |ratio - 1|"}
+    return out
 
 
 def replay(adapter, dcad, dpoles: dict, D: int):
@@ -850,7 +875,7 @@ def replay(adapter, dcad, dpoles: dict, D: int):
     T = Tangents(dcad, dpoles, D)
     faces = s.grid.association.faces
     uv, duv, moving, flags = _junction_tangent(adapter, dcad, T)
-    _smooth_tangent(adapter.smoothing, s, dcad, uv, duv, moving)
+    _smooth_tangent(adapter.smoothing, s, dcad, uv, duv, moving, flags)
     pts, dpts = positions_tangent(dcad, T, faces, uv, duv)
     pts = pts + s.offsets(dcad)
     return pts, dpts, _report(adapter, dcad, T, dpoles, flags)
@@ -921,7 +946,7 @@ def positions_adjoint(dcad, dpoles: dict, faces, uv, w):
     return g_uv, g_poles
 
 
-def _displace_adjoint(sm, uv_fixed0, delta_fixed, moving, uv_free0, g, affine_share=0.1):
+def _displace_adjoint(sm, uv_fixed0, delta_fixed, moving, uv_free0, g, affine_share=0.1, flags=None):
     """The transpose of :func:`_displace_tangent`'s linear map: given
     g (n_free, 2) on the free vertices' (u, v), the gradient (n_fixed, 2) on
     the Dirichlet vertices' (u, v) (the LU solved transposed, the affine
@@ -955,6 +980,7 @@ def _displace_adjoint(sm, uv_fixed0, delta_fixed, moving, uv_free0, g, affine_sh
     nn = np.maximum(norm, 1e-300)
     ratio = cap / nn
     capped = ratio < 1.0
+    _cap_flags(flags, capped, ratio)
     fac = np.minimum(1.0, ratio)
     # result = S(dres) + blend * da_c
     g_dac = blend[:, None] * g
@@ -983,7 +1009,7 @@ def _displace_adjoint(sm, uv_fixed0, delta_fixed, moving, uv_free0, g, affine_sh
     return out
 
 
-def _smooth_adjoint(smoothing, setup, dcad, uv, g_uv, moving):
+def _smooth_adjoint(smoothing, setup, dcad, uv, g_uv, moving, flags=None):
     """The transpose of :func:`_smooth_tangent` (in place on g_uv): the free
     vertices' gradients carried to the Dirichlet vertices of each face.
 
@@ -999,7 +1025,7 @@ def _smooth_adjoint(smoothing, setup, dcad, uv, g_uv, moving):
         fixed = ~sm.free
         g_free = uv_on_face(faces, g_uv, f, idx[sm.free])
         g_fixed = _displace_adjoint(sm, face.wrap(old[fixed]), delta[fixed], np.isin(idx[fixed], moving),
-                                    face.wrap(old[sm.free]), g_free)
+                                    face.wrap(old[sm.free]), g_free, flags=flags)
         # The free vertices carry this face only: their gradient is consumed.
         set_uv_on_face(faces, g_uv, f, idx[sm.free], np.zeros_like(g_free))
         fx = idx[fixed]
@@ -1045,7 +1071,7 @@ def reverse(adapter, deformations, w, extra=None):
     if extra is not None:
         w = w + extra(positions(dcad, faces, uv) + s.offsets(dcad))
     g_uv, g_poles = positions_adjoint(dcad, dpoles, faces, uv, w)
-    _smooth_adjoint(adapter.smoothing, s, dcad, uv, g_uv, moving)
+    _smooth_adjoint(adapter.smoothing, s, dcad, uv, g_uv, moving, flags)
     grad = np.zeros(n)
     for f, gp in g_poles.items():
         grad += np.einsum("ijc,ijcn->n", gp, dpoles[f])
