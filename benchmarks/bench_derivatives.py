@@ -1,12 +1,19 @@
 """Cost of the derivatives of the NURBS adaptation (issue 20).
 
     python benchmarks/bench_derivatives.py [--vertices 56000] [--repeat 3] [--method nurbs|rbf]
+                                           [--volume BODY_SIZE]
 
 On the F6-like model: one adaptation, a jvp (one design direction; issue:
 <= the cost of one adaptation) and a vjp with 100 design variables (a
 translation, a rotation and a 2 x 4 x 4 FFD lattice over the wing; issue:
 <= 1 s after one adapt), against the baseline of central finite differences
 (two adaptations per design variable), measured in the same run.
+
+``--volume BODY_SIZE``: a gmsh volume grid around the model instead (cells
+of BODY_SIZE model units on the body, its wall the surface grid; --vertices
+is then ignored), moved with the surface (``volume=``): the same figures
+with the volume's nodes (the jvp gives both tangents, the vjp takes weights
+of both).
 """
 
 from __future__ import annotations
@@ -47,19 +54,34 @@ def main(argv=None):
     ap.add_argument("--vertices", type=int, default=56000)
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--method", choices=("nurbs", "rbf"), default="nurbs")
+    ap.add_argument("--volume", type=float, default=None, metavar="BODY_SIZE",
+                    help="differentiate through a gmsh volume grid with cells of this size on the body")
     args = ap.parse_args(argv)
     cad = ca.load_cad(args.cad)
-    m = mesh_surface(cad, vertices=args.vertices)
+    vol, kw = None, {}
+    if args.volume:
+        from cadadapt.grid.mesh import mesh_volume
+
+        t0 = time.perf_counter()
+        vm = mesh_volume(args.cad, body_size=args.volume, far_size=10 * args.volume)
+        vol, surf, _ = vm.to_pyvista()
+        grid = ca.associate(surf, cad)
+        print(f"volume grid {vol.n_points:,} nodes, wall {surf.n_points:,} vertices "
+              f"({time.perf_counter() - t0:.0f} s to mesh and associate)")
+    else:
+        grid = mesh_surface(cad, vertices=args.vertices).grid
     if args.method == "rbf":
         # A fixed radius: the same interpolated vertices and centres from one design to the next.
-        ad = RBFAdapter(cad, m.grid, options=RBFOptions(fixed_radius=0.1 * cad.size))
+        ad = RBFAdapter(cad, grid, options=RBFOptions(fixed_radius=0.1 * cad.size))
     else:
-        ad = Adapter(cad, m.grid)
+        ad = Adapter(cad, grid)
     defs = spec(cad)
     n = len(ca.design_vector(defs))
     rng = np.random.default_rng(20)
     dx = rng.normal(size=n)
     w = rng.normal(size=(ad.setup.n_vertices, 3))
+    if vol is not None:
+        kw = {"volume": vol}
 
     def best(f):
         """The best of ``--repeat`` runs (the machine may be shared)."""
@@ -70,13 +92,19 @@ def main(argv=None):
             times.append(time.perf_counter() - t0)
         return min(times), out
 
-    ad.adapt(defs, check=False)                                   # first-call costs (imports, caches) out
-    t_adapt, res = best(lambda: ad.adapt(defs, check=False))
-    t_jvp, (_, rep) = best(lambda: ad.jvp(defs, dx, return_report=True))
-    t_vjp, _ = best(lambda: ad.vjp(defs, w))
+    ad.adapt(defs, check=False, **kw)                             # first-call costs (imports, caches) out
+    t_adapt, res = best(lambda: ad.adapt(defs, check=False, **kw))
+    t_jvp, (_, rep) = best(lambda: ad.jvp(defs, dx, return_report=True, **kw))
+    if vol is not None:
+        wv = rng.normal(size=(vol.n_points, 3))
+        t_vjp, _ = best(lambda: ad.vjp(defs, w, w_volume=wv, **kw))
+    else:
+        t_vjp, _ = best(lambda: ad.vjp(defs, w))
     fd_one, fd_all = 2 * t_adapt, 2 * n * t_adapt
-    print(f"{args.method} method; grid {m.grid.n_vertices:,} vertices; {n} design variables; differentiable: "
+    print(f"{args.method} method; grid {ad.setup.n_vertices:,} vertices; {n} design variables; differentiable: "
           f"{rep['differentiable']} {rep['reasons']}; best of {args.repeat}")
+    if vol is not None:
+        print(f"with the volume's {vol.n_points:,} nodes (volume=): adapt, jvp and vjp include them")
     print(f"one adaptation    {t_adapt:.3f} s (checks off)")
     print(f"jvp               {t_jvp:.3f} s = {t_jvp / t_adapt:.2f} x one adaptation (issue: <= 1 x); "
           f"central difference along dx {fd_one:.3f} s (2 adaptations): {fd_one / t_jvp:.1f} x faster")
