@@ -64,7 +64,7 @@ from .slots import face_spread, positions
 from .smooth import _affine_fit, _periodic_delta
 
 __all__ = ["pole_jacobian", "Tangents", "replay", "reverse", "positions_adjoint", "adapt_flags", "rbf_replay",
-           "rbf_reverse"]
+           "rbf_reverse", "volume_map", "volume_tangent", "volume_weights"]
 
 
 # ----------------------------------------------------------------------------
@@ -621,7 +621,20 @@ def _close_seams_tangent(setup, dcad, T, uv, duv, flags):
             uv[sel, :k], duv[sel, :k] = u, du
 
 
-def _displace_tangent(sm, uv_fixed0, delta_fixed, ddelta, moving, uv_free0, affine_share=0.1):
+#: A free vertex whose cap ratio is this close to 1 (relative) sits on the
+#: cap's kink to round-off: the point is reported not differentiable.
+_AT_CAP = 1e-9
+
+
+def _cap_flags(flags, capped, ratio):
+    """The springs' cap min(1, ratio) on the affine part: the free vertices
+    it limits and how close any free vertex is to its switch (ratio = 1)."""
+    if flags is not None and len(ratio):
+        flags["capped"] = flags.get("capped", 0) + int(capped.sum())
+        flags["cap_margin"] = min(flags.get("cap_margin", np.inf), float(np.abs(ratio - 1.0).min()))
+
+
+def _displace_tangent(sm, uv_fixed0, delta_fixed, ddelta, moving, uv_free0, affine_share=0.1, flags=None):
     """:meth:`FaceSmoother.displace` and its tangent (n_free, 2), (n_free, 2, D)."""
     D = ddelta.shape[-1]
     nf = int(sm.free.sum())
@@ -672,13 +685,14 @@ def _displace_tangent(sm, uv_fixed0, delta_fixed, ddelta, moving, uv_free0, affi
     capped = ratio < 1.0
     dnorm = np.einsum("pc,pcD->pD", a, da) / np.maximum(norm, 1e-300)[:, None]
     dratio = dcap[None] / np.maximum(norm, 1e-300)[:, None] - cap * dnorm / np.maximum(norm, 1e-300)[:, None] ** 2
+    _cap_flags(flags, capped, ratio)
     fac = np.minimum(1.0, ratio)
     da_c = da * fac[:, None, None] + np.where(capped[:, None, None], a[:, :, None] * dratio[:, None, :], 0.0)
     a_c = a * fac[:, None]
     return out[:, :2] + out[:, 2:3] * a_c, dout + out[:, 2:3, None] * da_c
 
 
-def _smooth_tangent(smoothing, setup, dcad, uv, duv, moving):
+def _smooth_tangent(smoothing, setup, dcad, uv, duv, moving, flags=None):
     """:meth:`Smoothing.apply` with tangents (in place)."""
     faces = setup.grid.association.faces
     uv0 = setup.grid.association.uv
@@ -690,7 +704,7 @@ def _smooth_tangent(smoothing, setup, dcad, uv, duv, moving):
         delta = _periodic_delta(face, face.wrap(cur) - face.wrap(old))
         fixed = ~sm.free
         d_free, dd_free = _displace_tangent(sm, face.wrap(old[fixed]), delta[fixed], dcur[fixed],
-                                            np.isin(idx[fixed], moving), face.wrap(old[sm.free]))
+                                            np.isin(idx[fixed], moving), face.wrap(old[sm.free]), flags=flags)
         set_uv_on_face(faces, uv, f, idx[sm.free], old[sm.free] + d_free)
         set_uv_on_face(faces, duv, f, idx[sm.free], dd_free)
 
@@ -820,14 +834,25 @@ def _report(adapter, dcad, T, dpoles, flags) -> dict:
         reasons.append(f"{flags['outside']} re-projected vertices stopped at their face's parameter bound")
     if flags.get("active_set"):
         reasons.append(f"{flags['active_set']} Newton steps reached a parameter bound (active-set finish)")
+    if flags.get("cap_margin", np.inf) <= _AT_CAP:
+        reasons.append(f"a free vertex sits at the springs' cap min(1, ratio) on the affine part's extrapolation "
+                       f"(|ratio - 1| = {flags['cap_margin']:.2g}): a kink of the map")
     opening = _opening_seams(s.cad, dcad, T)
     if opening:
         reasons.append(f"seams (edges) {sorted(opening)}: closed and not held at this design point, opened at "
                        "first order along the direction(s) "
                        f"{sorted(set().union(*opening.values()))}: adapt holds a seam once its opening passes its "
                        "tolerance (the derivative given is that of the seam left free)")
-    return {"differentiable": not reasons, "reasons": reasons, "n_directions": int(T.D),
-            "method": "tangent replay of adapt's iterations (no finite differences)"}
+    out = {"differentiable": not reasons, "reasons": reasons, "n_directions": int(T.D),
+           "method": "tangent replay of adapt's iterations (no finite differences)"}
+    if "cap_margin" in flags:
+        # The cap is a kink wherever a vertex's ratio crosses 1: the branch
+        # (which vertices are capped) is held; the margin says how far the
+        # nearest free vertex is from switching.
+        out["springs_cap"] = {"n_capped": flags["capped"], "margin": flags["cap_margin"],
+                              "note": "the springs' cap min(1, ratio) (a kink where a vertex's ratio crosses 1) is "
+                                      "held at the branch of the point; margin: the smallest |ratio - 1|"}
+    return out
 
 
 def replay(adapter, dcad, dpoles: dict, D: int):
@@ -853,7 +878,7 @@ def replay(adapter, dcad, dpoles: dict, D: int):
     T = Tangents(dcad, dpoles, D)
     faces = s.grid.association.faces
     uv, duv, moving, flags = _junction_tangent(adapter, dcad, T)
-    _smooth_tangent(adapter.smoothing, s, dcad, uv, duv, moving)
+    _smooth_tangent(adapter.smoothing, s, dcad, uv, duv, moving, flags)
     pts, dpts = positions_tangent(dcad, T, faces, uv, duv)
     pts = pts + s.offsets(dcad)
     return pts, dpts, _report(adapter, dcad, T, dpoles, flags)
@@ -924,7 +949,7 @@ def positions_adjoint(dcad, dpoles: dict, faces, uv, w):
     return g_uv, g_poles
 
 
-def _displace_adjoint(sm, uv_fixed0, delta_fixed, moving, uv_free0, g, affine_share=0.1):
+def _displace_adjoint(sm, uv_fixed0, delta_fixed, moving, uv_free0, g, affine_share=0.1, flags=None):
     """The transpose of :func:`_displace_tangent`'s linear map: given
     g (n_free, 2) on the free vertices' (u, v), the gradient (n_fixed, 2) on
     the Dirichlet vertices' (u, v) (the LU solved transposed, the affine
@@ -958,6 +983,7 @@ def _displace_adjoint(sm, uv_fixed0, delta_fixed, moving, uv_free0, g, affine_sh
     nn = np.maximum(norm, 1e-300)
     ratio = cap / nn
     capped = ratio < 1.0
+    _cap_flags(flags, capped, ratio)
     fac = np.minimum(1.0, ratio)
     # result = S(dres) + blend * da_c
     g_dac = blend[:, None] * g
@@ -986,7 +1012,7 @@ def _displace_adjoint(sm, uv_fixed0, delta_fixed, moving, uv_free0, g, affine_sh
     return out
 
 
-def _smooth_adjoint(smoothing, setup, dcad, uv, g_uv, moving):
+def _smooth_adjoint(smoothing, setup, dcad, uv, g_uv, moving, flags=None):
     """The transpose of :func:`_smooth_tangent` (in place on g_uv): the free
     vertices' gradients carried to the Dirichlet vertices of each face.
 
@@ -1002,7 +1028,7 @@ def _smooth_adjoint(smoothing, setup, dcad, uv, g_uv, moving):
         fixed = ~sm.free
         g_free = uv_on_face(faces, g_uv, f, idx[sm.free])
         g_fixed = _displace_adjoint(sm, face.wrap(old[fixed]), delta[fixed], np.isin(idx[fixed], moving),
-                                    face.wrap(old[sm.free]), g_free)
+                                    face.wrap(old[sm.free]), g_free, flags=flags)
         # The free vertices carry this face only: their gradient is consumed.
         set_uv_on_face(faces, g_uv, f, idx[sm.free], np.zeros_like(g_free))
         fx = idx[fixed]
@@ -1011,7 +1037,7 @@ def _smooth_adjoint(smoothing, setup, dcad, uv, g_uv, moving):
         g_uv[fx, k] += g_fixed
 
 
-def reverse(adapter, deformations, w):
+def reverse(adapter, deformations, w, extra=None):
     """The gradient of ``sum(w * points)`` with respect to the design vector.
 
     The large parts run backwards: the positions by the transposed spline
@@ -1027,6 +1053,10 @@ def reverse(adapter, deformations, w):
     adapter : Adapter
     deformations : list of Deformation
     w : (N, 3) float
+    extra : callable, optional
+        ``extra(points)`` -> (N, 3) weights added to ``w`` once the adapted
+        points are known (a volume's nodes' weights carried to the surface,
+        :func:`volume_weights`).
 
     Returns
     -------
@@ -1041,8 +1071,10 @@ def reverse(adapter, deformations, w):
     faces = s.grid.association.faces
     uv, duv, moving, flags = _junction_tangent(adapter, dcad, T)
     adapter.smoothing.apply(s, dcad, uv, moving)                       # the primal (u, v) adapt ends with
+    if extra is not None:
+        w = w + extra(positions(dcad, faces, uv) + s.offsets(dcad))
     g_uv, g_poles = positions_adjoint(dcad, dpoles, faces, uv, w)
-    _smooth_adjoint(adapter.smoothing, s, dcad, uv, g_uv, moving)
+    _smooth_adjoint(adapter.smoothing, s, dcad, uv, g_uv, moving, flags)
     grad = np.zeros(n)
     for f, gp in g_poles.items():
         grad += np.einsum("ijc,ijcn->n", gp, dpoles[f])
@@ -1141,8 +1173,11 @@ def rbf_replay(adapter, dcad, dpoles: dict, D: int):
     faces = s.grid.association.faces
     points0 = s.grid.points
     uv, duv, moving, carried, flags = _rbf_junction(adapter, dcad, T)
-    exact, dexact = positions_tangent(dcad, T, faces, uv, duv)
-    exact = exact + s.offsets(dcad)
+    _, dexact = positions_tangent(dcad, T, faces, uv, duv)
+    # The primal as rbf_reverse computes it (the same calls, bit for bit):
+    # the re-projection turns a difference of round-off in its targets into
+    # one of its own tolerance, which the dot-product test would see.
+    exact = positions(dcad, faces, uv) + s.offsets(dcad)
     problem = adapter._problem(dcad, exact, carried, moving, True)
     rows = _known_rows(s, dcad, moving)
     dpts = np.where(rows[:, None, None], dexact, 0.0)
@@ -1150,9 +1185,8 @@ def rbf_replay(adapter, dcad, dpoles: dict, D: int):
     tg, cand = problem.targets, problem.candidates
     if len(tg):
         plan = adapter.linear_plan(problem, dcad)
-        both, _ = plan(np.c_[problem.known[cand], dpts[cand].reshape(len(cand), 3 * D)])   # linear: one pass
-        points[tg] = points0[tg] + both[:, :3]
-        dX = both[:, 3:].reshape(len(tg), 3, D)
+        points[tg] = points0[tg] + plan(problem.known[cand])[0]
+        dX = plan(dpts[cand].reshape(len(cand), 3 * D))[0].reshape(len(tg), 3, D)
         for f, r, sel, new_uv in _reproject(adapter, dcad, uv, points, tg, flags):
             S, Su, Sv, H, t = _foot_system(dcad.faces[f], T, f, new_uv, points[sel], D)
             res = S - points[sel]
@@ -1204,12 +1238,13 @@ def _plan_transpose(plan, g):
     return out
 
 
-def rbf_reverse(adapter, deformations, w):
+def rbf_reverse(adapter, deformations, w, extra=None):
     """The gradient of ``sum(w * points)`` of :meth:`RBFAdapter.adapt` with
     respect to the design vector: the re-projection's implicit derivative
     transposed, the interpolation by G^T = C_ss^-T A_as^T (and the local
     level's K^-T), the positions by the transposed spline basis; the poles
-    and the junction forward with every direction at once.
+    and the junction forward with every direction at once. ``extra`` as
+    :func:`reverse`'s.
 
     Returns
     -------
@@ -1226,15 +1261,15 @@ def rbf_reverse(adapter, deformations, w):
     problem = adapter._problem(dcad, exact, carried, moving, True)
     rows = _known_rows(s, dcad, moving)
     w = np.asarray(w, dtype=float)
-    g_known = w.copy()
     grad = np.zeros(n)
     tg, cand = problem.targets, problem.candidates
+    points = points0 + problem.known
+    final = points.copy()
+    feet = []
     if len(tg):
         plan = adapter.linear_plan(problem, dcad)
         h, _ = plan(problem.known[cand])
-        points = points0 + problem.known
         points[tg] = points0[tg] + h
-        g_X = np.zeros((len(tg), 3))
         for f, r, sel, new_uv in _reproject(adapter, dcad, uv, points, tg, flags):
             moves = T.moves(f)
             face = dcad.faces[f]
@@ -1247,11 +1282,20 @@ def rbf_reverse(adapter, deformations, w):
                 h12 = dot(Su, Sv) + dot(res, Suv)
                 H = np.stack([np.stack([dot(Su, Su) + dot(res, Suu), h12], -1),
                               np.stack([h12, dot(Sv, Sv) + dot(res, Svv)], -1)], 1)
+                t = None
+            final[sel] = S + s.offsets(dcad, sel)
+            feet.append((r, sel, S, Su, Sv, H, t))
+    if extra is not None:
+        w = w + extra(final)
+    g_known = w.copy()
+    if len(tg):
+        g_X = np.zeros((len(tg), 3))
+        for r, sel, S, Su, Sv, H, t in feet:
             g = w[sel]
             q = np.linalg.solve(H, np.stack([np.einsum("mc,mc->m", Su, g), np.einsum("mc,mc->m", Sv, g)],
                                             -1)[..., None])[..., 0]            # H symmetric
             g_X[r] = q[:, :1] * Su + q[:, 1:] * Sv
-            if moves:
+            if t is not None:
                 res = S - points[sel]
                 grad += (np.einsum("mc,mcn->n", g - q[:, :1] * Su - q[:, 1:] * Sv, t[0])
                          - np.einsum("m,mc,mcn->n", q[:, 0], res, t[1]) - np.einsum("m,mc,mcn->n", q[:, 1], res, t[2]))
@@ -1265,3 +1309,55 @@ def rbf_reverse(adapter, deformations, w):
     if len(multi):
         grad += np.einsum("isc,iscn->n", g_uv[multi], duv[multi])
     return grad, _report(adapter, dcad, T, dpoles, flags)
+
+
+# ----------------------------------------------------------------------------
+# A volume grid moved with the surface (volume=)
+# ----------------------------------------------------------------------------
+
+def volume_map(adapter, points, volume, options=None, name: str = "volume grid"):
+    """The :class:`~cadadapt.adaptation.volume.VolumeMap` of ``volume``
+    moved with the adapted surface ``points`` (N, 3): the adapter's last one
+    (kept by :meth:`adapt` with ``volume=``, or by an earlier jvp or vjp)
+    when it is of the same volume and options and its surface points agree
+    to ``Tolerances.linearisation``, a new propagation otherwise (one greedy
+    reduction)."""
+    from .volume import linearise
+
+    s = adapter.setup
+    last = adapter.volume_state
+    if last is not None and last[0] is volume and last[1] == options and last[2] == name \
+            and float(np.abs(last[3] - points).max(initial=0.0)) <= s.tolerances.absolute("linearisation", s.cad.size):
+        return last[4]
+    _, _, vm = linearise(volume, s.grid.points, points, model_size=s.cad.size, options=options,
+                         tolerances=s.tolerances, name=name)
+    adapter.volume_state = (volume, options, name, np.array(points), vm)
+    return vm
+
+
+def _with_volume_report(report: dict, vm) -> dict:
+    vol = vm.report()
+    return {**report, "volume": vol, "differentiable": report["differentiable"] and vol["differentiable"],
+            "reasons": list(report["reasons"]) + [f"volume: {r}" for r in vol["reasons"]]}
+
+
+def volume_tangent(adapter, points, dpoints, report, volume, options, name):
+    """The volume's node tangents (V, 3, D) for the surface's ``dpoints``
+    (N, 3, D) at the adapted ``points``, and the report with the volume's."""
+    vm = volume_map(adapter, points, volume, options, name)
+    return vm.tangent(dpoints), _with_volume_report(report, vm)
+
+
+def volume_weights(adapter, volume, options, name, w_volume):
+    """``extra`` for :func:`reverse` and :func:`rbf_reverse`: the volume
+    nodes' weights ``w_volume`` (V, 3) carried to the surface's vertices by
+    the transposed :class:`~cadadapt.adaptation.volume.VolumeMap`; and a
+    function giving the report with the volume's once it ran."""
+    used = []
+
+    def extra(points):
+        vm = volume_map(adapter, points, volume, options, name)
+        used.append(vm)
+        return vm.adjoint(np.asarray(w_volume, dtype=float))
+
+    return extra, lambda report: _with_volume_report(report, used[0])
