@@ -144,11 +144,6 @@ class RBFOptions:
         return self
 
 
-def _poly(x):
-    """Linear polynomial basis [1, x, y, z] at (m, 3) points (eq. 13)."""
-    return np.c_[np.ones(len(x)), x]
-
-
 @dataclass
 class RBFInterpolant:
     """A fitted interpolant (eq. 11) of k displacement components.
@@ -198,39 +193,45 @@ def _blas_threads(n: int):
 
 
 def poly_basis(centres) -> tuple[np.ndarray, float]:
-    """Centre c (3,) and scale s of the polynomial basis [1, (x - c) / s]
-    the saddle systems are solved in.
+    """Centre c (3,) and scale s of the polynomial basis [s, x - c] the
+    saddle systems are solved in.
 
     The interpolant is the same in any basis of the linear polynomials (the
-    zero conditions (13) hold for one exactly when they hold for another),
-    but with [1, x] in model units (x ~ 1e3 mm against kernel values ~ 1e3)
-    the system's rcond was 3e-17: a solve and its transpose then differed by
-    ~5e-9 relative, and by ~3e-10 L between one and two BLAS threads.
-    Coefficients are handed out in [1, x] (:func:`to_monomial`).
+    zero conditions (13) hold for one exactly when they hold for another).
+    Centred, and with the constant at the kernel's magnitude (the linear
+    kernel's entries reach ~s), the system is better conditioned: for 1,500
+    centres of the F6 in mm, 1/cond 5.7e-8 with [1, x], 7.2e-7 with
+    [s, x - c] (3.3e-10 with [1, (x - c) / s]: scaling x down alone is
+    worse). Coefficients are handed out in [1, x] (:func:`to_monomial`).
     """
     lo, hi = centres.min(axis=0), centres.max(axis=0)
     return 0.5 * (lo + hi), float((hi - lo).max()) or 1.0
 
 
 def to_monomial(a, basis) -> np.ndarray:
-    """Coefficients (4, k) in [1, (x - c) / s] -> in [1, x]."""
+    """Coefficients (4, k) in the basis [s, x - c] -> in [1, x]."""
     c, s = basis
-    return np.vstack([a[:1] - (c / s) @ a[1:], a[1:] / s])
+    return np.vstack([s * a[:1] - c @ a[1:], a[1:]])
 
 
 def scaled_poly_rows(t, basis) -> np.ndarray:
     """The transpose of :func:`to_monomial`: rows (4, k) [sum g; x^T g] of
-    [1, x]^T g -> [1, (x - c) / s]^T g (for transposed solves)."""
+    [1, x]^T g -> [s, x - c]^T g (for transposed solves)."""
     c, s = basis
-    return np.vstack([t[:1], (t[1:] - c[:, None] * t[:1]) / s])
+    return np.vstack([s * t[:1], t[1:] - c[:, None] * t[:1]])
+
+
+def _basis_rows(x, basis) -> np.ndarray:
+    """[s, x - c] at (m, 3) points: (m, 4)."""
+    c, s = basis
+    return np.c_[np.full(len(x), s), x - c]
 
 
 def _system(centres, kernel, support):
     """The saddle-point matrix C_ss of eq. (14), its polynomial block in
     the basis of :func:`poly_basis`."""
     n = len(centres)
-    c, s = poly_basis(centres)
-    P = _poly((centres - c) / s)
+    P = _basis_rows(centres, poly_basis(centres))
     C = np.zeros((n + 4, n + 4))
     C[:n, :n] = kernel_matrix(centres, centres, kernel, support)
     C[:n, n:] = P
@@ -242,11 +243,9 @@ def _evaluation_matrix(x, centres, kernel, support):
     """A_as of eq. (16): [phi(|x - x_i|), Pi(x)] at (m, 3) points, Pi in the
     basis of :func:`poly_basis` (that of :func:`_system`)."""
     n = len(centres)
-    c, s = poly_basis(centres)
     A = np.empty((len(x), n + 4))
     A[:, :n] = kernel_matrix(x, centres, kernel, support)
-    A[:, n] = 1.0
-    A[:, n + 1:] = (x - c) / s
+    A[:, n:] = _basis_rows(x, poly_basis(centres))
     return A
 
 
