@@ -82,3 +82,80 @@ def test_edges_equal_unique_rows():
     cells = np.c_[tri, np.full(len(tri), -1)]
     e = np.sort(np.r_[tri[:, [0, 1]], tri[:, [1, 2]], tri[:, [2, 0]]], axis=1)
     assert np.array_equal(C.edges(np.full(len(tri), C.TRIANGLE), cells), np.unique(e, axis=0))
+
+
+def test_triangle_quality_equals_vtk():
+    rng = np.random.default_rng(8)
+    pts = rng.random((400, 3))
+    pts[:10] = pts[10:20]                                 # coincident points: zero-length edges
+    pts[20:30] = 0.5 * (pts[30:40] + pts[40:50])          # midpoints: collinear (flat) triangles
+    tri = np.array([rng.choice(400, 3, replace=False) for _ in range(3000)])
+    tri[:10] = np.c_[np.arange(10), np.arange(10, 20), np.arange(50, 60)]
+    tri[10:20] = np.c_[np.arange(20, 30), np.arange(30, 40), np.arange(40, 50)]
+    cells = np.c_[tri, np.full(len(tri), -1)]
+    types = np.full(len(tri), C.TRIANGLE)
+    vtk = C.cell_measures(C.to_unstructured(pts, types, cells), ("min_angle", "scaled_jacobian"))
+    from cadadapt.grid._kernels import triangle_quality
+
+    ma, sj = triangle_quality(pts, tri.astype(np.int64))
+    assert np.array_equal(ma, vtk["min_angle"])
+    assert np.abs(sj - vtk["scaled_jacobian"]).max() <= 1e-14
+    assert ma[:10].max() == 0.0 and sj[10:20].max() <= 1e-12
+    # Mixed with quads: the quads through VTK, the triangles compiled.
+    quads = np.c_[tri[:500], rng.choice(400, 500)]
+    mixed_cells = np.r_[cells, quads]
+    mixed_types = np.r_[types, np.full(500, C.QUAD)]
+    q = C.quality(pts, mixed_types, mixed_cells)
+    ref = C.cell_measures(C.to_unstructured(pts, mixed_types, mixed_cells), ("min_angle", "scaled_jacobian"))
+    assert q["min_angle_deg"] == ref["min_angle"].min()
+    assert q["p01_min_angle_deg"] == np.percentile(ref["min_angle"], 1)
+    assert abs(q["mean_min_angle_deg"] - ref["min_angle"].mean()) <= 1e-12
+    assert abs(q["min_scaled_jacobian"] - ref["scaled_jacobian"].min()) <= 1e-14
+
+
+def _normal_signs_plain(cad, points, triangles, faces, uv, triangle_face=None):
+    """Triangle by triangle, what :func:`cells.normal_signs` documents."""
+    from cadadapt.grid.carrier import uv_on_face
+
+    out = np.ones(len(triangles))
+    for t, tri in enumerate(triangles):
+        p = points[tri]
+        n = np.cross(p[1] - p[0], p[2] - p[0])
+        longest = max(np.linalg.norm(p[a] - p[b]) for a, b in ((0, 1), (1, 2), (2, 0)))
+        if np.linalg.norm(n) <= 1e-12 * cad.size * longest:
+            continue
+        if triangle_face is None:
+            cand = sorted(set(faces[tri[0]][faces[tri[0]] >= 0]) & set(faces[tri[1]]) & set(faces[tri[2]]))
+        else:
+            cand = [triangle_face[t]]
+        for f in cand:
+            face = cad.faces[int(f)]
+            cuv = uv_on_face(faces, uv, int(f), tri)
+            known = np.isfinite(cuv[:, 0])
+            if not known.any():
+                continue
+            cuv[known] = face.wrap(cuv[known])
+            centre = np.nanmean(C.unwrap_corners(cuv[None], face.period)[0], axis=0)
+            s = np.sign(n @ face.normal(centre[None])[0])
+            out[t] = 1.0 if s == 0 else s
+            break
+    return out
+
+
+def test_normal_signs_equal_the_plain_loop(cad_model, surface_mesh):
+    cad = cad_model("f6_wingbody_coarse.step")
+    m = surface_mesh(cad)
+    g = m.grid
+    a = g.association
+    rng = np.random.default_rng(9)
+    # Points moved so that some triangles turn over, and the mesher's own
+    # triangle faces (a corner may not carry its triangle's face).
+    pts = g.points + rng.normal(scale=0.3 * np.median(np.linalg.norm(
+        g.points[g.triangles[:, 0]] - g.points[g.triangles[:, 1]], axis=1)), size=g.points.shape)
+    sel = rng.choice(len(g.triangles), 3000, replace=False)
+    tris = g.triangles[sel]
+    for p, tf in ((g.points, None), (pts, None), (pts, m.triangle_face[sel] if len(m.triangle_face) == len(g.triangles)
+                                                  else None)):
+        got = C.normal_signs(cad, p, tris, a.faces, a.uv, triangle_face=tf)
+        assert np.array_equal(got, _normal_signs_plain(cad, p, tris, a.faces, a.uv, triangle_face=tf))
+    assert (C.normal_signs(cad, pts, tris, a.faces, a.uv) < 0).any()

@@ -89,8 +89,10 @@ def edges(types: np.ndarray, cells: np.ndarray) -> np.ndarray:
 
 
 def quality(points: np.ndarray, types: np.ndarray, cells: np.ndarray) -> dict:
-    """Minimum angle (deg) and scaled Jacobian of the cells (VTK's measures,
-    through pyvista's ``cell_quality``), and their worst values.
+    """Minimum angle (deg) and scaled Jacobian of the cells (VTK's measures:
+    triangles by a compiled pass of verdict's formulas, equal to VTK's to
+    round-off, quads through pyvista's ``cell_quality``), and their worst
+    values.
 
     Returns
     -------
@@ -98,8 +100,19 @@ def quality(points: np.ndarray, types: np.ndarray, cells: np.ndarray) -> dict:
         ``min_angle_deg``, ``mean_min_angle_deg``, ``min_scaled_jacobian``,
         ``p01_min_angle_deg`` (the 1st percentile of the cells' minimum angle).
     """
-    q = cell_measures(to_unstructured(points, types, cells), ("min_angle", "scaled_jacobian"))
-    ma, sj = q["min_angle"], q["scaled_jacobian"]
+    from ._kernels import triangle_quality
+
+    types = np.asarray(types)
+    quad = types == QUAD
+    ma, sj = np.empty(len(types)), np.empty(len(types))
+    # Triangles by the compiled pass (verdict's formulas, VTK's to
+    # round-off); quads, if any, through VTK itself.
+    ma[~quad], sj[~quad] = triangle_quality(np.ascontiguousarray(points, dtype=float),
+                                            np.ascontiguousarray(np.asarray(cells)[~quad, :3], dtype=np.int64))
+    if quad.any():
+        q = cell_measures(to_unstructured(points, types[quad], np.asarray(cells)[quad]),
+                          ("min_angle", "scaled_jacobian"))
+        ma[quad], sj[quad] = q["min_angle"], q["scaled_jacobian"]
     return {"min_angle_deg": float(ma.min()), "mean_min_angle_deg": float(ma.mean()),
             "min_scaled_jacobian": float(sj.min()), "p01_min_angle_deg": float(np.percentile(ma, 1))}
 
@@ -169,29 +182,20 @@ def normal_signs(cad, points, triangles, faces, uv, triangle_face=None) -> np.nd
         below 1e-12 L, where round-off of its corners decides its normal; a
         mesher's sliver along a sharp trailing edge is 1e-17 L high).
     """
-    tri = np.asarray(triangles)
-    p = points
-    n_tri = np.cross(p[tri[:, 1]] - p[tri[:, 0]], p[tri[:, 2]] - p[tri[:, 0]])
-    longest = np.max([np.linalg.norm(p[tri[:, a]] - p[tri[:, b]], axis=1) for a, b in ((0, 1), (1, 2), (2, 0))],
-                     axis=0)
-    flat = np.linalg.norm(n_tri, axis=1) <= 1e-12 * cad.size * longest
-    n_tri[flat] = 0.0
-    sign = np.zeros(len(tri))
-    from .carrier import uv_on_face
+    from ._kernels import triangle_centres, triangle_frames
 
-    if triangle_face is None:
-        # Each triangle's faces carried by all three corners, ascending
-        # (-1 padded): tried in that order, the lowest first, as one pass per
-        # face over every triangle did (the cost was T x faces).
-        big = np.iinfo(np.int64).max
-        ft = np.asarray(faces, dtype=np.int64)[tri]                   # (T, 3, K)
-        on_all = np.all(np.any(ft[:, :1, :, None] == ft[:, :, None, :], axis=3), axis=1) & (ft[:, 0] >= 0)
-        common = np.sort(np.where(on_all, ft[:, 0], big), axis=1)
-        common[:, 1:][common[:, 1:] == common[:, :-1]] = big          # a face in two slots once
-        common = np.sort(common, axis=1)
-        common[common == big] = -1
-    else:
+    tri = np.ascontiguousarray(triangles, dtype=np.int64)
+    slots = np.ascontiguousarray(faces, dtype=np.int64)
+    # One compiled pass: each triangle's normal (zero where flat) and the
+    # faces carried by all three corners, ascending (-1 padded), tried in
+    # that order, the lowest first.
+    n_tri, common = triangle_frames(np.ascontiguousarray(points, dtype=float), tri, slots, 1e-12 * cad.size)
+    if triangle_face is not None:
         common = np.asarray(triangle_face, dtype=np.int64)[:, None]
+    sign = np.zeros(len(tri))
+    lo = np.array([f.uv_bounds[0::2] for f in cad.faces], dtype=float).reshape(-1, 2)
+    period = np.array([[per or 0.0 for per in f.period] for f in cad.faces], dtype=float).reshape(-1, 2)
+    uv = np.ascontiguousarray(uv, dtype=float)
     for rank in range(common.shape[1]):
         todo = np.flatnonzero((sign == 0) & (common[:, rank] >= 0))
         if not len(todo):
@@ -199,21 +203,16 @@ def normal_signs(cad, points, triangles, faces, uv, triangle_face=None) -> np.nd
         fr = common[todo, rank]
         order = np.argsort(fr, kind="stable")
         todo, fr = todo[order], fr[order]
+        # A corner of a mesher's triangle may not carry its face (a vertex
+        # on three faces of which two are stored): the others place it.
+        centre = triangle_centres(tri, slots, uv, todo, fr, lo, period)
         starts = np.flatnonzero(np.r_[True, fr[1:] != fr[:-1]])
-        for lo, hi in zip(starts, np.r_[starts[1:], len(fr)]):
-            f = int(fr[lo])
-            sel = todo[lo:hi]
-            corner = tri[sel].ravel()
-            cuv = uv_on_face(faces, uv, f, corner)
-            face = cad.faces[f]
-            # A corner of a mesher's triangle may not carry its face (a vertex
-            # on three faces of which two are stored): the others place it.
-            known = np.isfinite(cuv[:, 0])
-            cuv[known] = face.wrap(cuv[known])
-            centre = np.nanmean(unwrap_corners(cuv.reshape(-1, 3, 2), face.period), axis=1)
-            ok = np.isfinite(centre[:, 0])
-            sel, centre = sel[ok], centre[ok]
-            s = np.sign(np.einsum("ij,ij->i", n_tri[sel], face.normal(centre)))
+        for a, b in zip(starts, np.r_[starts[1:], len(fr)]):
+            ok = np.flatnonzero(np.isfinite(centre[a:b, 0])) + a
+            if not len(ok):
+                continue
+            sel = todo[ok]
+            s = np.sign(np.einsum("ij,ij->i", n_tri[sel], cad.faces[int(fr[a])].normal(centre[ok])))
             sign[sel] = np.where(s == 0, 1.0, s)
     sign[sign == 0] = 1.0
     return sign
