@@ -41,6 +41,7 @@ from ..cad.pairs import PointSolution, nearest_common_points
 from ..grid.carrier import SLOTS
 from ..cad.project import project_to_face
 from ..tolerances import DEFAULT_TOLERANCES, Tolerances
+from .slots import groups
 
 log = logging.getLogger(__name__)
 
@@ -738,8 +739,8 @@ def component_distances(cad, points, tree: SeedTree, components, member, band, *
         done = np.zeros(len(pid), dtype=bool)
 
         def measure(which):
-            for f in np.unique(cf[which]):
-                sel = which[cf[which] == f]
+            for f, g in groups(cf[which]):
+                sel = which[g]
                 face = cad.faces[f]
                 fuv[sel], fd = project_to_face(face, points[idx[pid[sel]]], cuv[sel],
                                                max_iter=tolerances.newton_max_iter, tol_dist=1e-15 * L,
@@ -777,13 +778,17 @@ def _witness(cad, points, idx, comp_faces, witness, band):
         return w_d, w_face, w_uv
     faces, uv = witness
     for slot in range(faces.shape[1]):
-        fs = faces[idx, slot]
-        for f in np.unique(fs[np.isin(fs, comp_faces)]):
-            sel = np.flatnonzero(fs == f)
+        ours = set(np.asarray(comp_faces).tolist())
+        for f, sel in groups(faces[idx, slot]):
+            if f not in ours:
+                continue
             face = cad.faces[f]
             u = uv[idx[sel], slot]
-            d = np.linalg.norm(face.evaluate(u) - points[idx[sel]], axis=1)
-            d = np.where(face.contains(u, tol=band[f], metric=_metric(face, u), exact=False), d, np.inf)
+            # One evaluation gives the point and the metric of the trimming test.
+            x, su, sv = face.evaluate(u, 1)
+            d = np.linalg.norm(x - points[idx[sel]], axis=1)
+            metric = np.c_[np.linalg.norm(su, axis=1), np.linalg.norm(sv, axis=1)]
+            d = np.where(face.contains(u, tol=band[f], metric=metric, exact=False), d, np.inf)
             better = d < w_d[sel]
             w_d[sel[better]], w_face[sel[better]], w_uv[sel[better]] = d[better], f, u[better]
     return w_d, w_face, w_uv

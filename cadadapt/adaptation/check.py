@@ -21,7 +21,7 @@ from ..grid.cells import normal_signs
 from .associate import component_distances
 from .intersection import junction_loops
 from .setup import trim_band
-from .slots import face_spread
+from .slots import face_spread, groups
 
 __all__ = ["Report", "SurfaceCheck", "check_surface", "build_report", "folded_faces", "cad_distances"]
 
@@ -482,8 +482,8 @@ def check_surface(setup, dcad, points, uv, inter_info: dict, outside, moving, *,
         # association gives it there (or the component's first face).
         own = np.where(np.isin(faces[idx], setup.component_faces[k]), faces[idx], -1).max(axis=1)
         f = np.where(f >= 0, f, np.where(own >= 0, own, setup.component_faces[k][0]))
-        for face in np.unique(f):
-            per_face[int(face)] = max(per_face.get(int(face), 0.0), float(fresh[idx[f == face], k].max()))
+        for face, g in groups(f):
+            per_face[face] = max(per_face.get(face, 0.0), float(fresh[idx[g], k].max()))
     # Off is what the adaptation added to the input's own distance from its
     # CAD (a file's gaps at seams, a mesher's edge tolerance, float32 grids),
     # component by component; exempt components are reported, not counted.

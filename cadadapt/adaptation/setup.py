@@ -123,7 +123,18 @@ def complete_corners(cad, grid: SurfaceGrid, tolerances: Tolerances = DEFAULT_TO
     if not len(cad.corner_points) or not grid.n_vertices:
         return grid, 0
     radius = max(tolerances.absolute("association", cad.size), 2.0 * cad.edge_accuracy)
-    d, near = cKDTree(grid.points).query(cad.corner_points, distance_upper_bound=radius)
+    # The nearest grid vertex of each corner within the radius: a tree over
+    # the few corners finds the vertices near any of them (a tree over the
+    # whole grid cost more than the rest of this).
+    corners = np.asarray(cad.corner_points, dtype=float)
+    dc, _ = cKDTree(corners).query(grid.points, distance_upper_bound=radius)
+    cand = np.flatnonzero(np.isfinite(dc))
+    d, near = np.full(len(corners), np.inf), np.full(len(corners), grid.n_vertices)
+    if len(cand):
+        dist = np.linalg.norm(grid.points[cand][None, :, :] - corners[:, None, :], axis=2)
+        best = np.argmin(dist, axis=1)
+        d = np.where(dist[np.arange(len(corners)), best] <= radius, dist[np.arange(len(corners)), best], np.inf)
+        near = cand[best]
     faces, uv = np.array(assoc.faces), np.array(assoc.uv)
     done = []
     for k in np.flatnonzero(np.isfinite(d)):
@@ -346,6 +357,9 @@ class Setup:
         # Where the (u, v) put the vertices: what the adaptation moves (the
         # chains' spacing is measured there, not on the input's rounding).
         exact = positions(cad, assoc.faces, assoc.uv)
+        # The grid's edges, once: the junction's chains and the smoothing's
+        # springs both need them (with_points hands them on).
+        carrier.edges
         junction = Junction.build(carrier.with_points(exact), face_component)
         orientation = normal_signs(cad, carrier.points, carrier.triangles, assoc.faces, assoc.uv)
         quality = carrier.quality()

@@ -13,7 +13,25 @@ import numpy as np
 from ..cad.pairs import spread
 from ..cad.project import project_to_face
 
-__all__ = ["evaluate_slot", "slot_points", "face_spread", "positions", "distances"]
+__all__ = ["groups", "evaluate_slot", "slot_points", "face_spread", "positions", "distances"]
+
+
+def groups(values) -> list:
+    """(value, indices) of each distinct value of a 1-D integer array,
+    ascending, the indices ascending: one stable sort, not a comparison pass
+    per value (nor numpy 2.4's hash-based ``np.unique``).
+
+    Returns
+    -------
+    list of (int, (k,) int64)
+    """
+    values = np.asarray(values)
+    if not len(values):
+        return []
+    order = np.argsort(values, kind="stable")
+    v = values[order]
+    starts = np.flatnonzero(np.r_[True, v[1:] != v[:-1]])
+    return [(int(v[a]), order[a:b]) for a, b in zip(starts, np.r_[starts[1:], len(v)])]
 
 
 def evaluate_slot(cad, faces: np.ndarray, uv: np.ndarray, slot: int, idx: np.ndarray) -> np.ndarray:
@@ -33,10 +51,8 @@ def evaluate_slot(cad, faces: np.ndarray, uv: np.ndarray, slot: int, idx: np.nda
     (n, 3) float
     """
     out = np.empty((len(idx), 3))
-    f = faces[idx, slot]
-    for face in np.unique(f):
-        sel = f == face
-        out[sel] = cad.faces[int(face)].evaluate(uv[idx[sel], slot])
+    for face, sel in groups(faces[idx, slot]):
+        out[sel] = cad.faces[face].evaluate(uv[idx[sel], slot])
     return out
 
 
@@ -88,7 +104,8 @@ def distances(cad, faces, uv, points) -> np.ndarray:
     out = np.full(faces.shape, np.nan)
     for slot in range(faces.shape[1]):
         col = faces[:, slot]
-        for f in np.unique(col[col >= 0]):
-            sel = np.flatnonzero(col == f)
+        has = np.flatnonzero(col >= 0)
+        for f, g in groups(col[has]):
+            sel = has[g]
             _, out[sel, slot] = project_to_face(cad.faces[f], points[sel], uv[sel, slot], tol_dist=1e-15 * cad.size)
     return out

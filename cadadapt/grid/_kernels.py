@@ -1,10 +1,11 @@
 """Compiled (numba) kernels of the grid layer: the per-triangle work of
 :func:`cadadapt.grid.cells.normal_signs` and the cells' quality measures.
 
-Each kernel is one pass over the triangles (or cells) doing what a chain of
-NumPy expressions over (T, 3, K) temporaries did; the arithmetic is the
-same, in the same order, so the answers are those of the NumPy expressions
-(the quality measures are VTK's, :func:`cell_quality`).
+Each kernel is one pass over the triangles doing what a chain of NumPy
+expressions over (T, 3, K) temporaries (or VTK's filter) did; the
+arithmetic is the same, in the same order, so the answers are those of the
+NumPy expressions (the quality measures VTK's, the scaled Jacobian to
+round-off).
 
 Compiled once per machine (``cache=True``), as :mod:`cadadapt.cad._kernels`.
 """
@@ -183,7 +184,9 @@ def _interior_angle(ax, ay, az, bx, by, bz):
 def triangle_quality(p, tri):
     """VTK's minimum angle (deg) and scaled Jacobian of each triangle
     (``vtkMeshQuality``'s TriangleMinAngle and TriangleScaledJacobian, i.e.
-    verdict's ``tri_minimum_angle`` and ``tri_scaled_jacobian``).
+    verdict's ``tri_minimum_angle`` and ``tri_scaled_jacobian``): the
+    angle equal to VTK's, the Jacobian to 1e-15 (VTK's verdict orders the
+    products otherwise).
 
     Parameters
     ----------

@@ -447,6 +447,10 @@ def surface_triangles(grid, *, return_cells: bool = False):
     return (points, tris, cell_of) if return_cells else (points, tris)
 
 
+#: The cached views of :class:`SurfaceGrid` that depend on its cells only.
+_TOPOLOGY = ("_triangulation", "edges")
+
+
 @dataclass(frozen=True, eq=False)
 class SurfaceGrid:
     """A surface grid with its CAD association: what every stage takes.
@@ -519,9 +523,15 @@ class SurfaceGrid:
         return cls(_read_only(points), _read_only(types), _read_only(cells), assoc)
 
     def with_points(self, points, association: Association | None = None) -> "SurfaceGrid":
-        """The same cells with new points (and association): an adapted grid."""
-        return SurfaceGrid(_read_only(points), self.types, self.cells,
-                           self.association if association is None else association, self.dataset)
+        """The same cells with new points (and association): an adapted grid.
+        The cells' triangles and edges, where this grid has computed them,
+        are the new grid's too (the same cells)."""
+        out = SurfaceGrid(_read_only(points), self.types, self.cells,
+                          self.association if association is None else association, self.dataset)
+        for name in _TOPOLOGY:
+            if name in self.__dict__:
+                out.__dict__[name] = self.__dict__[name]
+        return out
 
     def to_pyvista(self, **point_data):
         """A ``pyvista.UnstructuredGrid`` of this grid: the source dataset's
