@@ -2,11 +2,16 @@
 
     python benchmarks/bench_adapt.py [--vertices 56000]
 
-Meshes the F6-like model (association known), then times one adaptation
-(deform + intersection + smoothing, checks excluded: issue <= 2 s, goal 1 s)
-and 10 successive bump amplitudes through one Adapter (issue <= 5 s, goal
-3 s), against the baseline of a fresh set-up per deformation, measured in
-the same run. Prints the acceptance figures of the issue's three F6 cases.
+Meshes the F6-like model (association known), then times the set-up
+(issue 19: <= 0.4 s at 56k; the process's second, the first, which loads
+the compiled kernels, printed beside it), one adaptation (deform + intersection +
+smoothing, checks excluded: issue <= 2 s, goal 1 s), its validity check
+(issue 19: <= 0.1 s; the report's own ``timings_s.check``, best of 3) and
+10 successive bump amplitudes through one Adapter (issue <= 5 s, goal 3 s),
+against the baseline of a fresh set-up per deformation, measured in the
+same run; the set-up and the check are also given as multiples of one
+adaptation of the same run (which the machine's load scales alike).
+Prints the acceptance figures of the issue's three F6 cases.
 """
 
 from __future__ import annotations
@@ -38,12 +43,16 @@ def main(argv=None):
 
     t0 = time.perf_counter()
     ad = Adapter(cad, m.grid)
+    t_first = time.perf_counter() - t0                # the process's first: compiled kernels loaded
+    t0 = time.perf_counter()
+    ad = Adapter(cad, m.grid)
     t_setup = time.perf_counter() - t0
     bump, amp = paper_bump(cad)
     ad.adapt(bump, check=False)
     t0 = time.perf_counter()
     ad.adapt(bump, check=False)
     t_one = time.perf_counter() - t0
+    t_check = min(ad.adapt(bump).report["timings_s"]["check"] for _ in range(3))
 
     scales = np.linspace(0.1, 1.0, 10)
     t0 = time.perf_counter()
@@ -56,8 +65,12 @@ def main(argv=None):
     t_fresh = (time.perf_counter() - t0) / 3 * 10
 
     print(f"grid              {m.grid.n_vertices:,} vertices, {len(m.grid.triangles):,} triangles ({args.cad.name})")
-    print(f"set-up            {t_setup:.2f} s (intersection chains, smoothing factorisations)")
+    print(f"set-up            {t_setup:.2f} s (association check, intersection chains, orientation, components, "
+          f"smoothing factorisations; issue 19: <= 0.4 s) = {t_setup / t_one:.1f} adaptations; the process's "
+          f"first {t_first:.2f} s (compiled kernels loaded)")
     print(f"one adaptation    {t_one:.3f} s deform + intersection + smoothing + evaluation (issue: <= 2 s, goal 1 s)")
+    print(f"validity check    {t_check:.3f} s CAD distances, orientation, covered, gaps, quality (issue 19: <= 0.1 s) "
+          f"= {t_check / t_one:.2f} adaptations")
     print(f"10 amplitudes     {t_loop:.2f} s through one Adapter (issue: <= 5 s, goal 3 s); "
           f"fresh set-up each time: {t_fresh:.2f} s -> {t_fresh / t_loop:.1f}x")
 

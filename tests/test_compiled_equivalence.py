@@ -159,3 +159,15 @@ def test_normal_signs_equal_the_plain_loop(cad_model, surface_mesh):
         got = C.normal_signs(cad, p, tris, a.faces, a.uv, triangle_face=tf)
         assert np.array_equal(got, _normal_signs_plain(cad, p, tris, a.faces, a.uv, triangle_face=tf))
     assert (C.normal_signs(cad, pts, tris, a.faces, a.uv) < 0).any()
+
+
+def test_groups_equal_a_pass_per_unique_value():
+    from cadadapt.adaptation.slots import groups
+
+    rng = np.random.default_rng(10)
+    values = rng.integers(0, 40, 5000)
+    got = groups(values)
+    assert [f for f, _ in got] == np.unique(values).tolist()
+    for f, idx in got:
+        assert np.array_equal(idx, np.flatnonzero(values == f))
+    assert groups(np.zeros(0, dtype=int)) == []
