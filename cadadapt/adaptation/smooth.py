@@ -80,7 +80,8 @@ class FaceSmoother:
         d = np.flatnonzero(~free)
         obj = cls(face, np.asarray(vertices), np.asarray(free, dtype=bool))
         if len(f):
-            Lff = Lap[f][:, f].tocsc()
+            rows = Lap[f]                                    # the free rows, sliced once
+            Lff = rows[:, f].tocsc()
             # A free vertex with no path to a Dirichlet one (an island of
             # the grid on this face) has a singular row: pin it with a tiny
             # diagonal, so it simply does not move.
@@ -89,7 +90,7 @@ class FaceSmoother:
             # (minimum degree on A + A^T) and no row pivoting; some 30 % less
             # fill than the default column order, and a faster factorisation.
             obj._lu = splu(Lff, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True})
-            obj._coupling = Lap[f][:, d].tocsr()
+            obj._coupling = rows[:, d].tocsr()
         return obj
 
     def solve(self, delta_fixed: np.ndarray) -> np.ndarray:
