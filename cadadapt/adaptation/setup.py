@@ -133,7 +133,8 @@ def complete_corners(cad, grid: SurfaceGrid, tolerances: Tolerances = DEFAULT_TO
     if len(cand):
         dist = np.linalg.norm(grid.points[cand][None, :, :] - corners[:, None, :], axis=2)
         best = np.argmin(dist, axis=1)
-        d = np.where(dist[np.arange(len(corners)), best] <= radius, dist[np.arange(len(corners)), best], np.inf)
+        nearest = dist[np.arange(len(corners)), best]
+        d = np.where(nearest < radius, nearest, np.inf)         # the tree's own bound: strictly within
         near = cand[best]
     faces, uv = np.array(assoc.faces), np.array(assoc.uv)
     done = []
