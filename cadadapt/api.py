@@ -26,17 +26,27 @@ __all__ = ["mesh", "associate", "adapt", "compare_methods", "comparison_table", 
 METHODS = ("nurbs", "rbf")
 
 
-def mesh(cad, *, size: float | None = None, vertices: int | None = None, tolerances: Tolerances = DEFAULT_TOLERANCES,
-         return_report: bool = False):
+def mesh(cad, *, size: float | None = None, vertices: int | None = None, size_on=None,
+         tolerances: Tolerances = DEFAULT_TOLERANCES, return_report: bool = False):
     """Surface grid of ``cad`` by gmsh, association included.
+
+    By default every face is sized by its own extent (bounding-box diagonal
+    / 30), so a wing in a far-field sphere is meshed at the wing's scale;
+    every face keeps at least about 50 vertices, and faces below 50 are
+    named in a warning. The vertex count is estimated first and a grid that
+    would not fit in memory is refused (:class:`UserInputError`).
 
     Parameters
     ----------
     cad : CadModel
     size : float, optional
-        Element size away from edges (model units).
+        Element size away from edges on every face (model units).
     vertices : int, optional
-        Target vertex count instead of a size.
+        Target vertex count instead of a size, spread by area.
+    size_on : dict, optional
+        Element size on named faces: ``{"wing": 0.02, "4,5,6": 0.01, 7: 0.005}``
+        (a component name, a face list as text, a face index or a tuple of
+        indices; sizes in model units).
     return_report : bool
         Also return the meshing statistics (sizes, counts, timings, worst
         distance to the CAD).
@@ -48,7 +58,7 @@ def mesh(cad, *, size: float | None = None, vertices: int | None = None, toleran
     """
     from .grid.mesh import mesh_surface
 
-    m = mesh_surface(cad, size=size, vertices=vertices, tolerances=tolerances)
+    m = mesh_surface(cad, size=size, vertices=vertices, size_on=size_on, tolerances=tolerances)
     grid = m.to_pyvista()
     return (grid, m.stats) if return_report else grid
 

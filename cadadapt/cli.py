@@ -79,8 +79,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("cad", metavar="CAD", help="IGES or STEP file")
     p.add_argument("-o", "--output", required=True, metavar="GRID", help="grid file to write (.vtu, .vtk, .msh, ...)")
     g = p.add_mutually_exclusive_group()
-    g.add_argument("--size", type=_positive_float, metavar="H", help="element size away from edges (model units; default: the size that gives --vertices)")
-    g.add_argument("--vertices", type=_positive_int, metavar="N", help="target number of vertices (default: 20000 when neither --size nor --vertices is given)")
+    g.add_argument("--size", type=_positive_float, metavar="H",
+                   help="element size away from edges on every face (model units; default: each face's own "
+                        "extent / 30, or the size that gives --vertices)")
+    g.add_argument("--vertices", type=_positive_int, metavar="N",
+                   help="target number of vertices, spread by area (default: none, each face sized by its own "
+                        "extent / 30 when neither --size nor --vertices is given)")
+    p.add_argument("--size-on", action="append", default=[], type=_size_on, metavar="NAME_OR_FACES=H",
+                   help="element size H on a component or faces, e.g. wing=0.02 or 4,5,6=0.01 or 4-6=0.01 "
+                        "(repeatable; taken as given: a face left with fewer than 50 vertices is named in a warning)")
     p.add_argument("--json", action="store_true", help="print the meshing statistics as JSON")
     _add_component_option(p)
     _add_units_option(p)
@@ -185,6 +192,15 @@ def _cmd_inspect(args) -> int:
     return EXIT_OK
 
 
+def _size_on(text):
+    """``NAME_OR_FACES=H`` -> (key, H); the key is resolved against the CAD
+    (a component name or a face list) once it is loaded."""
+    key, sep, value = text.rpartition("=")
+    if not sep or not key.strip():
+        raise argparse.ArgumentTypeError(f"{text!r}: expected NAME=H or FACES=H (e.g. wing=0.02, 4,5,6=0.01)")
+    return key.strip(), _positive_float(value)
+
+
 def _positive_float(text):
     try:
         x = float(text)
@@ -235,7 +251,10 @@ def _cmd_mesh(args) -> int:
     with Outputs([args.cad]) as out:
         target = out.stage(args.output, check=_grid_suffix)
         cad = load_cad(args.cad, components=_components(args.component), units=args.units)
-        grid, stats = mesh(cad, size=args.size, vertices=args.vertices, return_report=True)
+        size_on: dict = {}
+        for key, h in args.size_on:
+            size_on[key] = min(h, size_on.get(key, h))
+        grid, stats = mesh(cad, size=args.size, vertices=args.vertices, size_on=size_on, return_report=True)
         save_grid(grid, target)
         out.commit()
     if args.json:

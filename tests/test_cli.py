@@ -107,7 +107,7 @@ def test_inspect_table_gives_each_faces_box_and_the_edge_summary(cad_model, caps
 
 @pytest.mark.parametrize("command,needles", [
     ("adapt", ["default: nurbs", "Deformation spec", "default: linear", "default: 0.001"]),
-    ("mesh", ["default: 20000", "default: the size that gives"]),
+    ("mesh", ["default: each face's own extent / 30", "or the size that gives --vertices"]),
     ("associate", ["default: kdtree"]),
     ("demo", ["default: cadadapt_demo"]),
 ])

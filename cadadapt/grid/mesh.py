@@ -18,6 +18,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import math
+import re
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -122,9 +123,244 @@ def _face_sizes(gmsh, mapping: dict, face_sizes: dict | None) -> float | None:
     return float(min(face_sizes.values()))
 
 
+#: Default element size of a face: its extent (bounding-box diagonal) over
+#: this, so a wing in a far-field sphere gets elements of its own scale.
+FACE_EXTENT_DIVISIONS = 30.0
+#: Fewest vertices a face should get; faces below it are named in a warning.
+MIN_FACE_VERTICES = 50
+#: What the per-face floor aims at (the estimate is rough on small faces).
+_FLOOR_AIM = 80
+#: A face's floored size stays above its extent over this: a sliver face
+#: (a thin trailing edge) is resolved across by its edges, not refined
+#: until its area holds the floor.
+THIN_FACE_DIVISIONS = 400.0
+#: Edge spacing at least this many times the file's edge tolerance (closer
+#: curve nodes are one point of the CAD).
+MIN_SPACING_OVER_EDGE_TOLERANCE = 5.0
+#: Growth of the element size per unit distance from a curve finer than
+#: the faces around it.
+GRADING = 0.25
+#: Area of a vertex's share of equilateral triangles of side h: sqrt(3)/2 h^2.
+_AREA_PER_VERTEX = math.sqrt(3.0) / 2.0
+
+
+@dataclass(frozen=True)
+class FaceGeometry:
+    """What the sizing needs of each face, indexed by face.
+
+    Attributes
+    ----------
+    area : (F,) float
+        Surface area (gmsh's OCC mass).
+    extent : (F,) float
+        Diagonal of the face's bounding box.
+    curves : list of (F) lists of int
+        gmsh curve tags bounding each face.
+    curve_length : dict of int to float
+        Length of each curve.
+    """
+
+    area: np.ndarray
+    extent: np.ndarray
+    curves: list
+    curve_length: dict
+
+
+def _face_geometry(gmsh, cad, mapping: dict[int, int]) -> FaceGeometry:
+    area = np.zeros(cad.n_faces)
+    curves: list = [[] for _ in range(cad.n_faces)]
+    for tag, f in mapping.items():
+        area[f] = gmsh.model.occ.getMass(2, tag)
+        curves[f] = [int(c) for c in gmsh.model.getAdjacencies(2, tag)[1]]
+    extent = np.array([float(np.linalg.norm(np.subtract(*face.bbox[::-1]))) for face in cad.faces])
+    length = {int(c): float(gmsh.model.occ.getMass(1, c)) for _, c in gmsh.model.getEntities(1)}
+    return FaceGeometry(area, extent, curves, length)
+
+
+def resolve_size_on(cad, size_on) -> dict[int, float]:
+    """Face index -> element size from ``size_on``.
+
+    Parameters
+    ----------
+    cad : CadModel
+    size_on : mapping, optional
+        Keys name faces: a component name (``"wing"``), a face list as text
+        (``"4,5,6"``, ``"4-6"``), a face index or a sequence of indices;
+        values are element sizes in model units. A face named twice takes
+        the smaller size.
+
+    Returns
+    -------
+    dict of int to float
+    """
+    out: dict[int, float] = {}
+    for key, value in dict(size_on or {}).items():
+        try:
+            h = float(value)
+        except (TypeError, ValueError):
+            raise UserInputError(f"--size-on {key}={value}: the size is not a number") from None
+        if not (math.isfinite(h) and h > 0):
+            raise UserInputError(f"--size-on {key}={value}: the size must be a positive length")
+        if isinstance(key, str) and key.strip() in cad.components:
+            faces = list(cad.components[key.strip()])
+        elif isinstance(key, str):
+            faces = []
+            for part in key.split(","):
+                m = re.fullmatch(r"\s*(\d+)\s*(?:-\s*(\d+)\s*)?", part)
+                if m is None:
+                    raise UserInputError(f"--size-on {key}={value}: {key.strip()!r} is neither a component "
+                                         f"({', '.join(sorted(cad.components)) or 'none'}) nor a face list "
+                                         "such as 4,5,6 or 4-6")
+                faces.extend(range(int(m.group(1)), int(m.group(2) or m.group(1)) + 1))
+        else:
+            faces = [int(k) for k in np.atleast_1d(np.asarray(key)).ravel()]
+        bad = [f for f in faces if not 0 <= f < cad.n_faces]
+        if bad or not faces:
+            raise UserInputError(f"--size-on {key}={value}: faces {bad or 'none'} are not faces of {cad.path} "
+                                 f"(0-{cad.n_faces - 1})")
+        for f in faces:
+            out[f] = min(h, out.get(f, math.inf))
+    return out
+
+
+def _size_for_count(geometry: FaceGeometry, count: float, edge_factor: float) -> np.ndarray:
+    """The size at which each face would hold ``count`` vertices: its area
+    over a vertex's share of triangles plus its perimeter at the edge size,
+    A / (sqrt(3)/2 h^2) + P / (ef h) = count, solved for h (F,). A sliver
+    (a thin trailing edge) holds its vertices on its edges, so its size is
+    not driven down by its small area."""
+    a = geometry.area / _AREA_PER_VERTEX
+    b = np.array([sum(geometry.curve_length[c] for c in cs) for cs in geometry.curves]) / edge_factor
+    # 1 / h is the positive root of a x^2 + b x - count = 0 (a stable form).
+    x = 2.0 * count / (b + np.sqrt(b * b + 4.0 * a * count))
+    return 1.0 / np.maximum(x, 1e-300)
+
+
+def plan_face_sizes(geometry: FaceGeometry, base, *, edge_tolerance: float, edge_factor: float,
+                    given=None):
+    """Element size of every face: ``base`` (the default extent / 30, the
+    user's size or the size a vertex count gives), made finer where the
+    face would get fewer than about 80 vertices (counting the ones on its
+    edges), but not below its extent / 400; never below 5 edge tolerances
+    at its edges.
+
+    Parameters
+    ----------
+    geometry : FaceGeometry
+    base : (F,) float
+    given : dict of int to float, optional
+        Sizes the user gave for faces (``size_on``): taken as they are
+        (no floor; a face left with few vertices is named in a warning).
+    edge_tolerance : float
+        The file's edge tolerance (model units).
+    edge_factor : float
+        Size at the edges as a fraction of the face's.
+
+    Returns
+    -------
+    (F,) float
+    """
+    base = np.asarray(base, dtype=float)
+    floor = np.maximum(_size_for_count(geometry, _FLOOR_AIM, edge_factor), geometry.extent / THIN_FACE_DIVISIONS)
+    h = np.minimum(base, floor)
+    for f, hf in (given or {}).items():
+        h[f] = hf
+    return np.maximum(h, MIN_SPACING_OVER_EDGE_TOLERANCE * edge_tolerance / edge_factor)
+
+
+def estimate_vertices(geometry: FaceGeometry, h, edge_factor: float) -> int:
+    """About how many vertices the sizes ``h`` (F,) give: each face's area
+    over a vertex's share of triangles at its size, plus, along each of
+    its curves (length l, size h_c, the finest of the curve's faces), the
+    band of the edge refinement (ef h_c to h_c over 4 h_c: about 13 l /
+    h_c) and the grading from h_c up to the face's h (l / (sqrt(3)/2 g)
+    (1 / h_c - 1 / h)); a face holds at most its area at the edge size."""
+    h = np.asarray(h, dtype=float)
+    curve_h: dict[int, float] = {}
+    for f, cs in enumerate(geometry.curves):
+        for c in cs:
+            curve_h[c] = min(curve_h.get(c, math.inf), h[f])
+    n = 0.0
+    for f, cs in enumerate(geometry.curves):
+        face = geometry.area[f] / (_AREA_PER_VERTEX * h[f] ** 2)
+        for c in cs:
+            length, hc = geometry.curve_length[c], curve_h[c]
+            face += 13.0 * length / hc + length / (_AREA_PER_VERTEX * GRADING) * max(1.0 / hc - 1.0 / h[f], 0.0)
+        finest = min((curve_h[c] for c in cs), default=h[f])
+        n += min(face, geometry.area[f] / (_AREA_PER_VERTEX * (edge_factor * finest) ** 2))
+    return int(min(n, 1e18))
+
+
+def _set_face_fields(gmsh, mapping: dict[int, int], geometry: FaceGeometry, h, edge_factor: float,
+                     curvature: int, min_size: float) -> None:
+    """Background size field for per-face sizes ``h`` (F,): each face's
+    own size inside it, and at every curve the finest size of its faces
+    times ``edge_factor``, growing away from the curve at the rate the
+    uniform sizing has (from ef H at H / 2 to H at 4 H), into every face
+    it reaches: a coarse far field grades from a fine wing's edges."""
+    h = np.asarray(h, dtype=float)
+    big = float(h.max())
+    gmsh.option.setNumber("Mesh.MeshSizeMax", big)
+    gmsh.option.setNumber("Mesh.MeshSizeFromCurvature", int(curvature))
+    gmsh.option.setNumber("Mesh.MeshSizeMin", min_size)
+    # The sizes interpolated from the boundary would spread a fine edge's
+    # size over a whole coarse face; the grading below does it by distance.
+    gmsh.option.setNumber("Mesh.MeshSizeExtendFromBoundary", 0)
+    field = gmsh.model.mesh.field
+    for tag in list(field.list()):
+        field.remove(int(tag))
+    curve_h: dict[int, float] = {}
+    for tag, f in mapping.items():
+        for c in geometry.curves[f]:
+            curve_h[c] = min(curve_h.get(c, math.inf), float(h[f]))
+    # Curves grouped by size (bins of 2^(1/4), each at its finest): a few
+    # distance fields, not one per curve.
+    groups: dict[int, list] = {}
+    for c, hc in sorted(curve_h.items()):
+        groups.setdefault(int(math.floor(4.0 * math.log2(hc))), []).append(c)
+    parts = []
+    for _, cs in sorted(groups.items()):
+        hg = min(curve_h[c] for c in cs)
+        d = field.add("Distance")
+        field.setNumbers(d, "CurvesList", cs)
+        field.setNumber(d, "Sampling", 100)
+        # At the curve: the uniform sizing's refinement, ef h at h / 2 to h
+        # at 4 h (nothing beyond) ...
+        t = field.add("Threshold")
+        field.setNumber(t, "InField", d)
+        field.setNumber(t, "SizeMin", edge_factor * hg)
+        field.setNumber(t, "SizeMax", hg)
+        field.setNumber(t, "DistMin", 0.5 * hg)
+        field.setNumber(t, "DistMax", 4.0 * hg)
+        field.setNumber(t, "StopAtDistMax", 1)
+        parts.append(t)
+        if hg < big:
+            # ... then h grows by GRADING per unit distance up to the largest
+            # size, into the coarser faces around.
+            t = field.add("Threshold")
+            field.setNumber(t, "InField", d)
+            field.setNumber(t, "SizeMin", hg)
+            field.setNumber(t, "SizeMax", big)
+            field.setNumber(t, "DistMin", 4.0 * hg)
+            field.setNumber(t, "DistMax", 4.0 * hg + (big - hg) / GRADING)
+            parts.append(t)
+    for tag, f in sorted(mapping.items()):
+        if h[f] < big:
+            k = field.add("Constant")
+            field.setNumbers(k, "SurfacesList", [tag])
+            field.setNumber(k, "IncludeBoundary", 1)
+            field.setNumber(k, "VIn", float(h[f]))
+            field.setNumber(k, "VOut", big)
+            parts.append(k)
+    m = field.add("Min")
+    field.setNumbers(m, "FieldsList", parts)
+    field.setAsBackgroundMesh(m)
+
+
 def _set_sizes(gmsh, h: float, edge_factor: float, curvature: int, smallest: float | None = None) -> None:
     gmsh.option.setNumber("Mesh.MeshSizeMax", h)
     gmsh.option.setNumber("Mesh.MeshSizeFromCurvature", int(curvature))
+    gmsh.option.setNumber("Mesh.MeshSizeExtendFromBoundary", 1)
     # Without a floor, curvature sizing runs away at degenerate points.
     gmsh.option.setNumber("Mesh.MeshSizeMin", min(h, smallest or h) * edge_factor * 0.5)
     for tag in list(gmsh.model.mesh.field.list()):
@@ -148,6 +384,21 @@ def _generate(gmsh, size, edge_factor, curvature, smallest=None) -> int:
     _set_sizes(gmsh, size, edge_factor, curvature, smallest)
     gmsh.model.mesh.generate(2)
     return len(gmsh.model.mesh.getNodes()[0])
+
+
+def _generate_faces(gmsh, mapping, geometry, h, edge_factor, curvature, min_size) -> int:
+    """Mesh all surfaces at the per-face sizes ``h`` (F,); return the
+    vertex count."""
+    gmsh.model.mesh.clear()
+    _set_face_fields(gmsh, mapping, geometry, h, edge_factor, curvature, min_size)
+    gmsh.model.mesh.generate(2)
+    return len(gmsh.model.mesh.getNodes()[0])
+
+
+def _interior_nodes(gmsh, mapping, faces) -> int:
+    """Nodes inside the surfaces of ``faces`` (their edges left out)."""
+    by_face = {f: t for t, f in mapping.items()}
+    return sum(len(gmsh.model.mesh.getNodes(2, by_face[int(f)], includeBoundary=False)[0]) for f in faces)
 
 
 def _extract(gmsh, mapping: dict[int, int]):
@@ -338,9 +589,21 @@ def _orient(cad, points, tris, tri_face, faces, uv):
 
 def mesh_surface(cad, *, size: float | None = None, vertices: int | None = None,
                  edge_factor: float = 0.35, curvature: int = 0, max_passes: int = 4,
-                 face_sizes: dict | None = None,
+                 face_sizes: dict | None = None, size_on=None,
                  tolerances: Tolerances = DEFAULT_TOLERANCES) -> SurfaceMesh:
     """Triangulate every face of ``cad`` with gmsh, association included.
+
+    Sizing: with neither ``size`` nor ``vertices``, each face's element
+    size is its own extent (bounding-box diagonal) / 30, so a small body in
+    a large far field is resolved at its own scale; with ``size`` every face
+    has H; with ``vertices`` H is the size that gives about N vertices,
+    spread by area. In every case a face that would get fewer than about 80
+    vertices is made finer (not below its extent / 400), ``size_on`` sets
+    the size of the faces it names as given, no size puts curve nodes
+    closer than 5 edge tolerances,
+    and the size grows from each edge's finest face into its neighbours
+    (a far field grades from the wing). The count is estimated before gmsh
+    runs, and a grid that does not fit in memory is refused at once.
 
     Parameters
     ----------
@@ -357,14 +620,21 @@ def mesh_surface(cad, *, size: float | None = None, vertices: int | None = None,
         Elements per 2 pi of curvature (gmsh's ``Mesh.MeshSizeFromCurvature``:
         leading edges, fuselage nose); 0 (default) sizes by H and the edges only.
     face_sizes : dict of int to float, optional
-        Element size on given faces (e.g. a wing inside a far-field box).
+        Size at the corner points of given faces (gmsh point sizes; the
+        interior follows by interpolation). ``size_on`` is the stronger form.
+    size_on : mapping, optional
+        Element size on named faces: keys a component name, a face list
+        (``"4,5,6"``, ``"4-6"``), a face index or a sequence of indices
+        (:func:`resolve_size_on`); values sizes in model units.
     tolerances : Tolerances
 
     Returns
     -------
     SurfaceMesh
         Conforming across shared edges (one vertex per location), every
-        vertex on its face(s) to about 1e-10 L.
+        vertex on its face(s) to about 1e-10 L. ``stats`` holds the sizes,
+        the estimate, the vertices of each face and the faces below
+        :data:`MIN_FACE_VERTICES` (also named in a warning).
     """
     if size is not None and vertices is not None:
         raise UserInputError("give --size or --vertices, not both")
@@ -374,8 +644,14 @@ def mesh_surface(cad, *, size: float | None = None, vertices: int | None = None,
         raise UserInputError(f"--vertices must be at least 20, got {vertices}")
     if vertices is not None:
         check_memory(int(vertices), "--vertices")
+    overrides = resolve_size_on(cad, size_on)
+    option = "--size" if size is not None else "--vertices" if vertices is not None else "the default sizes"
+    if overrides:
+        option += " with --size-on"
     t0 = time.perf_counter()
-    with temporary_folder("cadadapt-mesh-") as tmp, gmsh_session(threads=2) as gmsh:
+    # One thread: gmsh's parallel surface meshing gives a different grid
+    # from run to run; the same input and options must give the same grid.
+    with temporary_folder("cadadapt-mesh-") as tmp, gmsh_session(threads=1) as gmsh:
         brep = str(Path(tmp) / "model.brep")
         # The NURBS form cadadapt evaluates, sewn where the file is not.
         cad.write_brep(brep, tolerances=tolerances)
@@ -384,31 +660,66 @@ def mesh_surface(cad, *, size: float | None = None, vertices: int | None = None,
         gmsh.model.occ.synchronize()
         mapping = _match_surfaces(gmsh, cad, 1e-9 * cad.size)
         smallest = _face_sizes(gmsh, mapping, face_sizes)
-        area = sum(gmsh.model.occ.getMass(2, t) for t in mapping)
-        if size is not None:
-            # The count a size gives: the area over a triangle's, twice over
-            # for the refinement at the edges; refused before gmsh meshes.
-            check_memory(int(min(4.0 * area / (math.sqrt(3.0) * size * size), 1e18)), "--size")
+        geometry = _face_geometry(gmsh, cad, mapping)
+        area = float(geometry.area.sum())
+
+        def plan(h):
+            base = np.broadcast_to(np.asarray(h, dtype=float), (cad.n_faces,))
+            return plan_face_sizes(geometry, base, edge_tolerance=cad.edge_tolerance, edge_factor=edge_factor,
+                                   given=overrides)
+
+        default = size is None and vertices is None
+        if default:
+            estimate = estimate_vertices(geometry, plan(geometry.extent / FACE_EXTENT_DIVISIONS), edge_factor)
+        elif size is not None:
+            estimate = estimate_vertices(geometry, plan(size), edge_factor)
+        else:
+            estimate = int(vertices)
+        log.info("mesh: about %s vertices expected (%s)", f"{estimate:,}", option)
+        # Refused before gmsh meshes (a size too small for the memory).
+        check_memory(estimate, option)
         gmsh.option.setNumber("Mesh.Algorithm", 6)
-        gmsh.option.setNumber("Mesh.MaxNumThreads2D", 2)
+        gmsh.option.setNumber("Mesh.MaxNumThreads2D", 1)
+        gmsh.option.setNumber("Mesh.RandomSeed", 1)
+        min_size = MIN_SPACING_OVER_EDGE_TOLERANCE * cad.edge_tolerance
         target = int(vertices) if vertices is not None else None
-        if size is None:
-            # A cheap calibration pass at a coarse size: the vertex count
-            # scales as 1 / H^2 (edge refinement included), so one pass
-            # predicts the size for the target count.
-            h_cal = math.sqrt(2.0 * area / (math.sqrt(3.0) * 0.5 * max(target or 20000, 20) / 16.0))
-            n_cal = _generate(gmsh, h_cal, edge_factor, curvature, smallest)
-            size = h_cal * math.sqrt(n_cal / (target or 20000))
-            log.info("gmsh calibration: H = %.4g gives %d vertices", h_cal, n_cal)
         passes = []
-        for k in range(max_passes if target is not None else 1):
+        if default:
+            h = plan(geometry.extent / FACE_EXTENT_DIVISIONS)
             t1 = time.perf_counter()
-            n = _generate(gmsh, size, edge_factor, curvature, smallest)
-            passes.append({"size": size, "vertices": n, "seconds": time.perf_counter() - t1})
-            log.info("gmsh pass %d: H = %.4g, %d vertices", k + 1, size, n)
-            if target is None or abs(n - target) <= 0.05 * target:
-                break
-            size *= math.sqrt(n / target)
+            n = _generate_faces(gmsh, mapping, geometry, h, edge_factor, curvature,
+                                max(0.5 * edge_factor * float(h.min()), min_size))
+            passes.append({"size": float(h.max()), "vertices": n, "seconds": time.perf_counter() - t1})
+            log.info("gmsh: per-face sizes %.4g to %.4g, %d vertices", h.min(), h.max(), n)
+        else:
+            if size is None:
+                # A cheap calibration pass at a coarse size: the vertex count
+                # scales as 1 / H^2 (edge refinement included), so one pass
+                # predicts the size for the target count.
+                h_cal = math.sqrt(2.0 * area / (math.sqrt(3.0) * 0.5 * max(target or 20000, 20) / 16.0))
+                n_cal = _generate(gmsh, h_cal, edge_factor, curvature, smallest)
+                size = h_cal * math.sqrt(n_cal / (target or 20000))
+                log.info("gmsh calibration: H = %.4g gives %d vertices", h_cal, n_cal)
+            for k in range(max_passes if target is not None else 1):
+                t1 = time.perf_counter()
+                h = plan(size)
+                own = np.flatnonzero(h != size)      # faces at their own size (floor, --size-on)
+                if len(own):
+                    n = _generate_faces(gmsh, mapping, geometry, h, edge_factor, curvature,
+                                        max(0.5 * edge_factor * min(float(h.min()), smallest or math.inf), min_size))
+                else:
+                    n = _generate(gmsh, size, edge_factor, curvature, smallest)
+                passes.append({"size": size, "vertices": n, "seconds": time.perf_counter() - t1})
+                log.info("gmsh pass %d: H = %.4g, %d vertices (%d faces at their own size)", k + 1, size, n,
+                         len(own))
+                if target is None or abs(n - target) <= 0.05 * target:
+                    break
+                # Only the faces at H follow H (as 1 / H^2).
+                fixed = _interior_nodes(gmsh, mapping, own) if len(own) else 0
+                if target - fixed <= 0.1 * target:
+                    log.info("mesh: the faces at their own size hold %d vertices of the %d asked for", fixed, target)
+                    break
+                size *= math.sqrt(max(n - fixed, 1) / (target - fixed))
         coords, tris, tri_face, node_idx, node_face, node_uv = _extract(gmsh, mapping)
     faces, uv, nfaces = _associate_nodes(len(coords), node_idx, node_face, node_uv)
     if np.any(faces[:, 0] < 0):
@@ -437,8 +748,16 @@ def mesh_surface(cad, *, size: float | None = None, vertices: int | None = None,
     tris = _orient(cad, points, tris, tri_face, faces, uv)
     grid = SurfaceGrid.from_arrays(points, tris, *(a for k in range(SLOTS) for a in (faces[:, k], uv[:, k])))
     dev = cad_deviation(cad, grid)
+    a = grid.association.faces
+    per_face = np.bincount(a[a >= 0], minlength=cad.n_faces)
+    few = np.flatnonzero(per_face < MIN_FACE_VERTICES)
+    if len(few):
+        log.warning("mesh: faces %s get fewer than %d vertices (%s); give them a size with --size-on %s=H",
+                    ", ".join(map(str, few)), MIN_FACE_VERTICES, ", ".join(map(str, per_face[few])),
+                    ",".join(map(str, few)))
     stats = {
-        "size": size, "passes": passes, "n_vertices": len(points), "n_triangles": len(tris),
+        "size": size, "face_sizes": [float(x) for x in h], "estimated_vertices": estimate,
+        "vertices_per_face": per_face.tolist(), "faces_below_min_vertices": few.tolist(), "passes": passes, "n_vertices": len(points), "n_triangles": len(tris),
         "n_edge_vertices": int((grid.association.n_faces == 2).sum()),
         "n_corner_vertices": int((grid.association.n_faces == 3).sum()),
         "n_vertices_on_more_than_3_faces": int((nfaces > SLOTS).sum()), "max_cad_deviation": dev,

@@ -1,0 +1,145 @@
+"""Sizing of ``cadadapt mesh`` (issue 17): per-face default sizes, ``size_on``
+/ ``--size-on``, the floor of vertices per face and its warning, the estimate
+and the refusal before gmsh runs, the same grid twice."""
+
+from __future__ import annotations
+
+import logging
+import time
+
+import numpy as np
+import pytest
+
+import cadadapt as ca
+from cadadapt.cli import main
+from cadadapt.grid.mesh import MIN_FACE_VERTICES, mesh_surface, resolve_size_on
+
+from conftest import STEP_MODELS
+
+M6 = "onera-m6-sharp-te.stp"          # the ONERA M6 wing in a far-field sphere (radius 100 chords)
+F6 = str(STEP_MODELS / "f6_wingbody_coarse.step")
+
+
+def per_face(cad, grid) -> np.ndarray:
+    """Vertices of each face (a vertex on an edge counts for each of its faces)."""
+    a = grid.association.faces
+    return np.bincount(a[a >= 0], minlength=cad.n_faces)
+
+
+@pytest.fixture(scope="module")
+def m6_default(cad_model, surface_mesh):
+    cad = cad_model(M6)
+    return cad, surface_mesh(cad)
+
+
+def test_m6_defaults_resolve_the_wing_in_its_sphere(m6_default):
+    cad, m = m6_default
+    wing = cad.components["body"]
+    on_wing = np.isin(m.grid.association.cad_face, wing)
+    counts = per_face(cad, m.grid)
+    print(f"M6 defaults: {m.grid.n_vertices} vertices, {on_wing.mean():.0%} on the wing, "
+          f"fewest on a face {counts.min()} (face {counts.argmin()}), estimate {m.stats['estimated_vertices']}")
+    assert on_wing.mean() >= 0.40
+    assert counts.min() >= MIN_FACE_VERTICES
+    assert m.stats["faces_below_min_vertices"] == []
+    assert m.stats["vertices_per_face"] == counts.tolist()
+    # The estimate made before gmsh ran is the right order of magnitude.
+    assert 0.5 <= m.stats["estimated_vertices"] / m.grid.n_vertices <= 2.0
+    # Each face at its own scale: the wing's elements far finer than the sphere's.
+    h = np.asarray(m.stats["face_sizes"])
+    assert h[wing].max() < 0.02 * h[cad.components["farfield"]].min()
+
+
+def test_m6_vertex_count_is_spread_by_area_with_the_floor(cad_model, surface_mesh):
+    cad = cad_model(M6)
+    m = surface_mesh(cad, 5000)                      # test_invert's and test_foreign_grids' grid
+    counts = per_face(cad, m.grid)
+    print(f"M6 --vertices 5000: {m.grid.n_vertices} vertices, per face {counts.tolist()}")
+    # By area the wing would get nothing (a 1e-4 share); the floor gives every face its vertices.
+    assert counts.min() >= MIN_FACE_VERTICES
+    assert abs(m.grid.n_vertices - 5000) <= 0.15 * 5000
+
+
+def test_size_on_takes_names_and_face_lists_alike(cad_model):
+    cad = cad_model(F6)
+    wing = cad.components["wing"]
+    ref = {f: 7.0 for f in wing}
+    for key in ("wing", f"{wing[0]}-{wing[-1]}", ",".join(map(str, wing)), tuple(wing)):
+        assert resolve_size_on(cad, {key: 7.0}) == ref
+    assert resolve_size_on(cad, {"wing": 7.0, "0": 3.0, 1: 9.0}) == {**ref, 0: 3.0}     # the finer wins
+    big = [0, 1, 2, 3]                              # the wing's upper and lower surfaces
+    a = mesh_surface(cad, size=60.0, size_on={"0-3": 12.0})
+    b = mesh_surface(cad, size=60.0, size_on={tuple(big): 12.0})
+    assert np.array_equal(a.grid.points, b.grid.points) and np.array_equal(a.grid.triangles, b.grid.triangles)
+    plain = mesh_surface(cad, size=60.0)
+    # At H = 60 those faces are at their floors (31 to 49): 12 is finer on each, the others are as they were.
+    h0, h1 = np.asarray(plain.stats["face_sizes"]), np.asarray(a.stats["face_sizes"])
+    assert np.all(h0[big] > 12.0) and np.all(h1[big] == 12.0)
+    rest = np.setdiff1d(np.arange(cad.n_faces), big)
+    assert np.array_equal(h0[rest], h1[rest])
+    n0, n1 = per_face(cad, plain.grid), per_face(cad, a.grid)
+    # (31 / 12)^2 = 6.7 times the density inside; the edges, refined either way, hold many of them.
+    assert np.all(n1[big] >= 1.5 * n0[big])
+
+
+def test_size_on_errors_name_the_entry(cad_model):
+    cad = cad_model(F6)
+    for spec, needle in [({"tail": 1.0}, "'tail' is neither a component"), ({"3,99": 1.0}, "faces [99]"),
+                         ({"wing": -1.0}, "positive"), ({"wing": "x"}, "not a number")]:
+        with pytest.raises(ca.UserInputError, match=needle.replace("[", r"\[").replace("]", r"\]")):
+            ca.mesh(cad, size_on=spec)
+
+
+def test_cli_size_on_equals_the_api(cad_model, tmp_path, capsys):
+    cad = cad_model(F6)
+    out = tmp_path / "g.vtu"
+    assert main(["mesh", F6, "-o", str(out), "--size", "60", "--size-on", "wing=30", "--size-on", "10=40",
+                 "--size-on", "0,1=20"]) == 0
+    grid = ca.load_grid(out)
+    ref = ca.mesh(cad, size=60.0, size_on={"wing": 30.0, "10": 40.0, "0,1": 20.0})
+    assert np.array_equal(np.asarray(grid.points), np.asarray(ref.points))
+    assert main(["mesh", F6, "-o", str(tmp_path / "h.vtu"), "--size-on", "wing"]) == 2
+    assert "expected NAME=H" in capsys.readouterr().err
+
+
+def test_faces_left_with_few_vertices_are_named(cad_model, caplog, tmp_path, capsys):
+    cad = cad_model(M6)
+    # The user's size is taken as given: a wing at half its span is not resolved.
+    with caplog.at_level(logging.WARNING, logger="cadadapt"):
+        m = mesh_surface(cad, size_on={"body": 0.5})
+    counts = per_face(cad, m.grid)
+    few = np.flatnonzero(counts < MIN_FACE_VERTICES)
+    assert len(few) and m.stats["faces_below_min_vertices"] == few.tolist()
+    lines = [r.getMessage() for r in caplog.records if "fewer than" in r.getMessage()]
+    assert len(lines) == 1 and f"faces {', '.join(map(str, few))} get fewer than {MIN_FACE_VERTICES}" in lines[0]
+    # The command line says it on stderr and still writes the grid.
+    capsys.readouterr()
+    assert main(["mesh", str(cad.path), "-o", str(tmp_path / "g.vtu"), "--size-on", "body=0.5"]) == 0
+    assert f"faces {', '.join(map(str, few))} get fewer than" in capsys.readouterr().err
+
+
+def test_a_size_too_small_for_the_memory_is_refused_at_once(cad_model, tmp_path, capsys):
+    cad = cad_model(M6)
+    t0 = time.perf_counter()
+    with pytest.raises(ca.UserInputError, match="GB of memory") as err:
+        ca.mesh(cad, size_on={"body": 1e-5})
+    assert "--size-on" in str(err.value)
+    assert main(["mesh", str(cad.path), "-o", str(tmp_path / "g.vtu"), "--size-on", "body=1e-5"]) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and "GB of memory" in lines[0]
+    assert list(tmp_path.iterdir()) == []
+    print(f"refused in {time.perf_counter() - t0:.2f} s (CAD cached)")
+
+
+@pytest.mark.parametrize("name,options", [
+    pytest.param(F6, {"vertices": 4000}, id="f6-vertices"),
+    pytest.param(M6, {}, id="m6-defaults"),
+])
+def test_the_same_input_gives_the_same_grid(cad_model, surface_mesh, name, options):
+    cad = cad_model(name)
+    first = surface_mesh(cad, **options)             # the session's grid
+    again = mesh_surface(cad, **options)
+    for a, b in [(first.grid.points, again.grid.points), (first.grid.triangles, again.grid.triangles),
+                 (first.grid.association.faces, again.grid.association.faces),
+                 (first.grid.association.uv, again.grid.association.uv), (first.triangle_face, again.triangle_face)]:
+        assert a.shape == b.shape and np.array_equal(a, b, equal_nan=True)
