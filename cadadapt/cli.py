@@ -261,7 +261,9 @@ def _cmd_mesh(args) -> int:
         sys.stdout.write(json.dumps(stats, indent=2, default=json_default) + "\n")
     else:
         sys.stdout.write(f"{args.output}: {stats['n_vertices']:,} vertices, {stats['n_triangles']:,} triangles, "
-                         f"max CAD deviation {stats['max_cad_deviation_over_L']:.1e} L, {stats['seconds']:.1f} s\n")
+                         f"max CAD deviation {stats['max_cad_deviation_over_L']:.1e} L, smallest angle "
+                         f"{stats['quality']['min_angle_deg']:.1f} deg ({stats['quality']['n_below_20_deg']:,} "
+                         f"triangles below 20), {stats['seconds']:.1f} s\n")
     return EXIT_OK
 
 

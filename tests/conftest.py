@@ -141,6 +141,12 @@ def surface_mesh():
     meshes: dict = {}
 
     def mesh(cad, vertices=None, **options):
+        # A vertex count or a size sizes by area alone unless a floor is
+        # asked for: the grids the tests on these files were written for
+        # (before the floor of vertices per face of issue 17); the default
+        # sizes keep theirs.
+        if vertices is not None or "size" in options:
+            options.setdefault("min_face_vertices", 0)
         key = (id(cad), vertices, _frozen(options))
         if key not in meshes:
             meshes[key] = (cad, mesh_surface(cad, vertices=vertices, **options))   # cad kept: its id stays its own

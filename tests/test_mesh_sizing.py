@@ -52,7 +52,7 @@ def test_m6_defaults_resolve_the_wing_in_its_sphere(m6_default):
 
 def test_m6_vertex_count_is_spread_by_area_with_the_floor(cad_model, surface_mesh):
     cad = cad_model(M6)
-    m = surface_mesh(cad, 5000)                      # test_invert's and test_foreign_grids' grid
+    m = surface_mesh(cad, 5000, min_face_vertices=MIN_FACE_VERTICES)   # test_invert's count, with the floor
     counts = per_face(cad, m.grid)
     print(f"M6 --vertices 5000: {m.grid.n_vertices} vertices, per face {counts.tolist()}")
     # By area the wing would get nothing (a 1e-4 share); the floor gives every face its vertices.
@@ -132,7 +132,7 @@ def test_a_size_too_small_for_the_memory_is_refused_at_once(cad_model, tmp_path,
 
 
 @pytest.mark.parametrize("name,options", [
-    pytest.param(F6, {"vertices": 4000}, id="f6-vertices"),
+    pytest.param(F6, {"vertices": 4000, "min_face_vertices": MIN_FACE_VERTICES}, id="f6-vertices"),
     pytest.param(M6, {}, id="m6-defaults"),
 ])
 def test_the_same_input_gives_the_same_grid(cad_model, surface_mesh, name, options):

@@ -128,8 +128,9 @@ def _face_sizes(gmsh, mapping: dict, face_sizes: dict | None) -> float | None:
 FACE_EXTENT_DIVISIONS = 30.0
 #: Fewest vertices a face should get; faces below it are named in a warning.
 MIN_FACE_VERTICES = 50
-#: What the per-face floor aims at (the estimate is rough on small faces).
-_FLOOR_AIM = 80
+#: What the per-face floor aims at, as a multiple of the fewest vertices
+#: asked for (the count of a small face is rough).
+_FLOOR_MARGIN = 1.6
 #: A face's floored size stays above its extent over this: a sliver face
 #: (a thin trailing edge) is resolved across by its edges, not refined
 #: until its area holds the floor.
@@ -237,7 +238,7 @@ def _size_for_count(geometry: FaceGeometry, count: float, edge_factor: float) ->
 
 
 def plan_face_sizes(geometry: FaceGeometry, base, *, edge_tolerance: float, edge_factor: float,
-                    given=None):
+                    given=None, min_vertices: int = MIN_FACE_VERTICES):
     """Element size of every face: ``base`` (the default extent / 30, the
     user's size or the size a vertex count gives), made finer where the
     face would get fewer than about 80 vertices (counting the ones on its
@@ -251,6 +252,9 @@ def plan_face_sizes(geometry: FaceGeometry, base, *, edge_tolerance: float, edge
     given : dict of int to float, optional
         Sizes the user gave for faces (``size_on``): taken as they are
         (no floor; a face left with few vertices is named in a warning).
+    min_vertices : int
+        The floor: sizes aim at 1.6 times this many vertices per face; 0
+        sizes by ``base`` alone.
     edge_tolerance : float
         The file's edge tolerance (model units).
     edge_factor : float
@@ -261,8 +265,10 @@ def plan_face_sizes(geometry: FaceGeometry, base, *, edge_tolerance: float, edge
     (F,) float
     """
     base = np.asarray(base, dtype=float)
-    floor = np.maximum(_size_for_count(geometry, _FLOOR_AIM, edge_factor), geometry.extent / THIN_FACE_DIVISIONS)
-    h = np.minimum(base, floor)
+    h = base.copy()
+    if min_vertices > 0:
+        floor = _size_for_count(geometry, _FLOOR_MARGIN * min_vertices, edge_factor)
+        h = np.minimum(h, np.maximum(floor, geometry.extent / THIN_FACE_DIVISIONS))
     for f, hf in (given or {}).items():
         h[f] = hf
     return np.maximum(h, MIN_SPACING_OVER_EDGE_TOLERANCE * edge_tolerance / edge_factor)
@@ -589,7 +595,7 @@ def _orient(cad, points, tris, tri_face, faces, uv):
 
 def mesh_surface(cad, *, size: float | None = None, vertices: int | None = None,
                  edge_factor: float = 0.35, curvature: int = 0, max_passes: int = 4,
-                 face_sizes: dict | None = None, size_on=None,
+                 face_sizes: dict | None = None, size_on=None, min_face_vertices: int = MIN_FACE_VERTICES,
                  tolerances: Tolerances = DEFAULT_TOLERANCES) -> SurfaceMesh:
     """Triangulate every face of ``cad`` with gmsh, association included.
 
@@ -598,7 +604,7 @@ def mesh_surface(cad, *, size: float | None = None, vertices: int | None = None,
     a large far field is resolved at its own scale; with ``size`` every face
     has H; with ``vertices`` H is the size that gives about N vertices,
     spread by area. In every case a face that would get fewer than about 80
-    vertices is made finer (not below its extent / 400), ``size_on`` sets
+    vertices (1.6 ``min_face_vertices``) is made finer (not below its extent / 400), ``size_on`` sets
     the size of the faces it names as given, no size puts curve nodes
     closer than 5 edge tolerances,
     and the size grows from each edge's finest face into its neighbours
@@ -626,6 +632,10 @@ def mesh_surface(cad, *, size: float | None = None, vertices: int | None = None,
         Element size on named faces: keys a component name, a face list
         (``"4,5,6"``, ``"4-6"``), a face index or a sequence of indices
         (:func:`resolve_size_on`); values sizes in model units.
+    min_face_vertices : int
+        The floor of vertices per face (default 50): a face sized to fewer
+        is made finer, and one left below it is named in a warning. 0 sizes
+        by area alone (a wing in a far field then gets almost nothing).
     tolerances : Tolerances
 
     Returns
@@ -666,7 +676,7 @@ def mesh_surface(cad, *, size: float | None = None, vertices: int | None = None,
         def plan(h):
             base = np.broadcast_to(np.asarray(h, dtype=float), (cad.n_faces,))
             return plan_face_sizes(geometry, base, edge_tolerance=cad.edge_tolerance, edge_factor=edge_factor,
-                                   given=overrides)
+                                   given=overrides, min_vertices=int(min_face_vertices))
 
         default = size is None and vertices is None
         if default:
@@ -750,10 +760,10 @@ def mesh_surface(cad, *, size: float | None = None, vertices: int | None = None,
     dev = cad_deviation(cad, grid)
     a = grid.association.faces
     per_face = np.bincount(a[a >= 0], minlength=cad.n_faces)
-    few = np.flatnonzero(per_face < MIN_FACE_VERTICES)
+    few = np.flatnonzero(per_face < min_face_vertices)
     if len(few):
         log.warning("mesh: faces %s get fewer than %d vertices (%s); give them a size with --size-on %s=H",
-                    ", ".join(map(str, few)), MIN_FACE_VERTICES, ", ".join(map(str, per_face[few])),
+                    ", ".join(map(str, few)), min_face_vertices, ", ".join(map(str, per_face[few])),
                     ",".join(map(str, few)))
     stats = {
         "size": size, "face_sizes": [float(x) for x in h], "estimated_vertices": estimate,
@@ -761,11 +771,43 @@ def mesh_surface(cad, *, size: float | None = None, vertices: int | None = None,
         "n_edge_vertices": int((grid.association.n_faces == 2).sum()),
         "n_corner_vertices": int((grid.association.n_faces == 3).sum()),
         "n_vertices_on_more_than_3_faces": int((nfaces > SLOTS).sum()), "max_cad_deviation": dev,
-        "max_cad_deviation_over_L": dev / cad.size, "seconds": time.perf_counter() - t0, **info,
+        "max_cad_deviation_over_L": dev / cad.size, "quality": cell_report(cad, grid, tri_face), **info,
+        "seconds": time.perf_counter() - t0,
     }
-    log.info("mesh: %d vertices, %d triangles, max CAD deviation %.2e L, %.1f s",
-             len(points), len(tris), dev / cad.size, stats["seconds"])
+    log.info("mesh: %d vertices, %d triangles, max CAD deviation %.2e L, smallest angle %.2f deg, %.1f s",
+             len(points), len(tris), dev / cad.size, stats["quality"]["min_angle_deg"], stats["seconds"])
     return SurfaceMesh(grid, tri_face.astype(np.int32), stats)
+
+
+def cell_report(cad, grid, triangle_face) -> dict:
+    """The cells' quality, by VTK's measure (not gmsh's): the smallest
+    angle of every triangle, its minimum and 1st percentile, how many
+    triangles have one below 20 and below 10 degrees, the worst triangle's
+    face and centre, and the pairs of vertices closer than 1e-9 L.
+
+    Parameters
+    ----------
+    cad : CadModel
+    grid : SurfaceGrid
+    triangle_face : (M,) int
+
+    Returns
+    -------
+    dict
+    """
+    from scipy.spatial import cKDTree
+
+    from .cells import cell_measures, to_unstructured
+
+    angle = cell_measures(to_unstructured(grid.points, grid.types, grid.cells), ("min_angle",))["min_angle"]
+    worst = int(np.argmin(angle))
+    return {
+        "min_angle_deg": float(angle[worst]), "p01_min_angle_deg": float(np.percentile(angle, 1)),
+        "n_below_20_deg": int((angle < 20.0).sum()), "n_below_10_deg": int((angle < 10.0).sum()),
+        "worst_triangle": {"index": worst, "face": int(triangle_face[worst]),
+                           "centre": grid.points[grid.triangles[worst]].mean(axis=0).tolist()},
+        "n_coincident_vertex_pairs": int(len(cKDTree(grid.points).query_pairs(1e-9 * cad.size))),
+    }
 
 
 def cad_deviation(cad, grid) -> float:
