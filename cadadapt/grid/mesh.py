@@ -727,7 +727,11 @@ def mesh_surface(cad, *, size: float | None = None, vertices: int | None = None,
                 # Only the faces at H follow H (as 1 / H^2).
                 fixed = _interior_nodes(gmsh, mapping, own) if len(own) else 0
                 if target - fixed <= 0.1 * target:
-                    log.info("mesh: the faces at their own size hold %d vertices of the %d asked for", fixed, target)
+                    # The floor of vertices per face (or the sizes given)
+                    # needs more than the count asked: said, not hidden.
+                    log.warning("mesh: the faces at their own size (the floor of %d vertices a face, --size-on) "
+                                "hold %s of the %s vertices asked for: the grid has %s", min_face_vertices,
+                                f"{fixed:,}", f"{target:,}", f"{n:,}")
                     break
                 size *= math.sqrt(max(n - fixed, 1) / (target - fixed))
         coords, tris, tri_face, node_idx, node_face, node_uv = _extract(gmsh, mapping)
