@@ -100,6 +100,50 @@ def test_a_junction_moved_across_the_seam_is_handed_to_the_next_patch(split_body
     assert np.array_equal(again.grid.association.faces[:, 0], faces[:, 0])
 
 
+def test_the_wing_moved_across_the_seam_moves_rigidly_with_its_seams(split_body, adapter):
+    # A translation along the fuselage's axis: the intersection translates
+    # with the wing, so every vertex on a wing face (its junction, the
+    # corner handed to the aft patch, the trailing-edge seam beside it)
+    # moves by exactly the vector and keeps its (u, v) on the wing. The
+    # trailing-edge seam was re-spaced from the corner's solve that stopped
+    # at the front patch's bound, before the hand-over moved the corner:
+    # its vertices slid up to 5 % of the chord along the edge, past each
+    # other on some meshes (2 inverted cells).
+    vec = np.array([0.10 * CHORD, 0.0, 0.0])
+    res = adapter.adapt(_translate(vec[0]))
+    assert res.report["intersection"]["n_handed_over"] >= 1
+    s = adapter.setup
+    f0, uv0 = s.grid.association.faces, s.grid.association.uv
+    f1, uv1 = res.surface.association.faces, res.surface.association.uv
+    wing = [f for f in range(split_body.n_faces) if s.face_component[f] == "body1"]
+    on = np.isin(f0, wing) & (f1 == f0)
+    assert on.any() and np.abs(uv1 - uv0)[on].max() <= 1e-12
+    rows = np.isin(f0, wing).any(axis=1)
+    assert np.abs(res.points[rows] - s.grid.points[rows] - vec).max() <= 1e-10 * split_body.size
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("vertices, edge_factor", [(3000, 0.35), (3500, 0.3), (4000, 0.4), (4500, 0.35),
+                                                   (5000, 0.35)])
+def test_crossing_the_seam_is_valid_on_every_mesh(split_body, vertices, edge_factor):
+    # The hand-over must not depend on the mesh: translations of 7 % and
+    # 10 % of the chord (the trailing edge just before, and past, the
+    # split) valid on grids of several sizes and edge spacings, and valid
+    # in fact (OCCT's independent check). Before: 1 of 12 grids gave a
+    # valid 10 % translation (2 inverted cells on 6, a vertex on the far
+    # side of the fuselage counted as covered on 5).
+    from cadadapt.grid.mesh import mesh_surface
+
+    ad = ca.Adapter(split_body, mesh_surface(split_body, vertices=vertices, edge_factor=edge_factor).grid)
+    for frac in (0.07, 0.10):
+        res = ad.adapt(_translate(frac * CHORD))
+        r = res.report
+        assert r["valid"], (frac, r["reasons"])
+        assert r["quality"]["n_inverted"] == 0 and r["n_covered"] == 0 and r["n_outside_face"] == 0
+        assert r["intersection"]["n_handed_over"] >= 1
+        assert independent_check(split_body, res, sample=None) == [], frac
+
+
 def test_a_motion_too_large_for_the_grid_is_refused_not_reported_valid(split_body, adapter):
     res = adapter.adapt(_translate(0.15 * CHORD))
     problems = independent_check(split_body, res, sample=None)

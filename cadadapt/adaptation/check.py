@@ -240,6 +240,7 @@ def _covered_glued(setup, dcad, faces, uv, points):
     covered, crossing = 0, []
     for f in sorted(fixed):
         union = glued_union(setup.cad, [f])
+        sign = _glued_signs(setup, union, f)
         cand = np.flatnonzero(single & np.isin(faces0[:, 0], union))
         for loop in junction_loops(setup.junction, f, moved_faces, setup.grid.edges):
             _, su, sv = setup.cad.faces[f].evaluate(uv_on_face(faces0, uv0, f, loop), 1)
@@ -256,9 +257,12 @@ def _covered_glued(setup, dcad, faces, uv, points):
                 for g in np.unique(faces0[near, 0]):
                     sel = faces0[near, 0] == g
                     _, a, b = setup.cad.faces[int(g)].evaluate(uv0[near[sel], 0], 1)
-                    nv[sel] = np.cross(a, b)
+                    nv[sel] = sign[int(g)] * np.cross(a, b)
                 nv /= np.maximum(np.linalg.norm(nv, axis=1, keepdims=True), 1e-300)
-                near = near[np.abs(nv @ n) >= 0.5]
+                # Signed: the far side of a fuselage thinner than 1.5 times
+                # the footprint projects into the loop too (its normal is
+                # the footprint's reversed), but the wing covers no part of it.
+                near = near[nv @ n >= 0.5]
             old_loop, new_loop = (x0[loop] - c) @ basis, (points[loop] - c) @ basis
             if _self_crossing(new_loop) and not _self_crossing(old_loop):
                 crossing.append(f)
@@ -267,6 +271,34 @@ def _covered_glued(setup, dcad, faces, uv, points):
                 after = MplPath(new_loop).contains_points((points[near] - c) @ basis)
                 covered += int(np.sum(after & ~before))
     return covered, crossing
+
+
+def _glued_signs(setup, union, face: int) -> dict:
+    """{g: +1 or -1} for the faces of a glued ``union``: the sign that turns
+    g's parametric normal S_u x S_v into ``face``'s side across the tangent
+    seams between them (their parameterisations may run either way),
+    measured at the input grid's vertices on both faces of each seam. A face
+    reached by no such vertex keeps +1."""
+    faces0, uv0 = setup.grid.association.faces, setup.grid.association.uv
+    sign = {int(face): 1.0}
+    todo = [int(face)]
+    while todo:
+        f = todo.pop()
+        for g in union:
+            g = int(g)
+            if g in sign:
+                continue
+            both = np.flatnonzero(np.any(faces0 == f, axis=1) & np.any(faces0 == g, axis=1))
+            if not len(both):
+                continue
+            _, a, b = setup.cad.faces[f].evaluate(uv_on_face(faces0, uv0, f, both), 1)
+            _, c, d = setup.cad.faces[g].evaluate(uv_on_face(faces0, uv0, g, both), 1)
+            dot = float(np.einsum("ij,ij->", np.cross(a, b), np.cross(c, d)))
+            sign[g] = sign[f] * (1.0 if dot >= 0 else -1.0)
+            todo.append(g)
+    for g in union:
+        sign.setdefault(int(g), 1.0)
+    return sign
 
 
 def _unwrap_path(uv: np.ndarray, period) -> np.ndarray:

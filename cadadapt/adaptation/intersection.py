@@ -34,7 +34,7 @@ from .slots import face_spread, positions
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Junction", "solve", "close_seams", "junction_loops"]
+__all__ = ["Junction", "solve", "close_seams", "junction_loops", "respace_handed_seams"]
 
 
 def _chains(idx, edges):
@@ -470,6 +470,49 @@ def _respace_seams(setup, dcad, uv, corners, solved, tol) -> int:
         pts[inner] = 0.5 * (_pair_point(dcad, faces, uv, inner, pair[0]) + _pair_point(dcad, faces, uv, inner, pair[1]))
         todo.append((ch, pair, s0))
     return _respace_chains(setup, dcad, uv, todo, pts, tol)
+
+
+def respace_handed_seams(setup, dcad, faces: np.ndarray, uv: np.ndarray, uv_before: np.ndarray,
+                         handed: np.ndarray) -> int:
+    """Slide again the seams that start at a corner the hand-over moved
+    (in place): :func:`solve` slid them after a corner solve that stopped at
+    its fixed face's bound (the trailing-edge corner carried past a
+    fuselage split), so they followed a corner that was then handed to the
+    neighbouring patch elsewhere. Their inner vertices go back to
+    ``uv_before`` (before :func:`solve`) and follow the corner's new place
+    (:func:`_respace_seams`): left as they were, the seam's first vertex
+    stays near the corner's failed point, past its neighbours, and folds the
+    cells between them.
+
+    Parameters
+    ----------
+    setup : Setup
+    dcad : CadModel
+    faces : (N, 3) int
+        Working face slots (the hand-over's).
+    uv : (N, 3, 2) float
+        Working (u, v) slots, the junction solved and handed over.
+    uv_before : (N, 3, 2) float
+        The slots before :func:`solve`.
+    handed : (m,) int
+        The vertices handed over.
+
+    Returns
+    -------
+    int
+        Newton iterations taken.
+    """
+    j = setup.junction
+    corners = np.intersect1d(j.corners, handed)
+    if not len(corners):
+        return 0
+    for ch in j.seam_chains:
+        if ch[0] in corners:
+            uv[ch[1:]] = uv_before[ch[1:]]
+    solved = np.zeros((len(faces), 3))
+    solved[corners] = positions(dcad, faces[corners], uv[corners])
+    tol = setup.tolerances.absolute("intersection", dcad.size)
+    return _respace_seams(setup, dcad, uv, corners, solved, tol)
 
 
 def _pair_point(dcad, faces, uv, idx, face):

@@ -137,6 +137,7 @@ class Adapter:
 
         t1 = time.perf_counter()
         seams = intersection.close_seams(s, dcad, uv)
+        uv_seams = uv.copy()
         inter_info = intersection.solve(s, dcad, uv, moving)
         inter_info["seams"] = seams
         # Junction vertices that left their fixed face across a seam go to
@@ -144,6 +145,7 @@ class Adapter:
         handed = handover.hand_over_junction(s, dcad, faces, uv, moving)
         inter_info["n_handed_over"] = int(len(handed))
         if len(handed):
+            intersection.respace_handed_seams(s, dcad, faces, uv, uv_seams, handed)
             r = face_spread(dcad, faces, uv, moving)
             inter_info.update(max_residual=float(r.max()),
                               converged=bool(r.max() <= s.tolerances.absolute("intersection", dcad.size)))
