@@ -121,16 +121,46 @@ def _occt_witness(face, uv, points):
     return np.linalg.norm(face.evaluate_occt(uv) - points, axis=1)
 
 
+def _behind_moved(p, tri_m, sign, fixed_v, depth):
+    """(bool (n,), distance (n,)): the vertices ``fixed_v`` of points ``p``
+    behind the nearest cell of ``tri_m`` (oriented by ``sign``) by more
+    than ``depth``, their foot inside that cell (a sign taken at a cell's
+    edge or corner says nothing)."""
+    from scipy.spatial import cKDTree
+
+    cent = p[tri_m].mean(axis=1)
+    near = cKDTree(cent).query(p[fixed_v], k=min(8, len(tri_m)))[1].reshape(len(fixed_v), -1)
+    nrm = np.cross(p[tri_m[:, 1]] - p[tri_m[:, 0]], p[tri_m[:, 2]] - p[tri_m[:, 0]])
+    nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-300)
+    best_d = np.full(len(fixed_v), np.inf)
+    best_s = np.zeros(len(fixed_v))
+    best_in = np.zeros(len(fixed_v), dtype=bool)
+    for k in range(near.shape[1]):
+        t = tri_m[near[:, k]]
+        q, in_tri = _point_triangle(p[fixed_v], p[t[:, 0]], p[t[:, 1]], p[t[:, 2]])
+        d = np.linalg.norm(p[fixed_v] - q, axis=1)
+        s = np.einsum("ij,ij->i", p[fixed_v] - q, nrm[near[:, k]]) * sign[near[:, k]]
+        take = d < best_d
+        best_d[take], best_s[take], best_in[take] = d[take], s[take], in_tri[take]
+    return best_in & (best_s < -depth), best_d
+
+
 def independent_check(cad, res, *, sample: int | None = 600, depth: float = 1e-6) -> list:
     """What is wrong with an adaptation reported valid, checked without the
     report's own code: [] when nothing.
 
     * every vertex lies on each of its deformed faces (OCCT's
       GeomAPI_ProjectPointOnSurf onto the deformed surfaces) no farther than
-      it lay on the undeformed ones, plus 1e-10 L (corners: all three faces);
+      it lay on the undeformed ones, plus 1e-10 L (corners: all three faces),
+      or plus the file's tolerance of the edge between its faces where
+      larger, for a vertex on two or three faces of one component (the
+      input's own accuracy: the largest OCCT tolerance of the edges the
+      file's topology gives between those faces, read from the CAD, not
+      from the result);
     * no cell's normal reverses against its undeformed normal;
     * no vertex of a fixed component lies inside the moved component (deeper
-      than ``depth`` x L behind the nearest cell of the adapted moved grid).
+      than ``depth`` x L behind the nearest cell of the adapted moved grid)
+      that was not found so in the input by the same test.
     """
     L = cad.size
     grid0, grid1 = res.before, res.surface
@@ -142,6 +172,14 @@ def independent_check(cad, res, *, sample: int | None = 600, depth: float = 1e-6
         rng = np.random.default_rng(0)
         idx = np.unique(np.r_[sorted(j), rng.choice(len(idx), sample, replace=False)]).astype(int)
     problems = []
+    allow = np.full(len(faces), 1e-10 * L)
+    comp = np.array([f.component for f in cad.faces] + [None], dtype=object)
+    c = comp[np.where(faces >= 0, faces, cad.n_faces)]
+    seam = ((faces >= 0).sum(axis=1) >= 2) & np.all((faces < 0) | (c == c[:, :1]), axis=1)
+    for a in range(faces.shape[1]):
+        for b in range(a + 1, faces.shape[1]):
+            on = np.flatnonzero(seam & (faces[:, a] >= 0) & (faces[:, b] >= 0))
+            allow[on] = np.maximum(allow[on], cad.pair_tolerance(faces[on, a], faces[on, b]))
     for slot in range(faces.shape[1]):
         for f in np.unique(faces[idx, slot]):
             if f < 0:
@@ -154,9 +192,9 @@ def independent_check(cad, res, *, sample: int | None = 600, depth: float = 1e-6
                          _occt_witness(res.cad.faces[f], uv[sel, slot], grid1.points[sel]))
             d0 = np.fmin(cad.faces[f].project_occt(grid0.points[sel])[0],
                          _occt_witness(cad.faces[f], grid0.association.uv[sel, slot], grid0.points[sel]))
-            bad = d1 > d0 + 1e-10 * L
+            bad = d1 > d0 + allow[sel]
             if bad.any():
-                k = int(np.argmax(d1 - d0))
+                k = int(np.argmax(d1 - d0 - allow[sel]))
                 problems.append(f"vertex {sel[k]} is {d1[k] / L:.1e} L off deformed face {f} "
                                 f"(input {d0[k] / L:.1e} L; OCCT)")
     tri = grid1.triangles
@@ -172,29 +210,16 @@ def independent_check(cad, res, *, sample: int | None = 600, depth: float = 1e-6
     fixed_v = np.flatnonzero((faces[:, 0] >= 0) & ~moved_v)
     tri_m = tri[moved_v[tri].all(axis=1)]
     if len(tri_m) and len(fixed_v):
-        from scipy.spatial import cKDTree
-
-        p = grid1.points
-        cent = p[tri_m].mean(axis=1)
-        near = cKDTree(cent).query(p[fixed_v], k=min(8, len(tri_m)))[1].reshape(len(fixed_v), -1)
-        nrm = np.cross(p[tri_m[:, 1]] - p[tri_m[:, 0]], p[tri_m[:, 2]] - p[tri_m[:, 0]])
-        nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-300)
         # Orientation of the moved grid's cells as the CAD has it (outward).
         sign = res.adapter.setup.orientation[np.flatnonzero(moved_v[tri].all(axis=1))]
-        best_d = np.full(len(fixed_v), np.inf)
-        best_s = np.zeros(len(fixed_v))
-        best_in = np.zeros(len(fixed_v), dtype=bool)
-        for k in range(near.shape[1]):
-            t = tri_m[near[:, k]]
-            q, in_tri = _point_triangle(p[fixed_v], p[t[:, 0]], p[t[:, 1]], p[t[:, 2]])
-            d = np.linalg.norm(p[fixed_v] - q, axis=1)
-            s = np.einsum("ij,ij->i", p[fixed_v] - q, nrm[near[:, k]]) * sign[near[:, k]]
-            take = d < best_d
-            best_d[take], best_s[take], best_in[take] = d[take], s[take], in_tri[take]
-        # Behind the nearest moved cell, its foot inside that cell (a sign
-        # taken at a cell's edge or corner says nothing).
-        inside = best_in & (best_s < -depth * L)
+        inside, deep = _behind_moved(grid1.points, tri_m, sign, fixed_v, depth * L)
+        # Only a vertex this test did not already find inside in the input:
+        # where the CAD's faces are not oriented outward from the moved
+        # component (ONERA M6's IGES: 72 symmetry-plane vertices "inside"
+        # the wing with nothing deformed), the sign says nothing.
+        was, _ = _behind_moved(grid0.points, tri_m, sign, fixed_v, depth * L)
+        inside &= ~was
         if inside.any():
             problems.append(f"{int(inside.sum())} fixed vertices inside the moved component (up to "
-                            f"{best_d[inside].max() / L:.1e} L deep)")
+                            f"{deep[inside].max() / L:.1e} L deep)")
     return problems

@@ -21,7 +21,7 @@ from ..grid.cells import normal_signs
 from .associate import component_distances
 from .intersection import junction_loops
 from .setup import trim_band
-from .slots import face_spread
+from .slots import face_spread, seam_tolerance
 
 __all__ = ["Report", "SurfaceCheck", "check_surface", "build_report", "folded_faces", "cad_distances"]
 
@@ -156,20 +156,31 @@ class SurfaceCheck:
     notes: list
 
 
-def _gap(setup, dcad, uv, moving, faces) -> float:
+def _gap(setup, dcad, uv, moving, faces, tol) -> tuple:
     """Widest opening the deformation added along a seam: vertices on two or
     three faces (not the moving junction) whose points no longer meet, e.g. a
     deformed patch beside an undeformed one (the CAD's own gap discounted).
     Vertices that changed face (handed over across a seam) are not on the
-    edge they were on and do not count."""
+    edge they were on and do not count.
+
+    Returns
+    -------
+    gap : float
+        The widest opening added (model units).
+    excess : float
+        How far the worst opening goes beyond what it may be: the input's
+        own plus ``tol``, or the file's tolerance of that edge where larger
+        (:func:`~cadadapt.adaptation.slots.seam_tolerance`); > 0: open.
+    """
     faces0, uv0 = setup.grid.association.faces, setup.grid.association.uv
     seam = np.flatnonzero((faces0[:, 1] >= 0) & np.all(faces == faces0, axis=1))
     seam = seam[~np.isin(seam, moving)]
     if not len(seam):
-        return 0.0
+        return 0.0, -np.inf
     after = face_spread(dcad, faces0, uv, seam)
     before = face_spread(setup.cad, faces0, uv0, seam)
-    return float(np.maximum(after - before, 0.0).max())
+    allowed = np.maximum(before + tol, seam_tolerance(setup.cad, faces0[seam]))
+    return float(np.maximum(after - before, 0.0).max()), float((after - allowed).max())
 
 
 def _covered(setup, dcad, uv, faces=None, points=None) -> int:
@@ -519,30 +530,37 @@ def check_surface(setup, dcad, points, uv, inter_info: dict, outside, moving, *,
     # Off is what the adaptation added to the input's own distance from its
     # CAD (a file's gaps at seams, a mesher's edge tolerance, float32 grids),
     # component by component; exempt components are reported, not counted.
+    # A seam vertex may be as far off as its edge's tolerance in the file
+    # allows (the standing rule: on the CAD to 1e-10 L, or to the input's
+    # own accuracy where coarser; a seam within it is not re-solved).
+    tol_cad = setup.tolerances.absolute("on_cad", L)
+    tol_int = setup.tolerances.absolute("intersection", L)
+    limit = np.maximum(tol_cad, seam_tolerance(setup.cad, faces))
     counted = setup.member & ~np.isin(np.asarray(comps, dtype=object), list(exempt))[None, :]
     with np.errstate(invalid="ignore"):
         excess = np.where(counted, fresh - setup.input_cad_distance, -np.inf)
     excess = np.where(np.isnan(excess), -np.inf, excess)
-    worst_i, worst_k = np.unravel_index(int(np.argmax(excess)), excess.shape) if excess.size else (0, 0)
+    over = excess - limit[:, None]
+    worst_i, worst_k = np.unravel_index(int(np.argmax(over)), over.shape) if over.size else (0, 0)
     worst = float(max(excess[worst_i, worst_k], 0.0)) if excess.size else 0.0
-    gap = _gap(setup, dcad, uv, moving, faces)
+    worst_limit = float(limit[worst_i]) if len(limit) else tol_cad
+    gap, gap_over = _gap(setup, dcad, uv, moving, faces, tol_cad)
     orient = normal_signs(dcad, points, setup.grid.triangles, faces, uv)
     n_inverted = int(np.sum(orient * setup.orientation < 0))
     n_covered, crossing = _covered(setup, dcad, uv, faces, points)
     q_after = setup.grid.quality(points)
-    tol_cad = setup.tolerances.absolute("on_cad", L)
-    tol_int = setup.tolerances.absolute("intersection", L)
     reasons, notes = [], []
     for c in exempt:
         if per_component.get(c, 0.0) > tol_cad:
             notes.append(f"component {c} is {per_component[c] / L:.1e} L off its CAD "
                          "(not re-projected, as asked)")
-    if worst > tol_cad:
+    if worst > worst_limit:
         where = (f"face {nearest[worst_i, worst_k]}" if nearest[worst_i, worst_k] >= 0
                  else "no face of it holds its foot point")
+        what = "" if worst_limit <= tol_cad else ", its edge's tolerance in the file"
         reasons.append(f"vertex {worst_i} is {fresh[worst_i, worst_k] / L:.1e} L off the deformed component "
                        f"{comps[worst_k]} (nearest {where}), {worst / L:.1e} L farther than the input was (limit "
-                       f"{tol_cad / L:.0e} L)")
+                       f"{worst_limit / L:.0e} L{what})")
     if inter_info.get("exempt"):
         notes.append(f"intersection vertices {inter_info['max_residual'] / L:.1e} L off the fixed "
                      "component (not re-solved, as asked)")
@@ -561,8 +579,9 @@ def check_surface(setup, dcad, points, uv, inter_info: dict, outside, moving, *,
                        "remeshing")
     if len(outside):
         reasons.append(f"{len(outside)} vertices would cross a patch boundary (outside their face's range)")
-    if gap > tol_cad:
-        reasons.append(f"an edge between two faces of one component opened by {gap / L:.1e} L")
+    if gap_over > 0:
+        reasons.append(f"an edge between two faces of one component opened by {gap / L:.1e} L (more than "
+                       f"{tol_cad / L:.0e} L and than its edge's tolerance in the file)")
     for f, (u, v) in folded_faces(setup.cad, dcad):
         reasons.append(f"the deformation folds face {f} back on itself (its normal reverses at "
                        f"(u, v) = ({u:.4g}, {v:.4g})): no grid can follow it")

@@ -30,7 +30,7 @@ from scipy.spatial import cKDTree
 from ..cad.pairs import alternating_newton, beyond, parameter_bounds, solve_pairs, solve_points
 from ..cad.project import project_to_face
 from ..grid.carrier import set_uv_on_face, uv_on_face
-from .slots import face_spread, positions
+from .slots import face_spread, positions, seam_tolerance
 
 log = logging.getLogger(__name__)
 
@@ -329,7 +329,10 @@ def solve(setup, dcad, uv: np.ndarray, moving: np.ndarray) -> dict:
 
 def opened_seams(setup, dcad, uv: np.ndarray):
     """The vertices on two or three faces of one component (not on the
-    junction) whose faces the deformation pulled apart, at ``uv``.
+    junction) whose faces the deformation pulled apart, at ``uv``: farther
+    apart than in the input by more than the intersection tolerance, and
+    farther than the file's tolerance of their edge
+    (:func:`~cadadapt.adaptation.slots.seam_tolerance`).
 
     Returns
     -------
@@ -347,8 +350,16 @@ def opened_seams(setup, dcad, uv: np.ndarray):
     # Only where the deformation opened the seam: a vertex whose faces meet
     # as closely as in the input (a held seam, a file's own gap) keeps its
     # parameters; re-solving it would slide it along the edge (seen: slivers
-    # on a thin trailing-edge face flipped by a 1e-6 slide).
-    widened = face_spread(dcad, faces, uv, seam) > face_spread(setup.cad, faces, setup.grid.association.uv, seam) + tol
+    # on a thin trailing-edge face flipped by a 1e-6 slide). Nor where the
+    # opening stays within the edge's own tolerance in the file: the faces
+    # meet there as well as the file says they do, and a re-solve may slide
+    # the vertex far along an edge the file's geometry meets only roughly
+    # (ONERA M6's IGES: the bump's tail opened the trailing-edge seam by
+    # 3e-10 L, its tolerance 2.4e-8 L; the re-solve collapsed three
+    # vertices onto one point up to 2.6 mm away, 7 inverted cells).
+    before = face_spread(setup.cad, faces, setup.grid.association.uv, seam)
+    allowed = np.maximum(before + tol, seam_tolerance(setup.cad, faces[seam]))
+    widened = face_spread(dcad, faces, uv, seam) > allowed
     return seam[widened], n_faces, tol
 
 

@@ -13,7 +13,7 @@ import numpy as np
 from ..cad.pairs import spread
 from ..cad.project import project_to_face
 
-__all__ = ["evaluate_slot", "slot_points", "face_spread", "positions", "distances"]
+__all__ = ["evaluate_slot", "slot_points", "face_spread", "positions", "distances", "seam_tolerance"]
 
 
 def evaluate_slot(cad, faces: np.ndarray, uv: np.ndarray, slot: int, idx: np.ndarray) -> np.ndarray:
@@ -91,4 +91,39 @@ def distances(cad, faces, uv, points) -> np.ndarray:
         for f in np.unique(col[col >= 0]):
             sel = np.flatnonzero(col == f)
             _, out[sel, slot] = project_to_face(cad.faces[f], points[sel], uv[sel, slot], tol_dist=1e-15 * cad.size)
+    return out
+
+
+def seam_tolerance(cad, faces: np.ndarray) -> np.ndarray:
+    """(N,) how far apart the faces of each seam vertex may be as the file
+    gives them: the largest OCCT tolerance of the edges between its faces
+    (:meth:`~cadadapt.cad.model.CadModel.pair_tolerance`), for a vertex on
+    two or three faces of one component; 0 elsewhere (a single face, or
+    the junction between components, which is solved to the intersection
+    tolerance).
+
+    The standing rule puts computed vertices on the CAD to ~1e-10 L, or to
+    the input's own accuracy where that is coarser: a seam that stays
+    within its edge's tolerance is as closed as the file says it is
+    (:func:`cadadapt.adaptation.intersection.opened_seams` leaves it, the
+    checks allow it).
+
+    Parameters
+    ----------
+    cad : CadModel
+        The CAD as read (its tolerances are the file's).
+    faces : (N, K) int
+        Face slots (-1 where empty).
+    """
+    faces = np.asarray(faces)
+    out = np.zeros(len(faces))
+    n = (faces >= 0).sum(axis=1)
+    comp = np.array([f.component for f in cad.faces] + [None], dtype=object)
+    c = comp[np.where(faces >= 0, faces, len(cad.faces))]
+    one = (n >= 2) & np.all((faces < 0) | (c == c[:, :1]), axis=1)
+    for a in range(faces.shape[1]):
+        for b in range(a + 1, faces.shape[1]):
+            sel = np.flatnonzero(one & (faces[:, a] >= 0) & (faces[:, b] >= 0))
+            if len(sel):
+                out[sel] = np.maximum(out[sel], cad.pair_tolerance(faces[sel, a], faces[sel, b]))
     return out
