@@ -59,7 +59,7 @@ from ..cad.pairs import POLISH_STEPS, line_search_scaled, parameter_bounds, spre
 from ..grid.carrier import set_uv_on_face, uv_on_face
 from .deform import _bump, _hold, _rotation, deform_cad
 from .design import design_sizes
-from .intersection import _in_order, _reached_bound, opened_seams
+from .intersection import _in_order, _reached_bound, opened_seams, seam_seeds_kept
 from .slots import face_spread, positions
 from .smooth import _affine_fit, _periodic_delta
 
@@ -554,10 +554,14 @@ def _respace_chains_tangent(setup, dcad, T, uv, duv, chains, solved, dsolved, to
         return
     tgt = np.concatenate(targets)
     fa, fb = np.concatenate(fa_all), np.concatenate(fb_all)
-    sol_uv, _, sol_duv, _ = solve_points_tangent(dcad, T, np.c_[fa, fb], np.stack([np.vstack(seeds_a), np.vstack(seeds_b)], 1),
-                                                 np.stack([np.vstack(dseeds_a), np.vstack(dseeds_b)], 1),
-                                                 tol=1e-2 * tol, max_iter=setup.tolerances.newton_max_iter,
-                                                 flags=flags)
+    seeds = np.stack([np.vstack(seeds_a), np.vstack(seeds_b)], 1)
+    dseeds = np.stack([np.vstack(dseeds_a), np.vstack(dseeds_b)], 1)
+    sol_uv, sol_pts, sol_duv, _ = solve_points_tangent(dcad, T, np.c_[fa, fb], seeds, dseeds, tol=1e-2 * tol,
+                                                       max_iter=setup.tolerances.newton_max_iter, flags=flags)
+    # The seeds adapt kept (a seam within its file tolerance the solve slid along).
+    keep = seam_seeds_kept(setup, dcad, fa, seeds[:, 0], fb, seeds[:, 1], sol_pts, tol)
+    if keep.any():
+        sol_uv[keep], sol_duv[keep] = seeds[keep], dseeds[keep]
     for j, f in enumerate((fa, fb)):
         for face in np.unique(f):
             sel = f == face

@@ -559,13 +559,45 @@ def _respace_chains(setup, dcad, uv, chains, solved, tol) -> int:
         return 0
     tgt = np.concatenate(targets)
     fa, fb = np.concatenate(fa_all), np.concatenate(fb_all)
-    sol = solve_pairs(dcad, fa, np.vstack(seeds_a), fb, np.vstack(seeds_b), tol=1e-2 * tol,
-                      max_iter=setup.tolerances.newton_max_iter)
+    sa, sb = np.vstack(seeds_a), np.vstack(seeds_b)
+    sol = solve_pairs(dcad, fa, sa, fb, sb, tol=1e-2 * tol, max_iter=setup.tolerances.newton_max_iter)
+    keep = seam_seeds_kept(setup, dcad, fa, sa, fb, sb, sol.points, tol)
+    if keep.any():
+        sol.uv_a[keep], sol.uv_b[keep] = sa[keep], sb[keep]
     for f, new in ((fa, sol.uv_a), (fb, sol.uv_b)):
         for face in np.unique(f):
             sel = f == face
             set_uv_on_face(faces, uv, int(face), tgt[sel], new[sel])
     return int(sol.iterations.max(initial=0))
+
+
+def seam_seeds_kept(setup, dcad, fa, ua, fb, ub, solved, tol) -> np.ndarray:
+    """(n,) bool: the re-spaced seam vertices that keep their seeds instead
+    of the solve's (:func:`_respace_chains`).
+
+    A seam of one component whose seeds (``ua`` on faces ``fa``, ``ub`` on
+    ``fb``) already meet within its edge's tolerance in the file
+    (:func:`~cadadapt.adaptation.slots.seam_tolerance`) keeps them where
+    the solve took the vertex much farther than that (to ``solved``):
+    faces that meet only to the file's tolerance may meet exactly at a
+    single point of the edge, where the Newton, a parameter held at its
+    bound, takes every vertex (ONERA M6's IGES: its trailing-edge seam
+    re-spaced from a corner the bump moved, a vertex sent 2.3 mm onto its
+    neighbour, 5 inverted cells). Where the file's faces meet exactly the
+    solve does not slide, and nothing is kept.
+    """
+    own = seam_tolerance(setup.cad, np.c_[fa, fb])
+    keep = np.zeros(len(fa), dtype=bool)
+    if not (own > 0).any():
+        return keep
+    pa, pb = np.empty((len(fa), 3)), np.empty((len(fa), 3))
+    for f, seeds, out in ((fa, ua, pa), (fb, ub, pb)):
+        for face in np.unique(f):
+            sel = f == face
+            out[sel] = dcad.faces[int(face)].evaluate(seeds[sel])
+    apart = np.linalg.norm(pa - pb, axis=1)
+    slid = np.linalg.norm(solved - 0.5 * (pa + pb), axis=1) > 10.0 * apart + tol
+    return (own > 0) & (apart <= own) & slid
 
 
 def occt_fallback(setup, dcad, bad, uv, tol) -> int:
