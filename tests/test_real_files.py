@@ -320,3 +320,42 @@ def test_bundled_models_read_in_mm():
     for path in sorted(STEP_MODELS.glob("*.st*")) + sorted(STEP_MODELS.glob("*.igs")):
         cad = ca.load_cad(path)
         assert cad.units == cad.file_units == "mm", path
+
+
+@pytest.mark.slow
+def test_a_bump_beside_a_seam_the_file_closes_only_to_its_tolerance(cad_model):
+    """ONERA M6's IGES: the bump's tail opens the wing's trailing-edge seam
+    (faces 2 and 5) by ~3e-10 L, within that edge's OCCT tolerance (2.4e-8 L),
+    and its faces meet exactly at one point of the edge only. Re-solving the
+    seam (or its re-spacing from the moved corner) slid vertices up to 2.6 mm
+    onto that point: 5-6 inverted cells. Within the file's tolerance the seam
+    is left, and the checks allow its vertices that tolerance, not more."""
+    import sys
+    from pathlib import Path
+
+    from cadadapt.demo import mesh_model, place_bump
+    from cadadapt.grid.carrier import SurfaceGrid
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    from _cases import independent_check
+
+    cad = cad_model("onera-m6-sharp-te.igs")
+    L = cad.size
+    tol_25 = float(cad.pair_tolerance(2, 5))
+    assert 1e-10 * L < tol_25 < 1e-6 * L
+    _, defs, _ = place_bump(cad, 0.05)
+    for n in (5000, 6000):
+        grid, _ = mesh_model(cad, n)
+        g = grid if isinstance(grid, SurfaceGrid) else SurfaceGrid.from_pyvista(grid)
+        for method in (ca.Adapter, ca.RBFAdapter):
+            res = method(cad, g).adapt(defs)
+            r = res.report
+            assert r["valid"], (n, method.__name__, r["reasons"])
+            assert r["quality"]["n_inverted"] == 0
+            assert r["max_gap"] <= tol_25
+            # On the faces (seam vertices to their edge's tolerance) and no
+            # cell reversed, by OCCT. Its inside test says nothing on this
+            # model: the symmetry plane's vertices are "inside" the wing with
+            # nothing deformed (the faces are not oriented out of the wing).
+            problems = [p for p in independent_check(cad, res, sample=None) if "inside the moved" not in p]
+            assert problems == [], (n, method.__name__, problems)
