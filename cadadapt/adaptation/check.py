@@ -21,7 +21,7 @@ from ..grid.cells import normal_signs
 from .associate import component_distances
 from .intersection import junction_loops
 from .setup import trim_band
-from .slots import face_spread, groups
+from .slots import face_spread, groups, seam_tolerance
 
 __all__ = ["Report", "SurfaceCheck", "check_surface", "build_report", "folded_faces", "cad_distances"]
 
@@ -156,20 +156,31 @@ class SurfaceCheck:
     notes: list
 
 
-def _gap(setup, dcad, uv, moving, faces) -> float:
+def _gap(setup, dcad, uv, moving, faces, tol) -> tuple:
     """Widest opening the deformation added along a seam: vertices on two or
     three faces (not the moving junction) whose points no longer meet, e.g. a
     deformed patch beside an undeformed one (the CAD's own gap discounted).
     Vertices that changed face (handed over across a seam) are not on the
-    edge they were on and do not count."""
+    edge they were on and do not count.
+
+    Returns
+    -------
+    gap : float
+        The widest opening added (model units).
+    excess : float
+        How far the worst opening goes beyond what it may be: the input's
+        own plus ``tol``, or the file's tolerance of that edge where larger
+        (:func:`~cadadapt.adaptation.slots.seam_tolerance`); > 0: open.
+    """
     faces0, uv0 = setup.grid.association.faces, setup.grid.association.uv
     seam = np.flatnonzero((faces0[:, 1] >= 0) & np.all(faces == faces0, axis=1))
     seam = seam[~np.isin(seam, moving)]
     if not len(seam):
-        return 0.0
+        return 0.0, -np.inf
     after = face_spread(dcad, faces0, uv, seam)
     before = face_spread(setup.cad, faces0, uv0, seam)
-    return float(np.maximum(after - before, 0.0).max())
+    allowed = np.maximum(before + tol, seam_tolerance(setup.cad, faces0[seam]))
+    return float(np.maximum(after - before, 0.0).max()), float((after - allowed).max())
 
 
 def _covered(setup, dcad, uv, faces=None, points=None) -> int:
@@ -240,6 +251,7 @@ def _covered_glued(setup, dcad, faces, uv, points):
     covered, crossing = 0, []
     for f in sorted(fixed):
         union = glued_union(setup.cad, [f])
+        sign = _glued_signs(setup, union, f)
         cand = np.flatnonzero(single & np.isin(faces0[:, 0], union))
         for loop in junction_loops(setup.junction, f, moved_faces, setup.grid.edges):
             _, su, sv = setup.cad.faces[f].evaluate(uv_on_face(faces0, uv0, f, loop), 1)
@@ -256,9 +268,12 @@ def _covered_glued(setup, dcad, faces, uv, points):
                 for g in np.unique(faces0[near, 0]):
                     sel = faces0[near, 0] == g
                     _, a, b = setup.cad.faces[int(g)].evaluate(uv0[near[sel], 0], 1)
-                    nv[sel] = np.cross(a, b)
+                    nv[sel] = sign[int(g)] * np.cross(a, b)
                 nv /= np.maximum(np.linalg.norm(nv, axis=1, keepdims=True), 1e-300)
-                near = near[np.abs(nv @ n) >= 0.5]
+                # Signed: the far side of a fuselage thinner than 1.5 times
+                # the footprint projects into the loop too (its normal is
+                # the footprint's reversed), but the wing covers no part of it.
+                near = near[nv @ n >= 0.5]
             old_loop, new_loop = (x0[loop] - c) @ basis, (points[loop] - c) @ basis
             if _self_crossing(new_loop) and not _self_crossing(old_loop):
                 crossing.append(f)
@@ -267,6 +282,34 @@ def _covered_glued(setup, dcad, faces, uv, points):
                 after = MplPath(new_loop).contains_points((points[near] - c) @ basis)
                 covered += int(np.sum(after & ~before))
     return covered, crossing
+
+
+def _glued_signs(setup, union, face: int) -> dict:
+    """{g: +1 or -1} for the faces of a glued ``union``: the sign that turns
+    g's parametric normal S_u x S_v into ``face``'s side across the tangent
+    seams between them (their parameterisations may run either way),
+    measured at the input grid's vertices on both faces of each seam. A face
+    reached by no such vertex keeps +1."""
+    faces0, uv0 = setup.grid.association.faces, setup.grid.association.uv
+    sign = {int(face): 1.0}
+    todo = [int(face)]
+    while todo:
+        f = todo.pop()
+        for g in union:
+            g = int(g)
+            if g in sign:
+                continue
+            both = np.flatnonzero(np.any(faces0 == f, axis=1) & np.any(faces0 == g, axis=1))
+            if not len(both):
+                continue
+            _, a, b = setup.cad.faces[f].evaluate(uv_on_face(faces0, uv0, f, both), 1)
+            _, c, d = setup.cad.faces[g].evaluate(uv_on_face(faces0, uv0, g, both), 1)
+            dot = float(np.einsum("ij,ij->", np.cross(a, b), np.cross(c, d)))
+            sign[g] = sign[f] * (1.0 if dot >= 0 else -1.0)
+            todo.append(g)
+    for g in union:
+        sign.setdefault(int(g), 1.0)
+    return sign
 
 
 def _unwrap_path(uv: np.ndarray, period) -> np.ndarray:
@@ -487,30 +530,37 @@ def check_surface(setup, dcad, points, uv, inter_info: dict, outside, moving, *,
     # Off is what the adaptation added to the input's own distance from its
     # CAD (a file's gaps at seams, a mesher's edge tolerance, float32 grids),
     # component by component; exempt components are reported, not counted.
+    # A seam vertex may be as far off as its edge's tolerance in the file
+    # allows (the standing rule: on the CAD to 1e-10 L, or to the input's
+    # own accuracy where coarser; a seam within it is not re-solved).
+    tol_cad = setup.tolerances.absolute("on_cad", L)
+    tol_int = setup.tolerances.absolute("intersection", L)
+    limit = np.maximum(tol_cad, seam_tolerance(setup.cad, faces))
     counted = setup.member & ~np.isin(np.asarray(comps, dtype=object), list(exempt))[None, :]
     with np.errstate(invalid="ignore"):
         excess = np.where(counted, fresh - setup.input_cad_distance, -np.inf)
     excess = np.where(np.isnan(excess), -np.inf, excess)
-    worst_i, worst_k = np.unravel_index(int(np.argmax(excess)), excess.shape) if excess.size else (0, 0)
+    over = excess - limit[:, None]
+    worst_i, worst_k = np.unravel_index(int(np.argmax(over)), over.shape) if over.size else (0, 0)
     worst = float(max(excess[worst_i, worst_k], 0.0)) if excess.size else 0.0
-    gap = _gap(setup, dcad, uv, moving, faces)
+    worst_limit = float(limit[worst_i]) if len(limit) else tol_cad
+    gap, gap_over = _gap(setup, dcad, uv, moving, faces, tol_cad)
     orient = normal_signs(dcad, points, setup.grid.triangles, faces, uv)
     n_inverted = int(np.sum(orient * setup.orientation < 0))
     n_covered, crossing = _covered(setup, dcad, uv, faces, points)
     q_after = setup.grid.quality(points)
-    tol_cad = setup.tolerances.absolute("on_cad", L)
-    tol_int = setup.tolerances.absolute("intersection", L)
     reasons, notes = [], []
     for c in exempt:
         if per_component.get(c, 0.0) > tol_cad:
             notes.append(f"component {c} is {per_component[c] / L:.1e} L off its CAD "
                          "(not re-projected, as asked)")
-    if worst > tol_cad:
+    if worst > worst_limit:
         where = (f"face {nearest[worst_i, worst_k]}" if nearest[worst_i, worst_k] >= 0
                  else "no face of it holds its foot point")
+        what = "" if worst_limit <= tol_cad else ", its edge's tolerance in the file"
         reasons.append(f"vertex {worst_i} is {fresh[worst_i, worst_k] / L:.1e} L off the deformed component "
                        f"{comps[worst_k]} (nearest {where}), {worst / L:.1e} L farther than the input was (limit "
-                       f"{tol_cad / L:.0e} L)")
+                       f"{worst_limit / L:.0e} L{what})")
     if inter_info.get("exempt"):
         notes.append(f"intersection vertices {inter_info['max_residual'] / L:.1e} L off the fixed "
                      "component (not re-solved, as asked)")
@@ -529,8 +579,9 @@ def check_surface(setup, dcad, points, uv, inter_info: dict, outside, moving, *,
                        "remeshing")
     if len(outside):
         reasons.append(f"{len(outside)} vertices would cross a patch boundary (outside their face's range)")
-    if gap > tol_cad:
-        reasons.append(f"an edge between two faces of one component opened by {gap / L:.1e} L")
+    if gap_over > 0:
+        reasons.append(f"an edge between two faces of one component opened by {gap / L:.1e} L (more than "
+                       f"{tol_cad / L:.0e} L and than its edge's tolerance in the file)")
     for f, (u, v) in folded_faces(setup.cad, dcad):
         reasons.append(f"the deformation folds face {f} back on itself (its normal reverses at "
                        f"(u, v) = ({u:.4g}, {v:.4g})): no grid can follow it")

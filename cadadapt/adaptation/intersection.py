@@ -30,11 +30,11 @@ from scipy.spatial import cKDTree
 from ..cad.pairs import alternating_newton, beyond, parameter_bounds, solve_pairs, solve_points
 from ..cad.project import project_to_face
 from ..grid.carrier import set_uv_on_face, uv_on_face
-from .slots import face_spread, positions
+from .slots import face_spread, positions, seam_tolerance
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Junction", "solve", "close_seams", "junction_loops"]
+__all__ = ["Junction", "solve", "close_seams", "junction_loops", "respace_handed_seams"]
 
 
 def _chains(idx, edges):
@@ -329,7 +329,10 @@ def solve(setup, dcad, uv: np.ndarray, moving: np.ndarray) -> dict:
 
 def opened_seams(setup, dcad, uv: np.ndarray):
     """The vertices on two or three faces of one component (not on the
-    junction) whose faces the deformation pulled apart, at ``uv``.
+    junction) whose faces the deformation pulled apart, at ``uv``: farther
+    apart than in the input by more than the intersection tolerance, and
+    farther than the file's tolerance of their edge
+    (:func:`~cadadapt.adaptation.slots.seam_tolerance`).
 
     Returns
     -------
@@ -347,8 +350,16 @@ def opened_seams(setup, dcad, uv: np.ndarray):
     # Only where the deformation opened the seam: a vertex whose faces meet
     # as closely as in the input (a held seam, a file's own gap) keeps its
     # parameters; re-solving it would slide it along the edge (seen: slivers
-    # on a thin trailing-edge face flipped by a 1e-6 slide).
-    widened = face_spread(dcad, faces, uv, seam) > face_spread(setup.cad, faces, setup.grid.association.uv, seam) + tol
+    # on a thin trailing-edge face flipped by a 1e-6 slide). Nor where the
+    # opening stays within the edge's own tolerance in the file: the faces
+    # meet there as well as the file says they do, and a re-solve may slide
+    # the vertex far along an edge the file's geometry meets only roughly
+    # (ONERA M6's IGES: the bump's tail opened the trailing-edge seam by
+    # 3e-10 L, its tolerance 2.4e-8 L; the re-solve collapsed three
+    # vertices onto one point up to 2.6 mm away, 7 inverted cells).
+    before = face_spread(setup.cad, faces, setup.grid.association.uv, seam)
+    allowed = np.maximum(before + tol, seam_tolerance(setup.cad, faces[seam]))
+    widened = face_spread(dcad, faces, uv, seam) > allowed
     return seam[widened], n_faces, tol
 
 
@@ -472,6 +483,49 @@ def _respace_seams(setup, dcad, uv, corners, solved, tol) -> int:
     return _respace_chains(setup, dcad, uv, todo, pts, tol)
 
 
+def respace_handed_seams(setup, dcad, faces: np.ndarray, uv: np.ndarray, uv_before: np.ndarray,
+                         handed: np.ndarray) -> int:
+    """Slide again the seams that start at a corner the hand-over moved
+    (in place): :func:`solve` slid them after a corner solve that stopped at
+    its fixed face's bound (the trailing-edge corner carried past a
+    fuselage split), so they followed a corner that was then handed to the
+    neighbouring patch elsewhere. Their inner vertices go back to
+    ``uv_before`` (before :func:`solve`) and follow the corner's new place
+    (:func:`_respace_seams`): left as they were, the seam's first vertex
+    stays near the corner's failed point, past its neighbours, and folds the
+    cells between them.
+
+    Parameters
+    ----------
+    setup : Setup
+    dcad : CadModel
+    faces : (N, 3) int
+        Working face slots (the hand-over's).
+    uv : (N, 3, 2) float
+        Working (u, v) slots, the junction solved and handed over.
+    uv_before : (N, 3, 2) float
+        The slots before :func:`solve`.
+    handed : (m,) int
+        The vertices handed over.
+
+    Returns
+    -------
+    int
+        Newton iterations taken.
+    """
+    j = setup.junction
+    corners = np.intersect1d(j.corners, handed)
+    if not len(corners):
+        return 0
+    for ch in j.seam_chains:
+        if ch[0] in corners:
+            uv[ch[1:]] = uv_before[ch[1:]]
+    solved = np.zeros((len(faces), 3))
+    solved[corners] = positions(dcad, faces[corners], uv[corners])
+    tol = setup.tolerances.absolute("intersection", dcad.size)
+    return _respace_seams(setup, dcad, uv, corners, solved, tol)
+
+
 def _pair_point(dcad, faces, uv, idx, face):
     return dcad.faces[face].evaluate(uv_on_face(faces, uv, face, idx))
 
@@ -505,13 +559,45 @@ def _respace_chains(setup, dcad, uv, chains, solved, tol) -> int:
         return 0
     tgt = np.concatenate(targets)
     fa, fb = np.concatenate(fa_all), np.concatenate(fb_all)
-    sol = solve_pairs(dcad, fa, np.vstack(seeds_a), fb, np.vstack(seeds_b), tol=1e-2 * tol,
-                      max_iter=setup.tolerances.newton_max_iter)
+    sa, sb = np.vstack(seeds_a), np.vstack(seeds_b)
+    sol = solve_pairs(dcad, fa, sa, fb, sb, tol=1e-2 * tol, max_iter=setup.tolerances.newton_max_iter)
+    keep = seam_seeds_kept(setup, dcad, fa, sa, fb, sb, sol.points, tol)
+    if keep.any():
+        sol.uv_a[keep], sol.uv_b[keep] = sa[keep], sb[keep]
     for f, new in ((fa, sol.uv_a), (fb, sol.uv_b)):
         for face in np.unique(f):
             sel = f == face
             set_uv_on_face(faces, uv, int(face), tgt[sel], new[sel])
     return int(sol.iterations.max(initial=0))
+
+
+def seam_seeds_kept(setup, dcad, fa, ua, fb, ub, solved, tol) -> np.ndarray:
+    """(n,) bool: the re-spaced seam vertices that keep their seeds instead
+    of the solve's (:func:`_respace_chains`).
+
+    A seam of one component whose seeds (``ua`` on faces ``fa``, ``ub`` on
+    ``fb``) already meet within its edge's tolerance in the file
+    (:func:`~cadadapt.adaptation.slots.seam_tolerance`) keeps them where
+    the solve took the vertex much farther than that (to ``solved``):
+    faces that meet only to the file's tolerance may meet exactly at a
+    single point of the edge, where the Newton, a parameter held at its
+    bound, takes every vertex (ONERA M6's IGES: its trailing-edge seam
+    re-spaced from a corner the bump moved, a vertex sent 2.3 mm onto its
+    neighbour, 5 inverted cells). Where the file's faces meet exactly the
+    solve does not slide, and nothing is kept.
+    """
+    own = seam_tolerance(setup.cad, np.c_[fa, fb])
+    keep = np.zeros(len(fa), dtype=bool)
+    if not (own > 0).any():
+        return keep
+    pa, pb = np.empty((len(fa), 3)), np.empty((len(fa), 3))
+    for f, seeds, out in ((fa, ua, pa), (fb, ub, pb)):
+        for face in np.unique(f):
+            sel = f == face
+            out[sel] = dcad.faces[int(face)].evaluate(seeds[sel])
+    apart = np.linalg.norm(pa - pb, axis=1)
+    slid = np.linalg.norm(solved - 0.5 * (pa + pb), axis=1) > 10.0 * apart + tol
+    return (own > 0) & (apart <= own) & slid
 
 
 def occt_fallback(setup, dcad, bad, uv, tol) -> int:
