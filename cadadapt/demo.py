@@ -491,7 +491,9 @@ def mesh_model(cad, vertices: int):
     hi = np.max([cad.faces[f].bbox[1] for f in bodies], axis=0)
     h, far = float(np.linalg.norm(hi - lo)) / 40.0, cad.size / 20.0
     for _ in range(3):
-        m = mesh_surface(cad, size=far, face_sizes={f: h for f in bodies})
+        # Sized here face by face: no floor of vertices per face on top (it
+        # would refine the far field's and the plane's small faces too).
+        m = mesh_surface(cad, size=far, face_sizes={f: h for f in bodies}, min_face_vertices=0)
         n = m.to_pyvista().n_points
         if abs(n - vertices) <= 0.1 * vertices:
             break
