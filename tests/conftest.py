@@ -194,6 +194,17 @@ def rbf_adapter(surface_mesh):
 
 
 @pytest.fixture
+def numpy_global_seed():
+    """OpenMDAO draws the direction of a directional check from numpy's
+    global generator: seeded here (and put back after), so the test checks
+    the same direction whatever ran before it."""
+    state = np.random.get_state()
+    np.random.seed(20)
+    yield
+    np.random.set_state(state)
+
+
+@pytest.fixture
 def rng():
     return np.random.default_rng(20261214)
 

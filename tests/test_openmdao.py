@@ -40,7 +40,7 @@ def _problem(cad, grid, method):
 # point only to sqrt(eps) times its distance, a noise floor a smaller step
 # would see), to a tolerance of that floor.
 @pytest.mark.parametrize("method, step, tol", [("nurbs", 1e-5, 1e-6), ("rbf", 1e-3, 1e-4)])
-def test_check_partials_passes(cad_model, surface_mesh, method, step, tol):
+def test_check_partials_passes(cad_model, surface_mesh, numpy_global_seed, method, step, tol):
     cad = cad_model(F6)
     p = _problem(cad, surface_mesh(cad, 6000).grid, method)
     x = ca.design_vector(_spec(cad))

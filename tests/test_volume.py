@@ -673,7 +673,7 @@ def test_volume_vjp_is_the_transpose_of_jvp(f6, f6_adapters, rng, method):
 
 
 @pytest.mark.slow
-def test_openmdao_component_outputs_and_differentiates_the_volume(f6):
+def test_openmdao_component_outputs_and_differentiates_the_volume(f6, numpy_global_seed):
     om = pytest.importorskip("openmdao.api", reason="openmdao not installed (pip install -e '.[openmdao]')")
     from cadadapt.openmdao import AdaptComp
 
@@ -690,11 +690,10 @@ def test_openmdao_component_outputs_and_differentiates_the_volume(f6):
     x = ca.design_vector(defs)
     p.model.adapt.set_check_partial_options("x", method="fd", form="central", step=1e-5 * np.abs(x).max(),
                                             directional=True)
-    # OpenMDAO draws its direction from numpy's global generator: fixed here,
-    # as the volume's greedy branch is narrow (a step of 1e-5 along some
-    # directions already changes its centres on one side: a switch, see
+    # OpenMDAO's direction is fixed (numpy_global_seed): the volume's greedy
+    # branch is narrow (a step of 1e-5 along some directions already changes
+    # its centres on one side: a switch, see
     # test_volume_jvp_matches_central_differences_of_adapt).
-    np.random.seed(20)
     d = p.check_partials(out_stream=None, compact_print=True)["adapt"][("volume_points", "x")]
     fwd, fd = np.asarray(d["J_fwd"]), np.asarray(d["J_fd"])
     assert np.abs(fd).max() > 0
