@@ -55,7 +55,8 @@ from scipy.interpolate import NdBSpline
 from scipy.sparse import csr_array
 from scipy.special import comb
 
-from ..cad.pairs import POLISH_STEPS, line_search_scaled, parameter_bounds, spread
+from ..cad.pairs import (POLISH_STEPS, _active_set_step, _line_search, common_point_residual, line_search_scaled,
+                         parameter_bounds, spread)
 from ..grid.carrier import set_uv_on_face, uv_on_face
 from .deform import _bump, _hold, _rotation, deform_cad
 from .design import design_sizes
@@ -347,16 +348,7 @@ def solve_points_tangent(dcad, T, faces, uv, duv, *, tol, max_iter, flags):
         x = np.clip(x_all[idx], lo, hi)
         dx = np.where(((x_all[idx] < lo) | (x_all[idx] > hi))[..., None], 0.0, dx_all[idx])
 
-        def residual(x):
-            evals = [s.evaluate(x[:, 2 * j:2 * j + 2], 1) for j, s in enumerate(surfaces)]
-            p = np.stack([e[0] for e in evals], axis=1)
-            r = np.concatenate([p[:, 0] - p[:, j] for j in range(1, k)], axis=1)
-            J = np.zeros((len(x), 3 * (k - 1), 2 * k))
-            for j in range(1, k):
-                rows = slice(3 * (j - 1), 3 * j)
-                J[:, rows, 0], J[:, rows, 1] = evals[0][1], evals[0][2]
-                J[:, rows, 2 * j], J[:, rows, 2 * j + 1] = -evals[j][1], -evals[j][2]
-            return r, J, p
+        residual = common_point_residual(surfaces)
 
         def tangent(x, dx):
             """r, J, p and their tangents dr (m, R, D), dJ (m, R, 2k, D), dp (m, k, 3, D)."""
@@ -396,9 +388,8 @@ def solve_points_tangent(dcad, T, faces, uv, duv, *, tol, max_iter, flags):
             if not (better | polishing).all():
                 # The active-set finish (a bound reached): not differentiated.
                 w = np.flatnonzero(~better & ~polishing)
-                from ..cad.pairs import _active_set_step, _line_search as ls0
                 s2 = _active_set_step(Ja[w], ra[w], xa[w], lo, hi, 1e-12 * np.where(np.isfinite(hi - lo), hi - lo, 1.0))
-                x2, r2, J2, p2, n2, b2 = ls0(residual, xa[w], s2, lo, hi, norm[a[w]])
+                x2, r2, J2, p2, n2, b2 = _line_search(residual, xa[w], s2, lo, hi, norm[a[w]])
                 xt[w], nt[w], better[w], pt[w] = x2, n2, b2, p2
                 if b2.any():
                     flags["active_set"] = flags.get("active_set", 0) + int(b2.sum())

@@ -30,7 +30,7 @@ from scipy.spatial import cKDTree
 from ..cad.pairs import alternating_newton, beyond, parameter_bounds, solve_pairs, solve_points
 from ..cad.project import project_to_face
 from ..grid.carrier import set_uv_on_face, uv_on_face
-from .slots import face_spread, positions, seam_tolerance
+from .slots import face_spread, groups, positions, seam_tolerance
 
 log = logging.getLogger(__name__)
 
@@ -592,9 +592,8 @@ def seam_seeds_kept(setup, dcad, fa, ua, fb, ub, solved, tol) -> np.ndarray:
         return keep
     pa, pb = np.empty((len(fa), 3)), np.empty((len(fa), 3))
     for f, seeds, out in ((fa, ua, pa), (fb, ub, pb)):
-        for face in np.unique(f):
-            sel = f == face
-            out[sel] = dcad.faces[int(face)].evaluate(seeds[sel])
+        for face, sel in groups(f):
+            out[sel] = dcad.faces[face].evaluate(seeds[sel])
     apart = np.linalg.norm(pa - pb, axis=1)
     slid = np.linalg.norm(solved - 0.5 * (pa + pb), axis=1) > 10.0 * apart + tol
     return (own > 0) & (apart <= own) & slid

@@ -1117,9 +1117,10 @@ def linearise(volume, surface_points0, surface_points1, *, model_size: float, op
             d, k = btree.query(pu[interior_u], distance_upper_bound=radius, workers=-1)
             close = np.flatnonzero(d < radius)
             t_close = d[close] / radius
-            disp[interior_u[close]] += residual[k[close]] * wendland_c2(t_close)[:, None]
+            w_close = wendland_c2(t_close)
+            disp[interior_u[close]] += residual[k[close]] * w_close[:, None]
             top = int(np.argmax(r_norm))
-            vmap.correction = (close, k[close], wendland_c2(t_close), residual[k[close]],
+            vmap.correction = (close, k[close], w_close, residual[k[close]],
                                # dW(d / R_c) / dR_c = W'(t) (-t / R_c), W'(t) = -20 t (1 - t)^3
                                20.0 * t_close ** 2 * (1.0 - t_close) ** 3 / radius,
                                top, residual[top] / (r_max * CORRECTION_STRAIN))

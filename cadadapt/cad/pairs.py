@@ -221,6 +221,26 @@ def _active_set_step(J, r, x, lo, hi, eps):
     return step
 
 
+def common_point_residual(surfaces):
+    """The residual of :func:`solve_points` on k surfaces, as a function of
+    the stacked parameters x (m, 2k): ``S_1 - S_j`` for j = 2..k (m, 3(k-1)),
+    its Jacobian (m, 3(k-1), 2k) and the k surface points (m, k, 3)."""
+    k = len(surfaces)
+
+    def residual(x):
+        evals = [s.evaluate(x[:, 2 * j:2 * j + 2], 1) for j, s in enumerate(surfaces)]
+        p = np.stack([e[0] for e in evals], axis=1)                    # (m, k, 3)
+        r = np.concatenate([p[:, 0] - p[:, j] for j in range(1, k)], axis=1)
+        J = np.zeros((len(x), 3 * (k - 1), 2 * k))
+        for j in range(1, k):
+            rows = slice(3 * (j - 1), 3 * j)
+            J[:, rows, 0], J[:, rows, 1] = evals[0][1], evals[0][2]
+            J[:, rows, 2 * j], J[:, rows, 2 * j + 1] = -evals[j][1], -evals[j][2]
+        return r, J, p
+
+    return residual
+
+
 #: Steps a point of :func:`solve_points` takes after it reached the target
 #: (one quadratic step from ``tol`` reaches rounding level).
 POLISH_STEPS = 1
@@ -279,16 +299,7 @@ def solve_points(cad, faces, uv, *, tol: float, max_iter: int = 30) -> PointSolu
         eps = 1e-12 * np.where(np.isfinite(hi - lo), hi - lo, 1.0)
         x = np.clip(x_all[idx], lo, hi)
 
-        def residual(x):
-            evals = [s.evaluate(x[:, 2 * j:2 * j + 2], 1) for j, s in enumerate(surfaces)]
-            p = np.stack([e[0] for e in evals], axis=1)                    # (m, k, 3)
-            r = np.concatenate([p[:, 0] - p[:, j] for j in range(1, k)], axis=1)
-            J = np.zeros((len(x), 3 * (k - 1), 2 * k))
-            for j in range(1, k):
-                rows = slice(3 * (j - 1), 3 * j)
-                J[:, rows, 0], J[:, rows, 1] = evals[0][1], evals[0][2]
-                J[:, rows, 2 * j], J[:, rows, 2 * j + 1] = -evals[j][1], -evals[j][2]
-            return r, J, p
+        residual = common_point_residual(surfaces)
 
         r, J, p = residual(x)
         norm = np.linalg.norm(r, axis=1)
