@@ -28,7 +28,7 @@ import numpy as np
 from ..errors import UserInputError
 from ..files import temporary_folder
 from ..resources import check_memory
-from ..cad.pairs import solve_points
+from ..cad.pairs import nearest_common_points, solve_points
 from .carrier import SLOTS, SurfaceGrid, uv_on_face
 from .cells import normal_signs, unwrap_corners
 from ..tolerances import DEFAULT_TOLERANCES, Tolerances
@@ -135,6 +135,17 @@ _FLOOR_MARGIN = 1.6
 #: (a thin trailing edge) is resolved across by its edges, not refined
 #: until its area holds the floor.
 THIN_FACE_DIVISIONS = 400.0
+#: Edge spacing of a face at most this many times its mean width (2 area /
+#: perimeter): a strip one triangle across (a blunt trailing edge) then has
+#: no angle below about 18 degrees (base s, height w: atan(2 w / s)),
+#: where its extent's size left 3-degree slivers (the F6's trailing edge,
+#: 0.2-0.55 wide, had its edge spacing at 4.8).
+THIN_FACE_WIDTHS = 3.0
+#: Edge spacing next to a short curve at most this many times its length
+#: over 2: gmsh gives every curve at least two segments, and a thin face's
+#: end (the F6's trailing edge at the tip, 0.22 long, halved) between
+#: long edges at the face's spacing made 9.5-degree triangles.
+SHORT_CURVE_SEGMENTS = 3.0
 #: Edge spacing at least this many times the file's edge tolerance (closer
 #: curve nodes are one point of the CAD).
 MIN_SPACING_OVER_EDGE_TOLERANCE = 5.0
@@ -238,12 +249,14 @@ def _size_for_count(geometry: FaceGeometry, count: float, edge_factor: float) ->
 
 
 def plan_face_sizes(geometry: FaceGeometry, base, *, edge_tolerance: float, edge_factor: float,
-                    given=None, min_vertices: int = MIN_FACE_VERTICES):
+                    given=None, min_vertices: int = MIN_FACE_VERTICES, thin_faces: bool = False):
     """Element size of every face: ``base`` (the default extent / 30, the
     user's size or the size a vertex count gives), made finer where the
     face would get fewer than about 80 vertices (counting the ones on its
-    edges), but not below its extent / 400; never below 5 edge tolerances
-    at its edges.
+    edges), but not below its extent / 400, and (``thin_faces``) fine
+    enough that its edge spacing is at most 3 of its mean widths (a thin
+    face's triangles across it keep their angles); never below 5 edge
+    tolerances at its edges.
 
     Parameters
     ----------
@@ -255,6 +268,10 @@ def plan_face_sizes(geometry: FaceGeometry, base, *, edge_tolerance: float, edge
     min_vertices : int
         The floor: sizes aim at 1.6 times this many vertices per face; 0
         sizes by ``base`` alone.
+    thin_faces : bool
+        Bound every face's size by 3 of its mean widths (2 area /
+        perimeter) over ``edge_factor`` (the default sizes: a vertex count
+        or a size asked for is kept).
     edge_tolerance : float
         The file's edge tolerance (model units).
     edge_factor : float
@@ -269,6 +286,10 @@ def plan_face_sizes(geometry: FaceGeometry, base, *, edge_tolerance: float, edge
     if min_vertices > 0:
         floor = _size_for_count(geometry, _FLOOR_MARGIN * min_vertices, edge_factor)
         h = np.minimum(h, np.maximum(floor, geometry.extent / THIN_FACE_DIVISIONS))
+    if thin_faces:
+        perimeter = np.array([sum(geometry.curve_length[c] for c in cs) for cs in geometry.curves])
+        width = 2.0 * geometry.area / np.maximum(perimeter, 1e-300)
+        h = np.minimum(h, THIN_FACE_WIDTHS * width / edge_factor)
     for f, hf in (given or {}).items():
         h[f] = hf
     return np.maximum(h, MIN_SPACING_OVER_EDGE_TOLERANCE * edge_tolerance / edge_factor)
@@ -298,17 +319,21 @@ def estimate_vertices(geometry: FaceGeometry, h, edge_factor: float) -> int:
 
 
 def _set_face_fields(gmsh, mapping: dict[int, int], geometry: FaceGeometry, h, edge_factor: float,
-                     curvature: int, min_size: float) -> None:
+                     curvature: int, min_size: float, floor: float | None = None) -> None:
     """Background size field for per-face sizes ``h`` (F,): each face's
     own size inside it, and at every curve the finest size of its faces
-    times ``edge_factor``, growing away from the curve at the rate the
+    times ``edge_factor`` (at most 1.5 times a short curve's length: its
+    two segments' neighbours), growing away from the curve at the rate the
     uniform sizing has (from ef H at H / 2 to H at 4 H), into every face
-    it reaches: a coarse far field grades from a fine wing's edges."""
+    it reaches: a coarse far field grades from a fine wing's edges.
+    ``min_size`` is gmsh's smallest size, lowered to half a short curve's
+    size, when ``floor`` is given (the default sizes): no size below it (5
+    edge tolerances: closer curve nodes are one point of the CAD), and a
+    curve not longer than it is a point."""
     h = np.asarray(h, dtype=float)
     big = float(h.max())
     gmsh.option.setNumber("Mesh.MeshSizeMax", big)
     gmsh.option.setNumber("Mesh.MeshSizeFromCurvature", int(curvature))
-    gmsh.option.setNumber("Mesh.MeshSizeMin", min_size)
     # The sizes interpolated from the boundary would spread a fine edge's
     # size over a whole coarse face; the grading below does it by distance.
     gmsh.option.setNumber("Mesh.MeshSizeExtendFromBoundary", 0)
@@ -319,6 +344,16 @@ def _set_face_fields(gmsh, mapping: dict[int, int], geometry: FaceGeometry, h, e
     for tag, f in mapping.items():
         for c in geometry.curves[f]:
             curve_h[c] = min(curve_h.get(c, math.inf), float(h[f]))
+    if floor is not None:
+        for c, hc in curve_h.items():
+            # A short curve's two segments set the spacing around it (a
+            # degenerate one, a point, sets none).
+            length = geometry.curve_length[c]
+            if length > floor:
+                curve_h[c] = min(hc, max(0.5 * SHORT_CURVE_SEGMENTS * length, floor) / edge_factor)
+        finest = min(curve_h.values(), default=big)
+        min_size = max(min(min_size, 0.5 * edge_factor * finest), floor)
+    gmsh.option.setNumber("Mesh.MeshSizeMin", min_size)
     # Curves grouped by size (bins of 2^(1/4), each at its finest): a few
     # distance fields, not one per curve.
     groups: dict[int, list] = {}
@@ -392,11 +427,11 @@ def _generate(gmsh, size, edge_factor, curvature, smallest=None) -> int:
     return len(gmsh.model.mesh.getNodes()[0])
 
 
-def _generate_faces(gmsh, mapping, geometry, h, edge_factor, curvature, min_size) -> int:
+def _generate_faces(gmsh, mapping, geometry, h, edge_factor, curvature, min_size, floor=None) -> int:
     """Mesh all surfaces at the per-face sizes ``h`` (F,); return the
     vertex count."""
     gmsh.model.mesh.clear()
-    _set_face_fields(gmsh, mapping, geometry, h, edge_factor, curvature, min_size)
+    _set_face_fields(gmsh, mapping, geometry, h, edge_factor, curvature, min_size, floor)
     gmsh.model.mesh.generate(2)
     return len(gmsh.model.mesh.getNodes()[0])
 
@@ -461,10 +496,32 @@ def _associate_nodes(n, node_idx, node_face, node_uv):
     return faces, uv, n_faces
 
 
+#: How far a vertex on two or three faces may move from gmsh's node when
+#: it is re-solved onto its faces, over the larger of the node's own
+#: distance to them and the file's tolerance of the edge between them
+#: (plus 1e-9 L): farther, the solve slid it along the edge.
+SNAP_REACH = 2.0
+
+
 def _snap_to_cad(cad, points, faces, uv, tolerances):
     """Put every vertex on its face(s): S(u, v) on one face, the common point
     of its faces on an edge or at a corner (gmsh's curve nodes are off by its
-    tolerance). ``uv`` is updated in place."""
+    tolerance). ``uv`` is updated in place.
+
+    The common point is found by Newton with minimum-norm steps
+    (:func:`solve_points`), which closes a crossing edge's gap by moving the
+    node about that gap. Where the faces are tangent (the ONERA M6's
+    trailing-edge faces, a fuselage's smooth sections) or the file leaves
+    them a gap apart along the edge (its edge tolerance), no exact common
+    point is near and the steps slide the node along the edge, as far as
+    the whole span; slid nodes then merge with their neighbours. A node the
+    solve carried farther than :data:`SNAP_REACH` times the larger of its
+    distance to its faces and the edge's own OCCT tolerance (plus 1e-9 L)
+    is put at the common point nearest gmsh's node instead
+    (:func:`nearest_common_points`, within that reach): on its faces to the
+    file's accuracy of that edge (``*_max_spread_over_edge_tolerance``
+    reports it).
+    """
     pts = points.copy()
     n_faces = (faces >= 0).sum(axis=1)
     one = np.flatnonzero(n_faces == 1)
@@ -476,16 +533,39 @@ def _snap_to_cad(cad, points, faces, uv, tolerances):
         many = np.flatnonzero(n_faces == k)
         if not len(many):
             continue
+        fs, uv0, node = faces[many, :k], uv[many, :k].copy(), points[many]
         # Newton is quadratic here: solving far below the tolerance costs one
         # more iteration and leaves the vertices at round-off from every face.
-        sol = solve_points(cad, faces[many, :k], uv[many, :k], tol=1e-4 * tolerances.absolute("intersection", cad.size),
-                           max_iter=tolerances.newton_max_iter)
-        pts[many] = sol.points
-        uv[many, :k] = sol.uv
+        tol = 1e-4 * tolerances.absolute("intersection", cad.size)
+        sol = solve_points(cad, fs, uv0, tol=tol, max_iter=tolerances.newton_max_iter)
+        new_pts, new_uv, spread_ = sol.points.copy(), sol.uv.copy(), sol.residual.copy()
+        # The edge's own accuracy (OCCT's tolerance, the largest over the
+        # vertex's pairs of faces) and gmsh's node's distance to its faces.
+        edge_tol = np.zeros(len(many))
+        off = np.zeros(len(many))
+        for a in range(k):
+            for b in range(a + 1, k):
+                edge_tol = np.maximum(edge_tol, cad.pair_tolerance(fs[:, a], fs[:, b]))
+            for f in np.unique(fs[:, a]):
+                sel = fs[:, a] == f
+                off[sel] = np.maximum(off[sel], np.linalg.norm(cad.faces[f].evaluate(uv0[sel, a]) - node[sel],
+                                                               axis=1))
+        reach = SNAP_REACH * np.maximum(off, edge_tol) + 1e-9 * cad.size
+        slid = np.flatnonzero(np.linalg.norm(new_pts - node, axis=1) > reach)
+        if len(slid):
+            near = nearest_common_points(cad, fs[slid], uv0[slid], node[slid], tol=tol, radius=reach[slid])
+            new_pts[slid], new_uv[slid], spread_[slid] = near.points, near.uv, near.residual
+        pts[many] = new_pts
+        uv[many, :k] = new_uv
         name = "edge" if k == 2 else "corner"
-        info.update({f"{name}_max_residual": float(sol.residual.max()),
+        info.update({f"{name}_max_residual": float(spread_.max()),
+                     f"{name}_max_spread_over_edge_tolerance": float((spread_ / np.maximum(edge_tol, 1e-300)).max()),
                      f"{name}_max_iterations": int(sol.iterations.max()),
-                     f"{name}_gap_before": float(np.linalg.norm(points[many] - sol.points, axis=1).max())})
+                     f"{name}_kept_near_gmsh": int(len(slid)),
+                     f"{name}_gap_before": float(np.linalg.norm(node - new_pts, axis=1).max())})
+        if len(slid):
+            log.info("mesh: %d %s vertices at the common point nearest gmsh's node (tangent faces or faces "
+                     "the file leaves apart: the re-solve slid them along the edge)", len(slid), name)
     return pts, info
 
 
@@ -673,12 +753,13 @@ def mesh_surface(cad, *, size: float | None = None, vertices: int | None = None,
         geometry = _face_geometry(gmsh, cad, mapping)
         area = float(geometry.area.sum())
 
+        default = size is None and vertices is None
+
         def plan(h):
             base = np.broadcast_to(np.asarray(h, dtype=float), (cad.n_faces,))
             return plan_face_sizes(geometry, base, edge_tolerance=cad.edge_tolerance, edge_factor=edge_factor,
-                                   given=overrides, min_vertices=int(min_face_vertices))
+                                   given=overrides, min_vertices=int(min_face_vertices), thin_faces=default)
 
-        default = size is None and vertices is None
         if default:
             estimate = estimate_vertices(geometry, plan(geometry.extent / FACE_EXTENT_DIVISIONS), edge_factor)
         elif size is not None:
@@ -698,7 +779,7 @@ def mesh_surface(cad, *, size: float | None = None, vertices: int | None = None,
             h = plan(geometry.extent / FACE_EXTENT_DIVISIONS)
             t1 = time.perf_counter()
             n = _generate_faces(gmsh, mapping, geometry, h, edge_factor, curvature,
-                                max(0.5 * edge_factor * float(h.min()), min_size))
+                                max(0.5 * edge_factor * float(h.min()), min_size), min_size)
             passes.append({"size": float(h.max()), "vertices": n, "seconds": time.perf_counter() - t1})
             log.info("gmsh: per-face sizes %.4g to %.4g, %d vertices", h.min(), h.max(), n)
         else:
