@@ -26,6 +26,7 @@ REACHED = [
     pytest.param("fuse_solidworks.igs", id="fuselage-iges"),          # tangent sections, a pole
     pytest.param("hemisph-cyl.stp", id="hemisphere-cylinder"),
     pytest.param("test_pipe.iges", id="pipe"),
+    pytest.param("AileM6_with_sharp_TE.stp", id="ailem6"),       # root section's trailing edge a 14-degree wedge
     pytest.param("onera-m6-sharp-te.stp", id="onera-m6-step", marks=pytest.mark.slow),   # tangent TE seams
     pytest.param("onera-m6-sharp-te.igs", id="onera-m6-iges", marks=pytest.mark.slow),
     pytest.param(str(STEP_MODELS / "f6_wingbody.step"), id="f6-step", marks=pytest.mark.slow),   # thin TE face
@@ -82,11 +83,12 @@ def test_default_grid_has_no_sliver_and_no_coincident_vertices(cad_model, surfac
     assert abs(q["min_angle_deg"] - angle.min()) <= 1e-6
 
 
-#: The ONERA M6 is left out: one corner vertex at its degenerate trailing-
-#: edge tip (on four faces, keeping three) is 1.18 times its edges' OCCT
-#: tolerance off its faces (IGES), as it was before the seam vertices were
-#: kept near gmsh's node.
-ON_CAD = [p for p in REACHED if "onera" not in p.id]
+#: The ONERA M6 and the AileM6 are left out: one corner vertex at the
+#: degenerate trailing-edge tip (on four faces, keeping three) is 1.18
+#: (M6 IGES) and 4.97 (AileM6, faces 0, 4, 1) times its edges' OCCT
+#: tolerance off its faces, as it was before the seam vertices were kept
+#: near gmsh's node.
+ON_CAD = [p for p in REACHED if "onera" not in p.id and "ailem6" not in p.id]
 
 
 @pytest.mark.parametrize("name", ON_CAD)

@@ -50,6 +50,21 @@ def test_m6_defaults_resolve_the_wing_in_its_sphere(m6_default):
     assert h[wing].max() < 0.02 * h[cad.components["farfield"]].min()
 
 
+@pytest.mark.parametrize("name", [
+    pytest.param("onera-m6-sharp-te.igs", id="onera-m6-iges", marks=pytest.mark.slow),
+    pytest.param("AileM6_with_sharp_TE.stp", id="ailem6"),
+])
+def test_every_face_gets_the_floor_with_defaults(cad_model, surface_mesh, name):
+    # The IGES M6's tip faces 10 and 11 are 5.4 edge tolerances across:
+    # at the 5-tolerance spacing bound they got 39 and 36 vertices.
+    cad = cad_model(name)
+    m = surface_mesh(cad)
+    counts = per_face(cad, m.grid)
+    print(f"{name} defaults: per face {counts.tolist()}")
+    assert counts.min() >= MIN_FACE_VERTICES
+    assert m.stats["faces_below_min_vertices"] == []
+
+
 def test_m6_vertex_count_is_spread_by_area_with_the_floor(cad_model, surface_mesh):
     cad = cad_model(M6)
     m = surface_mesh(cad, 5000, min_face_vertices=MIN_FACE_VERTICES)   # test_invert's count, with the floor

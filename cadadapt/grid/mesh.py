@@ -146,9 +146,24 @@ THIN_FACE_WIDTHS = 3.0
 #: end (the F6's trailing edge at the tip, 0.22 long, halved) between
 #: long edges at the face's spacing made 9.5-degree triangles.
 SHORT_CURVE_SEGMENTS = 3.0
+#: Spacing near a face's corner at most this many times the corner's width
+#: (its distance to the face's curves not ending at it), growing by GRADING:
+#: where a face narrows to a wedge at a corner the short curve there does
+#: not span (the AileM6's root section, whose trailing-edge curves, 4.6
+#: long, meet at 14 degrees, 1.1 across at their ends), a spacing of 1.5
+#: curve lengths along the wedge left a 9.1-degree triangle.
+CORNER_WIDTHS = 1.5
+#: Samples per curve for the corner widths (the distance to a polyline
+#: through them).
+_CORNER_SAMPLES = 200
 #: Edge spacing at least this many times the file's edge tolerance (closer
 #: curve nodes are one point of the CAD).
 MIN_SPACING_OVER_EDGE_TOLERANCE = 5.0
+#: ... except on a face that holds fewer than the floor of vertices at
+#: that spacing (a sliver only a few tolerances wide: the ONERA M6 IGES's
+#: tip faces 10 and 11, 5.4 edge tolerances across, got 39 and 36):
+#: down to this many, still well above the merge radius (one tolerance).
+MIN_FLOOR_SPACING_OVER_EDGE_TOLERANCE = 2.5
 #: Growth of the element size per unit distance from a curve finer than
 #: the faces around it.
 GRADING = 0.25
@@ -249,14 +264,14 @@ def _size_for_count(geometry: FaceGeometry, count: float, edge_factor: float) ->
 
 
 def plan_face_sizes(geometry: FaceGeometry, base, *, edge_tolerance: float, edge_factor: float,
-                    given=None, min_vertices: int = MIN_FACE_VERTICES, thin_faces: bool = False):
+                    given=None, min_vertices: int = MIN_FACE_VERTICES, thin_faces: bool = False, relax=None):
     """Element size of every face: ``base`` (the default extent / 30, the
     user's size or the size a vertex count gives), made finer where the
     face would get fewer than about 80 vertices (counting the ones on its
     edges), but not below its extent / 400, and (``thin_faces``) fine
     enough that its edge spacing is at most 3 of its mean widths (a thin
     face's triangles across it keep their angles); never below 5 edge
-    tolerances at its edges.
+    tolerances at its edges (2.5 on the faces ``relax``).
 
     Parameters
     ----------
@@ -276,6 +291,10 @@ def plan_face_sizes(geometry: FaceGeometry, base, *, edge_tolerance: float, edge
         The file's edge tolerance (model units).
     edge_factor : float
         Size at the edges as a fraction of the face's.
+    relax : sequence of int, optional
+        Faces whose edge spacing may go down to 2.5 edge tolerances: a
+        meshing at 5 left them below the floor (a sliver a few
+        tolerances wide).
 
     Returns
     -------
@@ -283,16 +302,19 @@ def plan_face_sizes(geometry: FaceGeometry, base, *, edge_tolerance: float, edge
     """
     base = np.asarray(base, dtype=float)
     h = base.copy()
+    lowest = np.full(len(h), MIN_SPACING_OVER_EDGE_TOLERANCE * edge_tolerance / edge_factor)
     if min_vertices > 0:
         floor = _size_for_count(geometry, _FLOOR_MARGIN * min_vertices, edge_factor)
         h = np.minimum(h, np.maximum(floor, geometry.extent / THIN_FACE_DIVISIONS))
+    if relax is not None:
+        lowest[np.asarray(relax, dtype=int)] = MIN_FLOOR_SPACING_OVER_EDGE_TOLERANCE * edge_tolerance / edge_factor
     if thin_faces:
         perimeter = np.array([sum(geometry.curve_length[c] for c in cs) for cs in geometry.curves])
         width = 2.0 * geometry.area / np.maximum(perimeter, 1e-300)
         h = np.minimum(h, THIN_FACE_WIDTHS * width / edge_factor)
     for f, hf in (given or {}).items():
         h[f] = hf
-    return np.maximum(h, MIN_SPACING_OVER_EDGE_TOLERANCE * edge_tolerance / edge_factor)
+    return np.maximum(h, lowest)
 
 
 def estimate_vertices(geometry: FaceGeometry, h, edge_factor: float) -> int:
@@ -316,6 +338,40 @@ def estimate_vertices(geometry: FaceGeometry, h, edge_factor: float) -> int:
         finest = min((curve_h[c] for c in cs), default=h[f])
         n += min(face, geometry.area[f] / (_AREA_PER_VERTEX * (edge_factor * finest) ** 2))
     return int(min(n, 1e18))
+
+
+def _corner_widths(gmsh, mapping: dict[int, int], geometry: FaceGeometry, floor: float) -> dict[int, float]:
+    """Width of each face corner (gmsh point tag -> length): the smallest
+    distance from the point to a curve of one of its faces that does not
+    end at it (to a polyline through the curve's samples). A curve not
+    longer than ``floor`` (a degenerate edge) and a curve passing within
+    ``floor`` of the point (one point of the CAD) count as ending at it.
+    Only corners narrower than their curves are of interest: a rectangle's
+    corner has its shorter side as width."""
+    ends: dict[int, set] = {}
+    poly: dict[int, np.ndarray] = {}
+    for c, length in geometry.curve_length.items():
+        ends[c] = {int(t) for d, t in gmsh.model.getBoundary([(1, c)], combined=False, oriented=False) if d == 0}
+        if length > floor:
+            lo, hi = gmsh.model.getParametrizationBounds(1, c)
+            t = np.linspace(lo[0], hi[0], _CORNER_SAMPLES)
+            poly[c] = np.asarray(gmsh.model.getValue(1, c, t), dtype=float).reshape(-1, 3)
+    width: dict[int, float] = {}
+    for tag, f in mapping.items():
+        corners = set().union(*(ends[c] for c in geometry.curves[f])) if geometry.curves[f] else set()
+        for p in corners:
+            x = np.asarray(gmsh.model.getValue(0, p, []), dtype=float)
+            for c in geometry.curves[f]:
+                if p in ends[c] or c not in poly:
+                    continue
+                a, b = poly[c][:-1], poly[c][1:]
+                ab = b - a
+                t = np.clip(np.einsum("ij,ij->i", x - a, ab) / np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-300),
+                            0.0, 1.0)
+                d = float(np.linalg.norm(a + t[:, None] * ab - x, axis=1).min())
+                if d > floor:
+                    width[p] = min(width.get(p, math.inf), d)
+    return width
 
 
 def _set_face_fields(gmsh, mapping: dict[int, int], geometry: FaceGeometry, h, edge_factor: float,
@@ -352,7 +408,9 @@ def _set_face_fields(gmsh, mapping: dict[int, int], geometry: FaceGeometry, h, e
             if length > floor:
                 curve_h[c] = min(hc, max(0.5 * SHORT_CURVE_SEGMENTS * length, floor) / edge_factor)
         finest = min(curve_h.values(), default=big)
-        min_size = max(min(min_size, 0.5 * edge_factor * finest), floor)
+        # Not below the floor, but for a sliver face the per-face floor
+        # of vertices sized down to MIN_FLOOR_SPACING_OVER_EDGE_TOLERANCE.
+        min_size = max(min(min_size, 0.5 * edge_factor * finest), min(floor, edge_factor * float(h.min())))
     gmsh.option.setNumber("Mesh.MeshSizeMin", min_size)
     # Curves grouped by size (bins of 2^(1/4), each at its finest): a few
     # distance fields, not one per curve.
@@ -384,6 +442,25 @@ def _set_face_fields(gmsh, mapping: dict[int, int], geometry: FaceGeometry, h, e
             field.setNumber(t, "SizeMax", big)
             field.setNumber(t, "DistMin", 4.0 * hg)
             field.setNumber(t, "DistMax", 4.0 * hg + (big - hg) / GRADING)
+            parts.append(t)
+    if floor is not None:
+        # Near a corner narrower than its curves' spacing: CORNER_WIDTHS
+        # widths there, growing by GRADING (a few point fields, by size).
+        points: dict[int, list] = {}
+        for p, w in sorted(_corner_widths(gmsh, mapping, geometry, floor).items()):
+            s = max(CORNER_WIDTHS * w, floor)
+            if s < big:
+                points.setdefault(int(math.floor(4.0 * math.log2(s))), []).append((p, s))
+        for _, ps in sorted(points.items()):
+            s = min(x for _, x in ps)
+            d = field.add("Distance")
+            field.setNumbers(d, "PointsList", [p for p, _ in ps])
+            t = field.add("Threshold")
+            field.setNumber(t, "InField", d)
+            field.setNumber(t, "SizeMin", s)
+            field.setNumber(t, "SizeMax", big)
+            field.setNumber(t, "DistMin", 0.5 * s)
+            field.setNumber(t, "DistMax", 0.5 * s + (big - s) / GRADING)
             parts.append(t)
     for tag, f in sorted(mapping.items()):
         if h[f] < big:
@@ -755,10 +832,11 @@ def mesh_surface(cad, *, size: float | None = None, vertices: int | None = None,
 
         default = size is None and vertices is None
 
-        def plan(h):
+        def plan(h, relax=None):
             base = np.broadcast_to(np.asarray(h, dtype=float), (cad.n_faces,))
             return plan_face_sizes(geometry, base, edge_tolerance=cad.edge_tolerance, edge_factor=edge_factor,
-                                   given=overrides, min_vertices=int(min_face_vertices), thin_faces=default)
+                                   given=overrides, min_vertices=int(min_face_vertices), thin_faces=default,
+                                   relax=relax)
 
         if default:
             estimate = estimate_vertices(geometry, plan(geometry.extent / FACE_EXTENT_DIVISIONS), edge_factor)
@@ -782,6 +860,19 @@ def mesh_surface(cad, *, size: float | None = None, vertices: int | None = None,
                                 max(0.5 * edge_factor * float(h.min()), min_size), min_size)
             passes.append({"size": float(h.max()), "vertices": n, "seconds": time.perf_counter() - t1})
             log.info("gmsh: per-face sizes %.4g to %.4g, %d vertices", h.min(), h.max(), n)
+            # A face left below the floor at the 5-tolerance spacing bound (a
+            # sliver a few tolerances wide) is meshed again down to 2.5.
+            lowest = MIN_SPACING_OVER_EDGE_TOLERANCE * cad.edge_tolerance / edge_factor
+            relax = [f for t, f in sorted(mapping.items()) if f not in overrides and h[f] <= lowest * (1 + 1e-12)
+                     and len(gmsh.model.mesh.getNodes(2, t, includeBoundary=True)[0]) < min_face_vertices]
+            if relax:
+                h = plan(geometry.extent / FACE_EXTENT_DIVISIONS, relax)
+                t1 = time.perf_counter()
+                n = _generate_faces(gmsh, mapping, geometry, h, edge_factor, curvature,
+                                    max(0.5 * edge_factor * float(h.min()), min_size), min_size)
+                passes.append({"size": float(h.max()), "vertices": n, "seconds": time.perf_counter() - t1})
+                log.info("gmsh: faces %s below %d vertices at 5 edge tolerances, meshed again at 2.5: %d vertices",
+                         ", ".join(map(str, sorted(relax))), min_face_vertices, n)
         else:
             if size is None:
                 # A cheap calibration pass at a coarse size: the vertex count
@@ -797,7 +888,8 @@ def mesh_surface(cad, *, size: float | None = None, vertices: int | None = None,
                 own = np.flatnonzero(h != size)      # faces at their own size (floor, --size-on)
                 if len(own):
                     n = _generate_faces(gmsh, mapping, geometry, h, edge_factor, curvature,
-                                        max(0.5 * edge_factor * min(float(h.min()), smallest or math.inf), min_size))
+                                        max(0.5 * edge_factor * min(float(h.min()), smallest or math.inf),
+                                            min(min_size, edge_factor * float(h.min()))))
                 else:
                     n = _generate(gmsh, size, edge_factor, curvature, smallest)
                 passes.append({"size": size, "vertices": n, "seconds": time.perf_counter() - t1})
