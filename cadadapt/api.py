@@ -15,6 +15,7 @@ import numpy as np
 
 from .adaptation.result import Result
 from .errors import UserInputError
+from .progress import showing, stage
 from .tolerances import DEFAULT_TOLERANCES, Tolerances
 
 log = logging.getLogger(__name__)
@@ -27,7 +28,7 @@ METHODS = ("nurbs", "rbf")
 
 
 def mesh(cad, *, size: float | None = None, vertices: int | None = None, size_on=None,
-         tolerances: Tolerances = DEFAULT_TOLERANCES, return_report: bool = False):
+         tolerances: Tolerances = DEFAULT_TOLERANCES, return_report: bool = False, progress: bool | None = None):
     """Surface grid of ``cad`` by gmsh, association included.
 
     By default every face is sized by its own extent (bounding-box diagonal
@@ -50,6 +51,10 @@ def mesh(cad, *, size: float | None = None, vertices: int | None = None, size_on
     return_report : bool
         Also return the meshing statistics (sizes, counts, timings, worst
         distance to the CAD).
+    progress : bool, optional
+        Show gmsh's passes when they take more than 2 s (:mod:`cadadapt.progress`):
+        True a bar, False nothing; default a bar on a terminal or in
+        Jupyter, else lines of the ``cadadapt.progress`` logger.
 
     Returns
     -------
@@ -58,13 +63,14 @@ def mesh(cad, *, size: float | None = None, vertices: int | None = None, size_on
     """
     from .grid.mesh import mesh_surface
 
-    m = mesh_surface(cad, size=size, vertices=vertices, size_on=size_on, tolerances=tolerances)
+    with showing(progress):
+        m = mesh_surface(cad, size=size, vertices=vertices, size_on=size_on, tolerances=tolerances)
     grid = m.to_pyvista()
     return (grid, m.stats) if return_report else grid
 
 
 def associate(grid, cad, *, tolerances: Tolerances = DEFAULT_TOLERANCES, seeds: str = "kdtree",
-              refuse: bool = True, return_report: bool = False):
+              refuse: bool = True, return_report: bool = False, progress: bool | None = None):
     """Find the face(s) and (u, v) of every vertex (point inversion).
 
     Parameters
@@ -76,6 +82,8 @@ def associate(grid, cad, *, tolerances: Tolerances = DEFAULT_TOLERANCES, seeds: 
     return_report : bool
         Also return the association report (counts, vertices on no face,
         worst distance, timings).
+    progress : bool, optional
+        As for :func:`mesh` (shown when the inversion takes more than 2 s).
 
     Returns
     -------
@@ -90,8 +98,9 @@ def associate(grid, cad, *, tolerances: Tolerances = DEFAULT_TOLERANCES, seeds: 
     from .adaptation.associate import invert_points
     from .grid import set_association
 
-    inv = invert_points(cad, np.asarray(grid.points, dtype=float), tolerances=tolerances, seeds=seeds,
-                        refuse=refuse)
+    with showing(progress), stage("associate", f"associating {grid.n_points:,} vertices with {cad.n_faces} faces"):
+        inv = invert_points(cad, np.asarray(grid.points, dtype=float), tolerances=tolerances, seeds=seeds,
+                            refuse=refuse)
     out = grid.copy()
     set_association(out, inv.association)
     return (out, inv.stats) if return_report else out
@@ -111,7 +120,8 @@ def _adapter_class(method: str):
 
 def adapt(grid, cad, deformations, method: str = "nurbs", *, tolerances: Tolerances = DEFAULT_TOLERANCES,
           adapter=None, raise_invalid: bool = False, reproject: bool = True, rbf_options=None,
-          volume=None, volume_options=None, volume_name: str = "volume grid") -> Result:
+          volume=None, volume_options=None, volume_name: str = "volume grid",
+          progress: bool | None = None) -> Result:
     """Adapt ``grid`` to ``cad`` deformed by ``deformations``.
 
     Parameters
@@ -149,11 +159,23 @@ def adapt(grid, cad, deformations, method: str = "nurbs", *, tolerances: Toleran
         RBF settings of the volume (default :data:`cadadapt.volume.VOLUME_RBF`).
     volume_name : str
         How messages name the volume grid (e.g. its file).
+    progress : bool, optional
+        As for :func:`mesh`: the association, the set-up, the RBF reduction
+        and solve, the checks and the volume each show themselves when they
+        take more than 2 s.
 
     Returns
     -------
     Result
     """
+    with showing(progress):
+        return _adapt(grid, cad, deformations, method, tolerances=tolerances, adapter=adapter,
+                      raise_invalid=raise_invalid, reproject=reproject, rbf_options=rbf_options, volume=volume,
+                      volume_options=volume_options, volume_name=volume_name)
+
+
+def _adapt(grid, cad, deformations, method, *, tolerances, adapter, raise_invalid, reproject, rbf_options, volume,
+           volume_options, volume_name) -> Result:
     cls = _adapter_class(method)
     t0 = time.perf_counter()
     timings = {"load_cad": cad.timings_s.get("total", 0.0)}

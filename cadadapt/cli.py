@@ -21,6 +21,7 @@ from pathlib import Path
 from . import __version__
 from .files import Outputs, atomic_write_text, json_default
 from .errors import AdaptationInvalid, UserInputError
+from .progress import showing
 
 log = logging.getLogger("cadadapt")
 
@@ -491,6 +492,11 @@ def _setup_logging(verbose: int, quiet: bool):
         lg.handlers[:] = [handler]
         lg.propagate = False
         lg.setLevel(level)
+    # The long steps' progress lines (cadadapt.progress: a pipe or a file;
+    # a terminal gets a bar), unless -q.
+    progress = logging.getLogger("cadadapt.progress")
+    saved.append((progress, progress.handlers[:], progress.level, progress.propagate))
+    progress.setLevel(level if quiet or verbose else logging.INFO)
     logging.captureWarnings(True)
 
     def restore():
@@ -595,7 +601,7 @@ def _run(argv) -> int:
         return EXIT_INPUT
     restore = _setup_logging(args.verbose, args.quiet)
     try:
-        with warnings.catch_warnings():
+        with warnings.catch_warnings(), showing(False if args.quiet else None):
             return int(args.run(args) or EXIT_OK)
     except _UsageError as err:
         sys.stderr.write(f"{err}\n")

@@ -14,7 +14,6 @@ from __future__ import annotations
 import html
 import json
 import logging
-import sys
 import time
 from pathlib import Path
 
@@ -22,6 +21,7 @@ import numpy as np
 from dataclasses import dataclass
 
 from .files import atomic_write_text, json_default
+from .progress import showing, stage
 
 log = logging.getLogger(__name__)
 
@@ -73,7 +73,9 @@ def run_demo(out_dir="cadadapt_demo", *, coarse: bool = False, vertices: int | N
     vertices : int, optional
         Grid size (default 56,000, the paper's scale; 6,000 when coarse).
     progress : bool, optional
-        Show a progress bar (default: when stderr is a terminal).
+        Show the demo's steps once it has run 2 s (:mod:`cadadapt.progress`):
+        True a bar, False nothing; default a bar on a terminal or in Jupyter,
+        else lines of the ``cadadapt.progress`` logger.
 
     Returns
     -------
@@ -81,8 +83,19 @@ def run_demo(out_dir="cadadapt_demo", *, coarse: bool = False, vertices: int | N
         Model, grid, bump, per-method figures (``summary["methods"]``), the
         side-by-side table, the pictures and whether any came out blank.
     """
-    from tqdm import tqdm
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    n = vertices or (6000 if coarse else 56000)
+    steps = ["load the CAD", f"mesh ({n:,} vertices)", "adapt (NURBS)", "adapt (RBF)", "adapt (plain RBF)",
+             "pictures", "write"]
+    # The demo's steps in one bar (or its lines in a pipe); the long steps
+    # inside (gmsh, the set-ups, the checks) show themselves under it.
+    with showing(progress), stage("demo", steps[0], total=len(steps)) as st:
+        return _demo(out, coarse, n, steps, st)
 
+
+def _demo(out: Path, coarse: bool, n: int, steps: list, st) -> dict:
+    """:func:`run_demo`'s work, its steps shown by ``st``."""
     from .api import adapt, comparison_table, mesh
     from .cad import load_cad
     from .grid import save_grid
@@ -90,33 +103,22 @@ def run_demo(out_dir="cadadapt_demo", *, coarse: bool = False, vertices: int | N
     from .viz import (compare_fields, is_blank, parametric_before_after, quality_histograms,
                       render_before_after, render_grid)
 
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    n = vertices or (6000 if coarse else 56000)
-    steps = ["load the CAD", f"mesh ({n:,} vertices)", "adapt (NURBS)", "adapt (RBF)", "adapt (plain RBF)",
-             "pictures", "write"]
-    bar = tqdm(total=len(steps), desc="cadadapt demo", unit="step", file=sys.stderr,
-               disable=not (sys.stderr.isatty() if progress is None else progress))
     t0 = time.perf_counter()
 
     def step(k):
-        bar.set_postfix_str(steps[k])
-        log.info("demo: %s", steps[k])
+        st.advance(steps[k], n=k - st.n)
 
     step(0)
     path = bundled_model(coarse)
     cad = load_cad(path)
-    bar.update()
     step(1)
     grid, mesh_stats = mesh(cad, vertices=n, return_report=True)
-    bar.update()
     deformations, amplitude = paper_bump(cad)
     results = {}
     for k, (label, method, reproject) in enumerate((("NURBS", "nurbs", True), ("RBF", "rbf", True),
                                                     ("plain RBF (paper)", "rbf", False)), start=2):
         step(k)
         results[label] = adapt(grid, cad, deformations, method=method, reproject=reproject)
-        bar.update()
 
     step(5)
     nurbs, rbf = results["NURBS"], results["RBF"]
@@ -181,7 +183,6 @@ def run_demo(out_dir="cadadapt_demo", *, coarse: bool = False, vertices: int | N
         log.info("demo: no interactive page (%s)", err)
     if blank:
         log.warning("demo: blank pictures: %s", ", ".join(blank))
-    bar.update()
 
     step(6)
     save_grid(grid, out / "grid_baseline.vtu")
@@ -218,8 +219,7 @@ def run_demo(out_dir="cadadapt_demo", *, coarse: bool = False, vertices: int | N
     }
     atomic_write_text(out / "demo.json", json.dumps(summary, indent=2, default=json_default) + "\n")
     atomic_write_text(out / "index.html", _html(summary, {k: v[1] for k, v in pics.items()}))
-    bar.update()
-    bar.close()
+    st.advance(n=1)
     return summary
 
 

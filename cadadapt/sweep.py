@@ -45,6 +45,7 @@ from pathlib import Path
 
 from .errors import CadadaptError, UserInputError
 from .files import Outputs, check_input_file, json_default
+from .progress import showing, wants_bar
 
 log = logging.getLogger(__name__)
 
@@ -212,7 +213,8 @@ def warm(inputs: SweepInputs) -> tuple[str, float, str | None]:
     unreadable CAD, a grid of another CAD) is one error for the caller to
     raise, and not a row per case. The reason travels as text: cadadapt's
     exceptions are not all rebuilt by unpickling (their arguments differ)."""
-    with _LOCK:
+    # No stage's bar or lines from a worker: the caller's bar counts the cases.
+    with _LOCK, showing(False):
         try:
             p, made = _prepared(inputs)
             return _worker_name(), p.setup_s if made else 0.0, None
@@ -244,7 +246,7 @@ def run_case(inputs: SweepInputs, case: _Case) -> dict:
 
     out = {"name": case.name, "worker": _worker_name(), "setup_s": 0.0, "made_setup": False, "error": None,
            "report": None, "grid": None, "volume": None, "thumbnail": None}
-    with _LOCK:
+    with _LOCK, showing(False):
         try:
             p, made = _prepared(inputs)
         except UserInputError as err:       # this worker could not set up what another one did
@@ -530,14 +532,6 @@ def _cores() -> int:
         return os.cpu_count() or 1
 
 
-def _show_progress() -> bool:
-    """A progress bar by default on a terminal and in Jupyter (tqdm.auto
-    draws a widget there; stderr is no terminal in a kernel)."""
-    import sys
-
-    return sys.stderr.isatty() or "ipykernel" in sys.modules
-
-
 @contextlib.contextmanager
 def _client_for(client, workers):
     """The Dask client to run on: the caller's (kept open), one connected to
@@ -722,7 +716,7 @@ def _run(client, inputs, input_paths, todo, rows, out, retries, progress, setups
              f"{seconds:.2f} s" if seconds else "kept from an earlier sweep", inputs.method.upper())
     futures = {client.submit(run_case, scattered, case, key=f"cadadapt-case-{case.name}-{case.token[:12]}",
                              retries=retries, pure=False): case for case in todo}
-    show = _show_progress() if progress is None else progress
+    show = wants_bar(progress)
     bar = tqdm(total=len(todo), desc="cadadapt sweep", unit="case", disable=not show)
     n = 0
     try:

@@ -30,6 +30,7 @@ import time
 import numpy as np
 
 from ..grid.carrier import SurfaceGrid
+from ..progress import stage
 from ..tolerances import DEFAULT_TOLERANCES, Tolerances
 from . import handover, intersection
 from .deform import deform_cad
@@ -74,10 +75,11 @@ class Adapter:
     volume_state: tuple | None = None
 
     def __init__(self, cad, grid, *, tolerances: Tolerances = DEFAULT_TOLERANCES):
-        self.setup = Setup.build(cad, grid, tolerances)
-        t0 = time.perf_counter()
-        self.smoothing = Smoothing.build(self.setup)
-        self.setup.timings_s["setup"] += time.perf_counter() - t0
+        with stage("adapt", "setting up the NURBS method (edges, junction, springs)"):
+            self.setup = Setup.build(cad, grid, tolerances)
+            t0 = time.perf_counter()
+            self.smoothing = Smoothing.build(self.setup)
+            self.setup.timings_s["setup"] += time.perf_counter() - t0
 
     @classmethod
     def from_arrays(cls, cad, points, cells, cad_face, cad_uv, cad_face2=None, cad_uv2=None, cad_face3=None,

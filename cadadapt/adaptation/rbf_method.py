@@ -39,6 +39,7 @@ from scipy.spatial import cKDTree
 from ..cad.pairs import beyond, surface_range
 from ..cad.project import project_to_face
 from ..grid.carrier import SurfaceGrid
+from ..progress import stage
 from ..tolerances import DEFAULT_TOLERANCES, Tolerances
 from . import intersection
 from .deform import deform_cad
@@ -126,7 +127,8 @@ class RBFAdapter:
 
     def __init__(self, cad, grid, *, tolerances: Tolerances = DEFAULT_TOLERANCES,
                  options: RBFOptions = RBFOptions()):
-        self.setup = Setup.build(cad, grid, tolerances)
+        with stage("adapt", "setting up the RBF method (edges, junction)"):
+            self.setup = Setup.build(cad, grid, tolerances)
         self.options = options
         self._plan: _Plan | None = None
 
@@ -196,7 +198,8 @@ class RBFAdapter:
                 "n_candidates": int(len(problem.candidates)), "n_centres": 0, "max_error": 0.0,
                 "tolerance": self.options.tolerance}
         if len(problem.targets):
-            h = self._interpolate(problem, dcad.size, info)
+            with stage("adapt", f"RBF: reducing and solving for {len(problem.targets):,} vertices"):
+                h = self._interpolate(problem, dcad.size, info)
             points[problem.targets] = s.grid.points[problem.targets] + h
         t["rbf"] = time.perf_counter() - t2
 

@@ -12,6 +12,7 @@ import numpy as np
 
 from ..errors import AdaptationInvalid
 from ..grid.carrier import Association, SurfaceGrid
+from ..progress import stage
 from .check import Report, build_report, check_surface
 
 log = logging.getLogger(__name__)
@@ -95,8 +96,9 @@ def run_volume(adapter, result_points, volume, volume_options, volume_name, timi
     setup = adapter.setup
     t0 = time.perf_counter()
     log.info("moving the volume grid (%d nodes) with the surface", volume.n_points)
-    moved, info, vmap = linearise(volume, setup.grid.points, result_points, model_size=setup.cad.size,
-                                  options=volume_options, tolerances=setup.tolerances, name=volume_name)
+    with stage("volume", f"moving the volume grid ({volume.n_points:,} nodes) with the surface"):
+        moved, info, vmap = linearise(volume, setup.grid.points, result_points, model_size=setup.cad.size,
+                                      options=volume_options, tolerances=setup.tolerances, name=volume_name)
     adapter.volume_state = (volume, volume_options, volume_name, np.array(result_points), vmap)
     timings["volume"] = time.perf_counter() - t0
     return moved, info, vmap
@@ -115,8 +117,9 @@ def finish(adapter, dcad, points, uv, inter_info, outside, moving, *, check, vol
     surface_check = None
     if check:
         t3 = time.perf_counter()
-        surface_check = check_surface(s, dcad, points, uv, inter_info, outside, moving, exempt=exempt,
-                                      faces=faces)
+        with stage("adapt", f"checking the adapted grid ({s.n_vertices:,} vertices)"):
+            surface_check = check_surface(s, dcad, points, uv, inter_info, outside, moving, exempt=exempt,
+                                          faces=faces)
         timings["check"] = time.perf_counter() - t3
     moved_volume, vol_info, vmap = run_volume(adapter, points, volume, volume_options, volume_name, timings)
     if vmap is not None and derivatives is not None:

@@ -18,6 +18,7 @@ import numpy as np
 
 from ..grid.carrier import Association, SurfaceGrid
 from ..grid.cells import normal_signs
+from ..progress import stage
 from ..tolerances import DEFAULT_TOLERANCES, Tolerances
 from .associate import SeedTree
 from .intersection import Junction
@@ -53,7 +54,8 @@ def as_surface_grid(grid, cad, tolerances: Tolerances = DEFAULT_TOLERANCES) -> t
 
     t0 = time.perf_counter()
     log.info("associating %d vertices with the CAD (point inversion)", carrier.n_vertices)
-    inv = invert_points(cad, carrier.points, tolerances=tolerances)
+    with stage("associate", f"associating {carrier.n_vertices:,} vertices with {cad.n_faces} faces"):
+        inv = invert_points(cad, carrier.points, tolerances=tolerances)
     return carrier.with_points(carrier.points, inv.association), time.perf_counter() - t0
 
 

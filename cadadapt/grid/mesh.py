@@ -27,6 +27,7 @@ import numpy as np
 
 from ..errors import UserInputError
 from ..files import temporary_folder
+from ..progress import stage
 from ..resources import check_memory
 from ..cad.pairs import solve_points
 from .carrier import SLOTS, SurfaceGrid, uv_on_face
@@ -388,7 +389,8 @@ def _generate(gmsh, size, edge_factor, curvature, smallest=None) -> int:
     """Mesh all surfaces at element size ``size``; return the vertex count."""
     gmsh.model.mesh.clear()
     _set_sizes(gmsh, size, edge_factor, curvature, smallest)
-    gmsh.model.mesh.generate(2)
+    with stage("mesh", f"gmsh meshing {len(gmsh.model.getEntities(2))} faces at size {size:.4g}"):
+        gmsh.model.mesh.generate(2)
     return len(gmsh.model.mesh.getNodes()[0])
 
 
@@ -397,7 +399,8 @@ def _generate_faces(gmsh, mapping, geometry, h, edge_factor, curvature, min_size
     vertex count."""
     gmsh.model.mesh.clear()
     _set_face_fields(gmsh, mapping, geometry, h, edge_factor, curvature, min_size)
-    gmsh.model.mesh.generate(2)
+    with stage("mesh", f"gmsh meshing {len(mapping)} faces at sizes {h.min():.4g} to {h.max():.4g}"):
+        gmsh.model.mesh.generate(2)
     return len(gmsh.model.mesh.getNodes()[0])
 
 
@@ -906,7 +909,8 @@ def mesh_volume(cad_path, *, body_size: float, far_size: float, grading: float |
         f.setNumber(2, "DistMin", 0.0)
         f.setNumber(2, "DistMax", grading if grading is not None else ext[0] / 3)
         f.setAsBackgroundMesh(2)
-        gmsh.model.mesh.generate(3)
+        with stage("mesh", "gmsh meshing the volume"):
+            gmsh.model.mesh.generate(3)
         tags, xyz, _ = gmsh.model.mesh.getNodes()
         index = np.full(int(tags.max()) + 1, -1, dtype=np.int64)
         index[tags.astype(np.int64)] = np.arange(len(tags))
