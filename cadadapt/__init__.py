@@ -46,7 +46,8 @@ _LAZY = {"load_cad": "cad", "CadModel": "cad", "Face": "cad",
 #: Modules reachable as attributes (``ca.viz.render_grid``, ``ca.deform.format_deformations``),
 #: imported on first use; the stages' modules by their short names.
 _SUBMODULES = {"api": "api", "cad": "cad", "grid": "grid", "adaptation": "adaptation", "viz": "viz", "demo": "demo",
-               "deform": "adaptation.deform", "rbf": "adaptation.rbf", "volume": "adaptation.volume"}
+               "deform": "adaptation.deform", "rbf": "adaptation.rbf", "volume": "adaptation.volume",
+               "progress": "progress"}
 
 
 def __getattr__(name):

@@ -164,18 +164,23 @@ class Stage:
             return
         with self.lock:
             self.n += n
-            if what is not None:
+            changed = what is not None and what != self.what
+            if changed:
                 self.what = what
             if not self.shown:
                 return
             if self.bar is not None:
                 self.bar.set_description_str(f"cadadapt {self._label()}", refresh=False)
                 self.bar.update(n)
-            elif what is not None:
+            elif changed:
                 self._say(f"{self._label()}{self._count()} ...")
 
     def _label(self) -> str:
         return f"{self.name}: {self.what}"
+
+    def _ended(self) -> str:
+        """What the end line names: the whole stage when it had parts."""
+        return self.name if self.total else self._label()
 
     def _count(self) -> str:
         return f" ({self.n}/{self.total})" if self.total else ""
@@ -230,12 +235,12 @@ class Stage:
             seconds = time.perf_counter() - self.t0
             if self.bar is not None:
                 if ok:
-                    self.bar.set_description_str(f"cadadapt {self._label()}: done", refresh=False)
+                    self.bar.set_description_str(f"cadadapt {self._ended()}: done", refresh=False)
                 self.bar.close()
             elif ok and self.mode == "log" and (self.shown or seconds >= DELAY_S):
                 # Shown, or long but its watcher never ran (a C call held
                 # the interpreter): the end line either way.
-                self._say(f"{self._label()}: done in {seconds:.1f} s")
+                self._say(f"{self._ended()}: done in {seconds:.1f} s")
             # A step that failed says nothing more: the error is its line.
 
 

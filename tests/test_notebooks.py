@@ -79,6 +79,16 @@ def test_notebook_is_stored_clean():
                  "OUT", "INTERACTIVE"):
         assert f"{name} =" in params, name
     assert "summary" in code[-1].source
+    assert any("size_on={" in c.source and "vertices_per_face" in c.source for c in code), "the sizing section"
+
+
+def _assert_sized(z, component, min_ratio):
+    """The notebook's sizing section: ``size_on`` made ``component`` the
+    densest, and the faces it names below 50 vertices are those."""
+    assert z["component"] == component
+    assert z["density_ratio"] > min_ratio
+    assert sum(z["vertices_per_face"]) >= z["n_vertices"]          # edge vertices count on each face
+    assert z["faces_below_min_vertices"] == [f for f, n in enumerate(z["vertices_per_face"]) if n < 50]
 
 
 def _run(tmp: Path, notebook: Path = NOTEBOOK, **parameters):
@@ -157,6 +167,7 @@ def test_notebook_runs_and_adapts(executed):
     assert s["bump"]["face"] == 0 and s["bump"]["component"] == "wing"
     assert set(s["bump"]["fixed_faces"]) <= set(s["components"]["fuselage"])
     _assert_adapted(s)
+    _assert_sized(s["sizing"], "wing", 3.0)
     assert json.loads((out / "summary.json").read_text()) == s
 
 
@@ -171,6 +182,7 @@ def test_notebook_runs_on_the_onera_m6(executed_onera):
     assert s["bump"]["fixed_faces"] == s["components"]["symmetry"]
     assert 0.5 < s["bump"]["chord"] < 1.5          # the M6's root chord, not the sphere
     _assert_adapted(s, plain_rbf_off_cad=False)
+    _assert_sized(s["sizing"], "body", 100.0)      # the wing, not the sphere, gets the vertices
     for name in s["pictures"]:
         from cadadapt.viz import is_blank
 

@@ -214,11 +214,12 @@ def test_a_long_stage_says_its_start_its_parts_and_its_end(caplog, monkeypatch):
         t0 = time.perf_counter()
         while not st.shown and time.perf_counter() - t0 < 30:     # the watcher shows it
             time.sleep(0.01)
+        st.advance("first part", n=0)                # the same part: no second line
         st.advance("second part")
     said = [r.getMessage() for r in caplog.records if r.name == LOGGER]
     assert said[0] == "demo: first part (0/2) ..."
     assert said[1] == "demo: second part (1/2) ..."
-    assert said[2].startswith("demo: second part: done in ") and len(said) == 3, said
+    assert said[2].startswith("demo: done in ") and len(said) == 3, said
 
 
 def test_a_failed_stage_has_no_end_line(caplog, no_delay):
@@ -228,3 +229,24 @@ def test_a_failed_stage_has_no_end_line(caplog, no_delay):
             time.sleep(0.05)
             raise ca.UserInputError("refused")
     assert not any("done" in r.getMessage() for r in caplog.records if r.name == LOGGER)
+
+
+def test_the_volume_move_is_staged(caplog, no_delay):
+    """A 5 x 5 x 5 block of hexes, its z = 0 face the wall: the volume's
+    boundary, RBF, move and check are stages of ``volume``."""
+    import numpy as np
+    import pyvista as pv
+
+    from cadadapt.adaptation.volume import linearise
+
+    vol = pv.ImageData(dimensions=(6, 6, 6)).cast_to_unstructured_grid()
+    pts = np.asarray(vol.points)
+    wall = pts[pts[:, 2] == 0.0]
+    caplog.set_level(logging.INFO, logger=LOGGER)
+    _, report, _ = linearise(vol, wall, wall + [0.0, 0.0, 0.01], model_size=float(np.sqrt(75.0)),
+                             name="/x/block.vtu")
+    assert report["n_inverted"] == 0
+    said = [r.getMessage() for r in caplog.records if r.name == LOGGER]
+    for needle in ("the boundary of 125 cells", "RBF reduction of", "moving ", "checking 125 cells"):
+        assert any(m.startswith("volume: block.vtu: ") and needle in m and ": done in " in m for m in said), \
+            (needle, said)

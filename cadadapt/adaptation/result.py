@@ -96,9 +96,8 @@ def run_volume(adapter, result_points, volume, volume_options, volume_name, timi
     setup = adapter.setup
     t0 = time.perf_counter()
     log.info("moving the volume grid (%d nodes) with the surface", volume.n_points)
-    with stage("volume", f"moving the volume grid ({volume.n_points:,} nodes) with the surface"):
-        moved, info, vmap = linearise(volume, setup.grid.points, result_points, model_size=setup.cad.size,
-                                      options=volume_options, tolerances=setup.tolerances, name=volume_name)
+    moved, info, vmap = linearise(volume, setup.grid.points, result_points, model_size=setup.cad.size,
+                                  options=volume_options, tolerances=setup.tolerances, name=volume_name)
     adapter.volume_state = (volume, volume_options, volume_name, np.array(result_points), vmap)
     timings["volume"] = time.perf_counter() - t0
     return moved, info, vmap

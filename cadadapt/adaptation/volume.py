@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 import time
 from dataclasses import dataclass, field, replace
 
@@ -44,6 +45,7 @@ from scipy.spatial import cKDTree
 from ..coerce import as_points
 from ..errors import GridReadError, UserInputError
 from ..grid import cells as C
+from ..progress import stage
 from .rbf import RBFOptions, _reduce, wendland_c2
 from ..tolerances import DEFAULT_TOLERANCES, Tolerances
 
@@ -999,7 +1001,8 @@ def linearise(volume, surface_points0, surface_points1, *, model_size: float, op
     nu = len(first)
     pu = points[first]
     merged = cells if nu == n else {t: (ids, uid[nodes]) for t, (ids, nodes) in cells.items()}
-    on_boundary, n_nonmanifold = _boundary_mask(nu, merged)
+    with stage("volume", f"{os.path.basename(name)}: the boundary of {len(celltypes):,} cells"):
+        on_boundary, n_nonmanifold = _boundary_mask(nu, merged)
     del merged
     if n_nonmanifold:
         log.warning("%s: %d faces are shared by more than two cells (non-manifold)", name, n_nonmanifold)
@@ -1080,7 +1083,8 @@ def linearise(volume, surface_points0, surface_points1, *, model_size: float, op
         n_cand = {"wall": int(len(w_idx)), "fixed": int(len(f_idx))}
         cand = np.r_[wall_u[w_idx], fixed_u[f_idx]]
         values = np.r_[disp_wall[w_idx], np.zeros((len(f_idx), 3))]
-        selected, interp, rbf_err, factors = _reduce(pu[cand], values, options)
+        with stage("volume", f"{os.path.basename(name)}: RBF reduction of {len(cand):,} candidates and solve"):
+            selected, interp, rbf_err, factors = _reduce(pu[cand], values, options)
         n_centres = int(len(selected))
         if rbf_err > options.tolerance * dmax * (1 + 1e-9):
             log.info("%s: the RBF stopped at %d centres with an error of %.3g (%.2g of the largest "
@@ -1091,7 +1095,8 @@ def linearise(volume, surface_points0, surface_points1, *, model_size: float, op
         t0 = time.perf_counter()
         bnd_u = np.r_[wall_u, fixed_u]
         need = np.r_[interior_u, bnd_u]
-        h = interp(pu[need])
+        with stage("volume", f"{os.path.basename(name)}: moving {len(need):,} nodes"):
+            h = interp(pu[need])
         disp[interior_u] = h[:len(interior_u)]
         residual = disp[bnd_u] - h[len(interior_u):]
         timings["evaluate"] = time.perf_counter() - t0
@@ -1140,7 +1145,8 @@ def linearise(volume, surface_points0, surface_points1, *, model_size: float, op
     new[fixed_nodes] = points[fixed_nodes]
 
     t0 = time.perf_counter()
-    inv = _count_inverted(points, new, celltypes, connectivity, offset, name, cells=cells)
+    with stage("volume", f"{os.path.basename(name)}: checking {len(celltypes):,} cells"):
+        inv = _count_inverted(points, new, celltypes, connectivity, offset, name, cells=cells)
     timings["check"] = time.perf_counter() - t0
     out = _with_points(volume, new)
 
