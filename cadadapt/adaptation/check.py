@@ -402,6 +402,25 @@ def folded_faces(cad, dcad, per_span: int = 8, min_per_dir: int = 64) -> list:
     return out
 
 
+def _known_normals(setup, dcad, faces, uv):
+    """The set-up's CAD normals of the triangles whose CAD normal the
+    deformation cannot have changed (``known`` of
+    :func:`~cadadapt.grid.cells.normal_signs`): every corner's face slots
+    and (u, v) bit for bit the input's, and the face the normal was taken on
+    the undeformed one itself (or none). The same inputs give the same
+    normal; the triangles' own normals are still computed from the adapted
+    points."""
+    assoc = setup.grid.association
+    same = np.all(faces == assoc.faces, axis=1) & np.all((uv == assoc.uv) | (np.isnan(uv) & np.isnan(assoc.uv)),
+                                                         axis=(1, 2))
+    normals, face_of = setup.triangle_normals
+    kept = np.array([len(dcad.faces) == setup.cad.n_faces and dcad.faces[f] is setup.cad.faces[f]
+                     for f in range(setup.cad.n_faces)] + [True])
+    tri = setup.grid.triangles
+    mask = same[tri].all(axis=1) & kept[face_of]                 # face -1 (none) indexes the final True
+    return mask, normals, face_of
+
+
 def cad_distances(setup, dcad, points, uv=None, faces=None):
     """Fresh distance of every vertex to each of its components' deformed
     faces, independent of the association the adaptation moved it with.
@@ -545,7 +564,7 @@ def check_surface(setup, dcad, points, uv, inter_info: dict, outside, moving, *,
     worst = float(max(excess[worst_i, worst_k], 0.0)) if excess.size else 0.0
     worst_limit = float(limit[worst_i]) if len(limit) else tol_cad
     gap, gap_over = _gap(setup, dcad, uv, moving, faces, tol_cad)
-    orient = normal_signs(dcad, points, setup.grid.triangles, faces, uv)
+    orient = normal_signs(dcad, points, setup.grid.triangles, faces, uv, known=_known_normals(setup, dcad, faces, uv))
     n_inverted = int(np.sum(orient * setup.orientation < 0))
     n_covered, crossing = _covered(setup, dcad, uv, faces, points)
     q_after = setup.grid.quality(points)

@@ -277,6 +277,11 @@ class Setup:
         The vertices on two faces of different components, in chains.
     orientation : (T,) float
         Sign of each triangle's normal against the CAD normal, undeformed.
+    triangle_normals : ((T, 3) float, (T,) int)
+        The unit CAD normal each sign was taken against and its face (-1:
+        none; :func:`~cadadapt.grid.cells.normal_signs`): the check reuses
+        it for the triangles whose corners' faces and (u, v) a deformation
+        leaves exactly as they were, on a face it did not deform.
     quality : dict
         Cell quality of the undeformed grid (:func:`cadadapt.grid.cells.quality`).
     input_distance : (N, 3) float
@@ -328,6 +333,7 @@ class Setup:
     face_component: np.ndarray
     junction: Junction
     orientation: np.ndarray
+    triangle_normals: tuple
     quality: dict
     input_distance: np.ndarray
     seed_tree: object
@@ -362,7 +368,10 @@ class Setup:
         # springs both need them (with_points hands them on).
         carrier.edges
         junction = Junction.build(carrier.with_points(exact), face_component)
-        orientation = normal_signs(cad, carrier.points, carrier.triangles, assoc.faces, assoc.uv)
+        orientation, *triangle_normals = normal_signs(cad, carrier.points, carrier.triangles, assoc.faces, assoc.uv,
+                                                      return_normals=True)
+        for a in (orientation, *triangle_normals):
+            a.setflags(write=False)
         quality = carrier.quality()
         input_distance = distances(cad, assoc.faces, assoc.uv, carrier.points)
         tree = SeedTree.build(cad)
@@ -376,7 +385,7 @@ class Setup:
         apart[multi] = face_spread(cad, assoc.faces, assoc.uv, multi) > tolerances.absolute("intersection", cad.size)
         for a in (offset, apart):
             a.setflags(write=False)
-        return cls(cad, carrier, tolerances, face_component, junction, orientation, quality, input_distance,
+        return cls(cad, carrier, tolerances, face_component, junction, orientation, tuple(triangle_normals), quality, input_distance,
                    tree, components, component_faces, member, input_cad, input_foot, offset, apart,
                    n_completed, {"associate": t_assoc, "setup": time.perf_counter() - t0})
 

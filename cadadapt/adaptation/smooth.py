@@ -10,7 +10,10 @@ The paper iterates this Jacobi-style (eq. 10); here the same sparse linear
 system is solved directly, with the moved intersection vertices and the
 face's other boundary vertices as Dirichlet values. The matrix depends only
 on the undeformed grid, so its factorisation is kept for repeated
-deformations (:class:`FaceSmoother`). Working in (u, v) keeps every vertex
+deformations (:class:`FaceSmoother`), made the first time a deformation
+moves one of the face's Dirichlet vertices: the factorisation is the one
+part of the set-up that grows faster than the grid (as n^1.5 on a 2-D
+grid), and a face the deformation leaves still needs none. Working in (u, v) keeps every vertex
 exactly on the CAD: positions are S(u, v) of the smoothed parameters.
 """
 
@@ -30,7 +33,8 @@ __all__ = ["FaceSmoother", "Smoothing"]
 
 @dataclass
 class FaceSmoother:
-    """The spring system of one face's vertices, factorised once.
+    """The spring system of one face's vertices, factorised once, when a
+    solve first needs it.
 
     Attributes
     ----------
@@ -44,13 +48,27 @@ class FaceSmoother:
     face: int
     vertices: np.ndarray
     free: np.ndarray
-    _lu: object = None
+    _matrix: object = None
     _coupling: object = None
+    _factor: object = None
+
+    @property
+    def _lu(self):
+        """The SuperLU factorisation of the free vertices' system L_ff
+        (eq. 8; None without free vertices), made on first use: what
+        :meth:`solve` and the derivatives' (transposed) solves use."""
+        if self._factor is None and self._matrix is not None:
+            # Symmetric positive definite: a symmetric fill-reducing order
+            # (minimum degree on A + A^T) and no row pivoting; some 30 % less
+            # fill than the default column order, and a faster factorisation.
+            self._factor = splu(self._matrix, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                                options={"SymmetricMode": True})
+        return self._factor
 
     @classmethod
     def build(cls, face: int, vertices: np.ndarray, uv0: np.ndarray, free: np.ndarray,
               edges: np.ndarray) -> "FaceSmoother":
-        """Assemble and factorise the system.
+        """Assemble the system (factorised on first use, :attr:`_lu`).
 
         Parameters
         ----------
@@ -85,11 +103,8 @@ class FaceSmoother:
             # A free vertex with no path to a Dirichlet one (an island of
             # the grid on this face) has a singular row: pin it with a tiny
             # diagonal, so it simply does not move.
-            Lff = Lff + sp.identity(len(f), format="csc") * (1e-12 * (Lff.diagonal().max() if Lff.nnz else 1.0))
-            # Symmetric positive definite: a symmetric fill-reducing order
-            # (minimum degree on A + A^T) and no row pivoting; some 30 % less
-            # fill than the default column order, and a faster factorisation.
-            obj._lu = splu(Lff, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True})
+            obj._matrix = Lff + sp.identity(len(f), format="csc") * (1e-12 * (Lff.diagonal().max() if Lff.nnz
+                                                                                else 1.0))
             obj._coupling = rows[:, d].tocsr()
         return obj
 
@@ -98,8 +113,12 @@ class FaceSmoother:
         Dirichlet vertices' values (n_fixed, k), in vertex order (eq. 8)."""
         delta_fixed = np.asarray(delta_fixed, dtype=float)
         k = delta_fixed.shape[1]
-        if self._lu is None:
+        if self._matrix is None:
             return np.zeros((0, k))
+        if not delta_fixed.any():
+            # Nothing moves the face: the solution is zero, as the solve
+            # would give it (without factorising for it).
+            return np.zeros((int(self.free.sum()), k))
         rhs = -(self._coupling @ delta_fixed)
         return np.column_stack([self._lu.solve(np.ascontiguousarray(rhs[:, j])) for j in range(k)])
 
@@ -138,7 +157,7 @@ class FaceSmoother:
             Undeformed (u, v) (or points) of the free vertices.
         """
         k = np.shape(delta_fixed)[1]
-        if self._lu is None:
+        if self._matrix is None:
             return np.zeros((0, k))
         if moving.sum() < 3:
             return self.solve(delta_fixed)

@@ -158,7 +158,8 @@ def unwrap_corners(uv: np.ndarray, period) -> np.ndarray:
     return out
 
 
-def normal_signs(cad, points, triangles, faces, uv, triangle_face=None) -> np.ndarray:
+def normal_signs(cad, points, triangles, faces, uv, triangle_face=None, *, known=None,
+                 return_normals: bool = False):
     """Sign of each triangle's normal against its face's outward CAD normal.
 
     The face of a triangle is ``triangle_face`` when given (a mesher knows
@@ -174,6 +175,14 @@ def normal_signs(cad, points, triangles, faces, uv, triangle_face=None) -> np.nd
         Association slots (``-1`` empty).
     uv : (N, K, 2) float
     triangle_face : (T,) int, optional
+    known : ((T,) bool, (T, 3) float, (T,) int), optional
+        Triangles whose CAD normal is already known, those normals and the
+        faces they were taken on (-1: none): what ``return_normals`` gave
+        for the same faces, slots and (u, v) of their corners (the
+        adaptation's check reuses the set-up's where nothing of it changed;
+        the triangles' own normals are always computed from ``points``).
+    return_normals : bool
+        Also return each triangle's CAD normal and its face.
 
     Returns
     -------
@@ -181,6 +190,8 @@ def normal_signs(cad, points, triangles, faces, uv, triangle_face=None) -> np.nd
         +1 or -1 (+1 for a triangle on no common face, or flat: its height
         below 1e-12 L, where round-off of its corners decides its normal; a
         mesher's sliver along a sharp trailing edge is 1e-17 L high).
+    (T, 3) float, (T,) int
+        With ``return_normals``: the unit CAD normal (zero where none) and the face it was taken on (-1 where none).
     """
     from ._kernels import triangle_centres, triangle_frames
 
@@ -192,12 +203,17 @@ def normal_signs(cad, points, triangles, faces, uv, triangle_face=None) -> np.nd
     n_tri, common = triangle_frames(np.ascontiguousarray(points, dtype=float), tri, slots, 1e-12 * cad.size)
     if triangle_face is not None:
         common = np.asarray(triangle_face, dtype=np.int64)[:, None]
-    sign = np.zeros(len(tri))
+    cad_n = np.zeros((len(tri), 3))
+    cad_f = np.full(len(tri), -1, dtype=np.int64)
+    done = np.zeros(len(tri), dtype=bool)
+    if known is not None:
+        done = np.array(known[0], dtype=bool)                # a copy: filled in below
+        cad_n[done], cad_f[done] = known[1][done], known[2][done]
     lo = np.array([f.uv_bounds[0::2] for f in cad.faces], dtype=float).reshape(-1, 2)
     period = np.array([[per or 0.0 for per in f.period] for f in cad.faces], dtype=float).reshape(-1, 2)
     uv = np.ascontiguousarray(uv, dtype=float)
     for rank in range(common.shape[1]):
-        todo = np.flatnonzero((sign == 0) & (common[:, rank] >= 0))
+        todo = np.flatnonzero(~done & (common[:, rank] >= 0))
         if not len(todo):
             continue
         fr = common[todo, rank]
@@ -212,7 +228,7 @@ def normal_signs(cad, points, triangles, faces, uv, triangle_face=None) -> np.nd
             if not len(ok):
                 continue
             sel = todo[ok]
-            s = np.sign(np.einsum("ij,ij->i", n_tri[sel], cad.faces[int(fr[a])].normal(centre[ok])))
-            sign[sel] = np.where(s == 0, 1.0, s)
+            cad_n[sel], cad_f[sel], done[sel] = cad.faces[int(fr[a])].normal(centre[ok]), fr[a], True
+    sign = np.sign(np.einsum("ij,ij->i", n_tri, cad_n))
     sign[sign == 0] = 1.0
-    return sign
+    return (sign, cad_n, cad_f) if return_normals else sign
