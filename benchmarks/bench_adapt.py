@@ -4,7 +4,8 @@
 
 Meshes the F6-like model (association known), then times the set-up
 (issue 19: <= 0.4 s at 56k; the process's second, the first, which loads
-the compiled kernels, printed beside it), one adaptation (deform + intersection +
+the compiled kernels, printed beside it), the first adaptation (which
+factorises the springs of the faces it moves, :class:`FaceSmoother`), one adaptation (deform + intersection +
 smoothing, checks excluded: issue <= 2 s, goal 1 s), its validity check
 (issue 19: <= 0.1 s; the report's own ``timings_s.check``, best of 3) and
 10 successive bump amplitudes through one Adapter (issue <= 5 s, goal 3 s),
@@ -48,7 +49,9 @@ def main(argv=None):
     ad = Adapter(cad, m.grid)
     t_setup = time.perf_counter() - t0
     bump, amp = paper_bump(cad)
+    t0 = time.perf_counter()
     ad.adapt(bump, check=False)
+    t_first_adapt = time.perf_counter() - t0             # the springs factorised on the way
     t0 = time.perf_counter()
     ad.adapt(bump, check=False)
     t_one = time.perf_counter() - t0
@@ -66,8 +69,10 @@ def main(argv=None):
 
     print(f"grid              {m.grid.n_vertices:,} vertices, {len(m.grid.triangles):,} triangles ({args.cad.name})")
     print(f"set-up            {t_setup:.2f} s (association check, intersection chains, orientation, components, "
-          f"smoothing factorisations; issue 19: <= 0.4 s) = {t_setup / t_one:.1f} adaptations; the process's "
+          f"springs assembled; issue 19: <= 0.4 s) = {t_setup / t_one:.1f} adaptations; the process's "
           f"first {t_first:.2f} s (compiled kernels loaded)")
+    print(f"first adaptation  {t_first_adapt:.3f} s (the springs of the faces it moves factorised) = "
+          f"{t_first_adapt / t_one:.1f} adaptations; set-up + first {t_setup + t_first_adapt:.2f} s")
     print(f"one adaptation    {t_one:.3f} s deform + intersection + smoothing + evaluation (issue: <= 2 s, goal 1 s)")
     print(f"validity check    {t_check:.3f} s CAD distances, orientation, covered, gaps, quality (issue 19: <= 0.1 s) "
           f"= {t_check / t_one:.2f} adaptations")

@@ -4,7 +4,8 @@
 
 Meshes the F6-like model at each size (not timed), then times each stage
 on that grid: association of the bare grid with the CAD, the NURBS set-up,
-one NURBS adaptation (checks excluded), its validity check, the first RBF
+the first NURBS adaptation (which factorises the springs of the faces it
+moves), a further one (checks excluded), its validity check, the first RBF
 adaptation (set-up and greedy reduction included) and a further one through
 the same RBFAdapter (fixed radius: the factorised coupling route). For each
 pair of successive sizes it prints the growth of each stage and its
@@ -28,7 +29,7 @@ from cadadapt.demo import paper_bump
 from cadadapt.grid.mesh import mesh_surface
 
 REPO = Path(__file__).resolve().parents[1]
-STAGES = ("associate", "nurbs set-up", "nurbs adapt", "check", "rbf first", "rbf further")
+STAGES = ("associate", "nurbs set-up", "nurbs first", "nurbs adapt", "check", "rbf first", "rbf further")
 
 
 def _time(fn):
@@ -44,7 +45,7 @@ def stages(cad, grid) -> dict:
     as_file = grid.to_pyvista()                 # its association is replaced, found afresh
     t["associate"], _ = _time(lambda: ca.associate(as_file, cad))
     t["nurbs set-up"], ad = _time(lambda: Adapter(cad, grid))
-    ad.adapt(bump, check=False)                                   # compiled kernels loaded
+    t["nurbs first"], _ = _time(lambda: ad.adapt(bump, check=False))   # the springs factorised
     t["nurbs adapt"], _ = _time(lambda: ad.adapt(bump, check=False))
     t_with, _ = _time(lambda: ad.adapt(bump, check=True))
     t["check"] = max(t_with - t["nurbs adapt"], 0.0)

@@ -347,22 +347,11 @@ def _inside(loop: np.ndarray, uv: np.ndarray, period) -> np.ndarray:
 
 def _self_crossing(loop: np.ndarray) -> bool:
     """Whether a closed (k, 2) polygon crosses itself (two of its segments
-    that share no vertex intersect properly)."""
-    a = loop
-    b = np.roll(loop, -1, axis=0)
-    k = len(a)
-    if k < 4:
-        return False
-    i, j = np.triu_indices(k, 2)
-    keep = ~((i == 0) & (j == k - 1))                  # the closing segment touches the first
-    i, j = i[keep], j[keep]
+    that share no vertex intersect properly; compiled,
+    :func:`cadadapt.grid._kernels.polygon_self_crossing`)."""
+    from ..grid._kernels import polygon_self_crossing
 
-    def orient(p, q, r):
-        return np.sign((q[:, 0] - p[:, 0]) * (r[:, 1] - p[:, 1]) - (q[:, 1] - p[:, 1]) * (r[:, 0] - p[:, 0]))
-
-    d1, d2 = orient(a[i], b[i], a[j]), orient(a[i], b[i], b[j])
-    d3, d4 = orient(a[j], b[j], a[i]), orient(a[j], b[j], b[i])
-    return bool(np.any((d1 * d2 < 0) & (d3 * d4 < 0)))
+    return bool(polygon_self_crossing(np.ascontiguousarray(loop, dtype=float)))
 
 
 def folded_faces(cad, dcad, per_span: int = 8, min_per_dir: int = 64) -> list:

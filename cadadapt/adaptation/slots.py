@@ -135,7 +135,11 @@ def seam_tolerance(cad, faces: np.ndarray) -> np.ndarray:
     faces = np.asarray(faces)
     out = np.zeros(len(faces))
     n = (faces >= 0).sum(axis=1)
-    comp = np.array([f.component for f in cad.faces] + [None], dtype=object)
+    # Components as integer codes (-1 for an empty slot): comparing an
+    # object array of names row by row cost more than the rest of this.
+    names = [f.component for f in cad.faces]
+    code = {name: k for k, name in enumerate(dict.fromkeys(names))}
+    comp = np.array([code[name] for name in names] + [-1], dtype=np.int64)
     c = comp[np.where(faces >= 0, faces, len(cad.faces))]
     one = (n >= 2) & np.all((faces < 0) | (c == c[:, :1]), axis=1)
     for a in range(faces.shape[1]):

@@ -1,5 +1,6 @@
 """Compiled (numba) kernels of the grid layer: the per-triangle work of
-:func:`cadadapt.grid.cells.normal_signs` and the cells' quality measures.
+:func:`cadadapt.grid.cells.normal_signs`, the cells' quality measures and
+the check's test of a junction loop crossing itself.
 
 Each kernel is one pass over the triangles doing what a chain of NumPy
 expressions over (T, 3, K) temporaries (or VTK's filter) did; the
@@ -17,7 +18,7 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["triangle_frames", "triangle_centres", "triangle_quality"]
+__all__ = ["triangle_frames", "triangle_centres", "triangle_quality", "polygon_self_crossing"]
 
 
 @njit(cache=True, nogil=True)
@@ -241,3 +242,38 @@ def triangle_quality(p, tri):
         else:
             jac[t] = jacobian * detw / largest
     return min_angle, jac
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _orient(px, py, qx, qy, rx, ry):
+    d = (qx - px) * (ry - py) - (qy - py) * (rx - px)
+    return 1.0 if d > 0.0 else (-1.0 if d < 0.0 else 0.0)
+
+
+@njit(cache=True, nogil=True)
+def polygon_self_crossing(loop):
+    """Whether a closed (k, 2) polygon crosses itself: two of its segments
+    that share no vertex (i and j >= i + 2, not the first and the closing
+    one) properly intersect (the orientation signs of each segment's ends
+    against the other differ strictly). The pairs are tried in order and the
+    first crossing ends the search (the NumPy form formed all k^2 / 2 pairs).
+    """
+    k = loop.shape[0]
+    if k < 4:
+        return False
+    for i in range(k):
+        ax, ay = loop[i, 0], loop[i, 1]
+        bx, by = loop[(i + 1) % k, 0], loop[(i + 1) % k, 1]
+        for j in range(i + 2, k):
+            if i == 0 and j == k - 1:
+                continue
+            cx, cy = loop[j, 0], loop[j, 1]
+            dx, dy = loop[(j + 1) % k, 0], loop[(j + 1) % k, 1]
+            d1 = _orient(ax, ay, bx, by, cx, cy)
+            d2 = _orient(ax, ay, bx, by, dx, dy)
+            if d1 * d2 < 0.0:
+                d3 = _orient(cx, cy, dx, dy, ax, ay)
+                d4 = _orient(cx, cy, dx, dy, bx, by)
+                if d3 * d4 < 0.0:
+                    return True
+    return False
