@@ -171,3 +171,58 @@ def test_groups_equal_a_pass_per_unique_value():
     for f, idx in got:
         assert np.array_equal(idx, np.flatnonzero(values == f))
     assert groups(np.zeros(0, dtype=int)) == []
+
+
+def test_normal_signs_with_known_normals_equal_the_fresh_ones(cad_model, surface_mesh):
+    # The check's reuse of the set-up's CAD normals: the same inputs give
+    # the same signs; and the known normals are the ones used (negated, the
+    # known triangles' signs turn over, no other's).
+    cad = cad_model("f6_wingbody_coarse.step")
+    g = surface_mesh(cad).grid
+    a = g.association
+    rng = np.random.default_rng(11)
+    pts = g.points + rng.normal(scale=0.3 * np.median(np.linalg.norm(
+        g.points[g.triangles[:, 0]] - g.points[g.triangles[:, 1]], axis=1)), size=g.points.shape)
+    fresh, normals, face_of = C.normal_signs(cad, pts, g.triangles, a.faces, a.uv, return_normals=True)
+    assert np.array_equal(fresh, C.normal_signs(cad, pts, g.triangles, a.faces, a.uv))
+    mask = rng.random(len(g.triangles)) < 0.6
+    assert np.array_equal(C.normal_signs(cad, pts, g.triangles, a.faces, a.uv, known=(mask, normals, face_of)), fresh)
+    flipped = C.normal_signs(cad, pts, g.triangles, a.faces, a.uv, known=(mask, -normals, face_of))
+    tilted = mask & (np.einsum("ij,ij->i", np.cross(pts[g.triangles[:, 1]] - pts[g.triangles[:, 0]],
+                                                      pts[g.triangles[:, 2]] - pts[g.triangles[:, 0]]), normals) != 0)
+    assert tilted.sum() > 100
+    assert np.array_equal(flipped[tilted], -fresh[tilted]) and np.array_equal(flipped[~mask], fresh[~mask])
+
+
+def _self_crossing_pairs(loop):
+    """The NumPy form the compiled test replaced: every pair of segments."""
+    a, b, k = loop, np.roll(loop, -1, axis=0), len(loop)
+    if k < 4:
+        return False
+    i, j = np.triu_indices(k, 2)
+    keep = ~((i == 0) & (j == k - 1))
+    i, j = i[keep], j[keep]
+
+    def orient(p, q, r):
+        return np.sign((q[:, 0] - p[:, 0]) * (r[:, 1] - p[:, 1]) - (q[:, 1] - p[:, 1]) * (r[:, 0] - p[:, 0]))
+
+    d1, d2 = orient(a[i], b[i], a[j]), orient(a[i], b[i], b[j])
+    d3, d4 = orient(a[j], b[j], a[i]), orient(a[j], b[j], b[i])
+    return bool(np.any((d1 * d2 < 0) & (d3 * d4 < 0)))
+
+
+def test_self_crossing_equals_every_pair_of_segments():
+    from cadadapt.adaptation.check import _self_crossing
+
+    rng = np.random.default_rng(12)
+    answers = []
+    for trial in range(600):
+        k = int(rng.integers(3, 40))
+        t = np.sort(rng.uniform(0.0, 2.0 * np.pi, k))
+        r = 1.0 + rng.uniform(-0.9, 0.9, k) * rng.uniform(0.0, 1.0)
+        loop = np.c_[r * np.cos(t), r * np.sin(t)] if trial % 3 else rng.standard_normal((k, 2))
+        if trial % 5 == 0:
+            loop = np.round(loop, 1)                     # collinear and touching segments
+        answers.append(_self_crossing(loop))
+        assert answers[-1] == _self_crossing_pairs(loop)
+    assert 50 < sum(answers) < 550

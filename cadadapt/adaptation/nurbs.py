@@ -61,7 +61,8 @@ class Adapter:
     setup : Setup
         The set-up shared with the RBF method.
     smoothing : Smoothing
-        The factorised spring systems of the faces the junction touches.
+        The spring systems of the faces the junction touches, each factorised
+        the first time a deformation moves its face (then kept).
     volume_state : tuple or None
         The last volume grid moved with this adapter's surface (by
         :meth:`adapt` with ``volume=``, or a jvp or vjp with one): (volume,

@@ -213,7 +213,7 @@ def _periodic_delta(face, delta):
 @dataclass(frozen=True, eq=False)
 class Smoothing:
     """The spring systems of every face the junction touches (eq. 8-10),
-    factorised once for a grid.
+    each factorised once for a grid, the first time a deformation moves it.
 
     Attributes
     ----------
