@@ -347,22 +347,11 @@ def _inside(loop: np.ndarray, uv: np.ndarray, period) -> np.ndarray:
 
 def _self_crossing(loop: np.ndarray) -> bool:
     """Whether a closed (k, 2) polygon crosses itself (two of its segments
-    that share no vertex intersect properly)."""
-    a = loop
-    b = np.roll(loop, -1, axis=0)
-    k = len(a)
-    if k < 4:
-        return False
-    i, j = np.triu_indices(k, 2)
-    keep = ~((i == 0) & (j == k - 1))                  # the closing segment touches the first
-    i, j = i[keep], j[keep]
+    that share no vertex intersect properly; compiled,
+    :func:`cadadapt.grid._kernels.polygon_self_crossing`)."""
+    from ..grid._kernels import polygon_self_crossing
 
-    def orient(p, q, r):
-        return np.sign((q[:, 0] - p[:, 0]) * (r[:, 1] - p[:, 1]) - (q[:, 1] - p[:, 1]) * (r[:, 0] - p[:, 0]))
-
-    d1, d2 = orient(a[i], b[i], a[j]), orient(a[i], b[i], b[j])
-    d3, d4 = orient(a[j], b[j], a[i]), orient(a[j], b[j], b[i])
-    return bool(np.any((d1 * d2 < 0) & (d3 * d4 < 0)))
+    return bool(polygon_self_crossing(np.ascontiguousarray(loop, dtype=float)))
 
 
 def folded_faces(cad, dcad, per_span: int = 8, min_per_dir: int = 64) -> list:
@@ -400,6 +389,25 @@ def folded_faces(cad, dcad, per_span: int = 8, min_per_dir: int = 64) -> list:
             k = int(np.flatnonzero(fold)[0])
             out.append((int(f), (float(uv[k, 0]), float(uv[k, 1]))))
     return out
+
+
+def _known_normals(setup, dcad, faces, uv):
+    """The set-up's CAD normals of the triangles whose CAD normal the
+    deformation cannot have changed (``known`` of
+    :func:`~cadadapt.grid.cells.normal_signs`): every corner's face slots
+    and (u, v) bit for bit the input's, and the face the normal was taken on
+    the undeformed one itself (or none). The same inputs give the same
+    normal; the triangles' own normals are still computed from the adapted
+    points."""
+    assoc = setup.grid.association
+    same = np.all(faces == assoc.faces, axis=1) & np.all((uv == assoc.uv) | (np.isnan(uv) & np.isnan(assoc.uv)),
+                                                         axis=(1, 2))
+    normals, face_of = setup.triangle_normals
+    kept = np.array([len(dcad.faces) == setup.cad.n_faces and dcad.faces[f] is setup.cad.faces[f]
+                     for f in range(setup.cad.n_faces)] + [True])
+    tri = setup.grid.triangles
+    mask = same[tri].all(axis=1) & kept[face_of]                 # face -1 (none) indexes the final True
+    return mask, normals, face_of
 
 
 def cad_distances(setup, dcad, points, uv=None, faces=None):
@@ -545,7 +553,7 @@ def check_surface(setup, dcad, points, uv, inter_info: dict, outside, moving, *,
     worst = float(max(excess[worst_i, worst_k], 0.0)) if excess.size else 0.0
     worst_limit = float(limit[worst_i]) if len(limit) else tol_cad
     gap, gap_over = _gap(setup, dcad, uv, moving, faces, tol_cad)
-    orient = normal_signs(dcad, points, setup.grid.triangles, faces, uv)
+    orient = normal_signs(dcad, points, setup.grid.triangles, faces, uv, known=_known_normals(setup, dcad, faces, uv))
     n_inverted = int(np.sum(orient * setup.orientation < 0))
     n_covered, crossing = _covered(setup, dcad, uv, faces, points)
     q_after = setup.grid.quality(points)
