@@ -209,6 +209,35 @@ def test_rbf_vjp_is_the_transpose_of_jvp(f6_rbf, rng, kind):
     assert abs(lhs - rhs) <= 1e-10 * max(abs(lhs), abs(rhs))
 
 
+def test_rbf_derivatives_reuse_the_adaptation_of_their_own_design_only(f6_rbf, rng):
+    # After adapt, jvp and vjp at the same spec take its primal (the
+    # interpolation, the foot points) instead of solving it again: they are
+    # the derivatives of the very points adapt returned, still transposes of
+    # each other, and the same as without the kept state; another design, a
+    # deformed CAD given directly or the plain RBF keep nothing.
+    cad, ad = f6_rbf
+    defs = parse_deformations({"deform": specs(cad, rng)["ffd"]})
+    x = ca.design_vector(defs)
+    other = ca.with_design(defs, 1.1 * x)
+    n = len(x)
+    w, dx = rng.normal(size=(ad.setup.n_vertices, 3)), rng.normal(size=n)
+    res = ad.adapt(defs, check=False)
+    assert ad.adapted_for(defs) is not None and ad.adapted_for(other) is None
+    pts, _, _ = ad.jacobian(defs)
+    assert np.abs(pts - res.points).max() <= 1e-12 * cad.size
+    kept_jvp, kept_vjp = ad.jvp(defs, dx), ad.vjp(defs, w)
+    lhs, rhs = float(np.sum(w * kept_jvp)), float(kept_vjp @ dx)
+    assert abs(lhs - rhs) <= 1e-10 * max(abs(lhs), abs(rhs))
+    ad.adapt(other, check=False)
+    assert ad.adapted_for(defs) is None
+    assert np.abs(ad.jvp(defs, dx) - kept_jvp).max() <= 1e-8 * np.abs(kept_jvp).max()
+    assert np.abs(ad.vjp(defs, w) - kept_vjp).max() <= 1e-8 * np.abs(kept_vjp).max()
+    ad.adapt(deformed_cad=res.cad, check=False)
+    assert ad.adapted is None
+    ad.adapt(defs, check=False, reproject=False)
+    assert ad.adapted is None
+
+
 def test_an_empty_spec_has_no_design_variables(f6, rng):
     cad, ad = f6
     w = rng.normal(size=(ad.setup.n_vertices, 3))

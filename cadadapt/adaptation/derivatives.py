@@ -117,7 +117,7 @@ def _ffd_tangent(P, dP, p, seed):
     return disp, ddisp
 
 
-def pole_jacobian(cad, deformations, seed=None) -> tuple[dict, object]:
+def pole_jacobian(cad, deformations, seed=None, dcad=None) -> tuple[dict, object]:
     """The derivative of every deformed face's poles with respect to the
     design vector, through the seam holding of :func:`deform_cad`.
 
@@ -128,6 +128,9 @@ def pole_jacobian(cad, deformations, seed=None) -> tuple[dict, object]:
     seed : (n, D) float, optional
         Directions in the design vector (default: the identity, D = n): the
         tangents given are d poles / d x . seed.
+    dcad : CadModel, optional
+        ``deform_cad(cad, deformations)`` when the caller has it already
+        (an adaptation of the same spec kept it).
 
     Returns
     -------
@@ -175,7 +178,7 @@ def pole_jacobian(cad, deformations, seed=None) -> tuple[dict, object]:
                 P = P + disp
             poles[i], tang[i] = P, dP
         col += size
-    dcad = deform_cad(cad, deformations)
+    dcad = deform_cad(cad, deformations) if dcad is None else dcad
     # The seam holding is linear in the displacements once the seams it
     # holds are chosen: the same choice applied to the tangents.
     chosen = [cad.shared_edges[h["edge"]] for h in dcad.seam_holds]
@@ -1149,7 +1152,47 @@ def _reproject(adapter, dcad, uv, points, targets, flags):
         yield int(f), rows, sel, new_uv
 
 
-def rbf_replay(adapter, dcad, dpoles: dict, D: int):
+def _rbf_primal(adapter, dcad, uv, moving, carried, state, flags):
+    """The interpolation and re-projection of :meth:`RBFAdapter.adapt` that
+    both passes differentiate: taken from ``state`` (the
+    :class:`~cadadapt.adaptation.rbf_method.Adapted` of adapt at this
+    design) when given, solved here otherwise (the same calls as adapt).
+
+    Returns
+    -------
+    problem : RBFProblem
+    plan : LinearPlan or None
+        The interpolation's linear map (None: no targets).
+    points : (N, 3) float
+        Every vertex at its known position, the targets at their
+        interpolated one (before the re-projection).
+    feet : list of (int, (k,) int, (k,) int, (k, 2) float)
+        Per face: the face, the rows of the targets on it, the vertices and
+        their foot points' (u, v) (also written into ``uv``).
+    """
+    s = adapter.setup
+    if state is not None:
+        problem = state.problem
+    else:
+        exact = positions(dcad, s.grid.association.faces, uv) + s.offsets(dcad)
+        problem = adapter._problem(dcad, exact, carried, moving, True)
+    tg, cand = problem.targets, problem.candidates
+    points = s.grid.points + problem.known
+    if not len(tg):
+        return problem, None, points, []
+    plan = adapter.linear_plan(problem, dcad)
+    if state is None:
+        points[tg] = s.grid.points[tg] + plan(problem.known[cand])[0]
+        return problem, plan, points, list(_reproject(adapter, dcad, uv, points, tg, flags))
+    points[tg] = state.interpolated
+    for _, _, sel, new_uv in state.feet:
+        uv[sel, 0] = new_uv
+    if state.n_outside:
+        flags["outside"] = flags.get("outside", 0) + state.n_outside
+    return problem, plan, points, list(state.feet)
+
+
+def rbf_replay(adapter, dcad, dpoles: dict, D: int, state=None):
     """:meth:`RBFAdapter.adapt` (re-projecting) with D tangent directions.
 
     The discrete choices are held: the seams closed, the interpolated and
@@ -1157,7 +1200,8 @@ def rbf_replay(adapter, dcad, dpoles: dict, D: int):
     linear map G = A_as C_ss^-1 of :class:`~cadadapt.adaptation.rbf.LinearPlan`,
     eq. 16, applied to the tangents of the known displacements). The foot
     points of the re-projection move by the implicit derivative of their
-    optimality conditions.
+    optimality conditions. ``state``: adapt's own primal at this design
+    (:func:`_rbf_primal`).
 
     Returns
     -------
@@ -1166,23 +1210,18 @@ def rbf_replay(adapter, dcad, dpoles: dict, D: int):
     s = adapter.setup
     T = Tangents(dcad, dpoles, D)
     faces = s.grid.association.faces
-    points0 = s.grid.points
     uv, duv, moving, carried, flags = _rbf_junction(adapter, dcad, T)
     _, dexact = positions_tangent(dcad, T, faces, uv, duv)
     # The primal as rbf_reverse computes it (the same calls, bit for bit):
     # the re-projection turns a difference of round-off in its targets into
     # one of its own tolerance, which the dot-product test would see.
-    exact = positions(dcad, faces, uv) + s.offsets(dcad)
-    problem = adapter._problem(dcad, exact, carried, moving, True)
+    problem, plan, points, feet = _rbf_primal(adapter, dcad, uv, moving, carried, state, flags)
     rows = _known_rows(s, dcad, moving)
     dpts = np.where(rows[:, None, None], dexact, 0.0)
-    points = points0 + problem.known
     tg, cand = problem.targets, problem.candidates
     if len(tg):
-        plan = adapter.linear_plan(problem, dcad)
-        points[tg] = points0[tg] + plan(problem.known[cand])[0]
         dX = plan(dpts[cand].reshape(len(cand), 3 * D))[0].reshape(len(tg), 3, D)
-        for f, r, sel, new_uv in _reproject(adapter, dcad, uv, points, tg, flags):
+        for f, r, sel, new_uv in feet:
             S, Su, Sv, H, t = _foot_system(dcad.faces[f], T, f, new_uv, points[sel], D)
             res = S - points[sel]
             dXs = dX[r]
@@ -1246,26 +1285,21 @@ def rbf_reverse(adapter, deformations, w, extra=None):
     grad (n,), report (dict)
     """
     s = adapter.setup
-    dpoles, dcad = pole_jacobian(s.cad, deformations)
+    state = adapter.adapted_for(deformations)
+    dpoles, dcad = pole_jacobian(s.cad, deformations, dcad=state.dcad if state is not None else None)
     n = int(sum(design_sizes(deformations)))
     T = Tangents(dcad, dpoles, n)
     faces = s.grid.association.faces
-    points0 = s.grid.points
     uv, duv, moving, carried, flags = _rbf_junction(adapter, dcad, T)
-    exact = positions(dcad, faces, uv) + s.offsets(dcad)
-    problem = adapter._problem(dcad, exact, carried, moving, True)
+    problem, plan, points, reprojected = _rbf_primal(adapter, dcad, uv, moving, carried, state, flags)
     rows = _known_rows(s, dcad, moving)
     w = np.asarray(w, dtype=float)
     grad = np.zeros(n)
     tg, cand = problem.targets, problem.candidates
-    points = points0 + problem.known
     final = points.copy()
     feet = []
     if len(tg):
-        plan = adapter.linear_plan(problem, dcad)
-        h, _ = plan(problem.known[cand])
-        points[tg] = points0[tg] + h
-        for f, r, sel, new_uv in _reproject(adapter, dcad, uv, points, tg, flags):
+        for f, r, sel, new_uv in reprojected:
             moves = T.moves(f)
             face = dcad.faces[f]
             if moves:

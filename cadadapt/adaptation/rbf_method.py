@@ -100,6 +100,63 @@ class _Plan:
     plan: LinearPlan | None = None
 
 
+def spec_key(deformations) -> tuple:
+    """A hashable, exact copy of a deformation spec (kind, faces, component
+    and every parameter, arrays by their bytes): two specs have the same key
+    exactly when adapt would do the same with them (the design vector is
+    among the parameters)."""
+    def frozen(v):
+        if isinstance(v, dict):
+            return tuple(sorted((k, frozen(x)) for k, x in v.items()))
+        if isinstance(v, (np.ndarray, list, tuple)):
+            try:
+                a = np.asarray(v)
+            except ValueError:                         # ragged: element by element
+                a = None
+            if a is not None and a.dtype.kind in "biuf":
+                return ("array", a.shape, a.dtype.str, a.tobytes())
+            return tuple(frozen(x) for x in v)
+        return v
+
+    return tuple((d.kind, d.faces, d.component, frozen(d.params)) for d in deformations)
+
+
+@dataclass(frozen=True, eq=False)
+class Adapted:
+    """What the last re-projecting :meth:`RBFAdapter.adapt` computed, kept
+    for :meth:`RBFAdapter.jvp` and :meth:`RBFAdapter.vjp` at the same design
+    (their primal: the deformed CAD, the interpolation problem and its
+    solution, the re-projection's foot points), so that they differentiate
+    exactly the points adapt returned and do not solve them again.
+
+    Attributes
+    ----------
+    key : tuple
+        :func:`spec_key` of the spec adapted.
+    dcad : CadModel
+        The deformed CAD.
+    problem : RBFProblem
+    plan : _Plan or None
+        The reduction the interpolation used (valid while it is the
+        adapter's own).
+    interpolated : (m, 3) float
+        The targets' interpolated positions, before the re-projection.
+    feet : tuple of (int, (k,) int, (k,) int, (k, 2) float)
+        Per face of the targets: the face, the rows of ``problem.targets``
+        on it, the vertices and their foot points' (u, v).
+    n_outside : int
+        Foot points stopped at their face's parameter bound.
+    """
+
+    key: tuple
+    dcad: object
+    problem: RBFProblem
+    plan: _Plan | None
+    interpolated: np.ndarray
+    feet: tuple
+    n_outside: int
+
+
 class RBFAdapter:
     """Reusable RBF adaptation of one surface grid.
 
@@ -119,16 +176,20 @@ class RBFAdapter:
     options : RBFOptions
     volume_state : tuple or None
         As :attr:`cadadapt.Adapter.volume_state`.
+    adapted : Adapted or None
+        The last re-projecting adaptation of a spec (:meth:`adapted_for`).
     """
 
     method = "rbf"
     volume_state: tuple | None = None
+    adapted: Adapted | None = None
 
     def __init__(self, cad, grid, *, tolerances: Tolerances = DEFAULT_TOLERANCES,
                  options: RBFOptions = RBFOptions()):
         self.setup = Setup.build(cad, grid, tolerances)
         self.options = options
         self._plan: _Plan | None = None
+        self.adapted = None
 
     @classmethod
     def from_arrays(cls, cad, points, cells, cad_face, cad_uv, cad_face2=None, cad_uv2=None, cad_face3=None,
@@ -152,7 +213,7 @@ class RBFAdapter:
         its result is that of one ``cadadapt adapt`` run (what a sweep of
         independent cases needs)."""
         new = RBFAdapter.__new__(RBFAdapter)
-        new.setup, new.options, new._plan, new.volume_state = self.setup, self.options, None, None
+        new.setup, new.options, new._plan, new.volume_state, new.adapted = self.setup, self.options, None, None, None
         return new
 
     def adapt(self, deformations=None, *, deformed_cad=None, check: bool = True, reproject: bool = True,
@@ -204,16 +265,23 @@ class RBFAdapter:
         t3 = time.perf_counter()
         faces = s.grid.association.faces
         idx = problem.targets
-        outside = []
+        interpolated = points[idx].copy()
+        outside, feet = [], []
         for f in np.unique(faces[idx, 0]):
-            sel = idx[faces[idx, 0] == f]
+            rows = np.flatnonzero(faces[idx, 0] == f)
+            sel = idx[rows]
             face = dcad.faces[f]
             new_uv, _ = project_to_face(face, points[sel], uv[sel, 0], tol_dist=1e-15 * dcad.size)
             outside.extend(sel[_clamped(face, new_uv, uv[sel, 0])].tolist())
             uv[sel, 0] = new_uv
+            feet.append((int(f), rows, sel, new_uv))
             if reproject:
                 points[sel] = face.evaluate(new_uv) + s.offsets(dcad, sel)
         t["smooth"] = time.perf_counter() - t3
+        # Kept for jvp/vjp at this design (the derivatives replay only what
+        # they must); an adaptation they do not differentiate keeps nothing.
+        self.adapted = (Adapted(spec_key(deformations or []), dcad, problem, self._plan, interpolated, tuple(feet),
+                                len(outside)) if reproject and deformed_cad is None else None)
         exempt = () if reproject else sorted(set(s.face_component) - {s.face_component[f] for f in
                                                                        dcad.deformed_faces})
         from .derivatives import adapt_flags
@@ -239,6 +307,15 @@ class RBFAdapter:
         return self._problem(dcad, exact, carried, moving, reproject)
 
     # ------------------------------------------------------------ derivatives
+    def adapted_for(self, deformations) -> Adapted | None:
+        """:attr:`adapted` when it is of ``deformations`` (the same spec and
+        design vector, exactly) and its reduction is still this adapter's;
+        None otherwise (jvp and vjp then solve the primal themselves)."""
+        last = self.adapted
+        if last is None or last.plan is not self._plan or last.key != spec_key(deformations):
+            return None
+        return last
+
     def linear_plan(self, problem: RBFProblem, dcad) -> LinearPlan:
         """The interpolation :meth:`adapt` applies to ``problem``, as the
         linear map it is once its greedy centres are chosen (eq. 16, route
@@ -249,10 +326,17 @@ class RBFAdapter:
                                 and np.array_equal(last.targets, problem.targets)):
             self._interpolate(problem, dcad.size, {})
             last = self._plan
+        return self._linear(last, self.options.for_model(dcad.size))
+
+    def _linear(self, last: _Plan, options: RBFOptions) -> LinearPlan:
+        """The factorised coupling route of the reduction ``last``, made once:
+        with the reduction's own factorisations where its settings were these
+        (a support taken from the model size may have moved)."""
         if last.plan is None:
             points0 = self.setup.grid.points
-            last.plan = LinearPlan(points0[problem.candidates], points0[problem.targets], last.selected,
-                                   self.options.for_model(dcad.size))
+            reuse = last.factors if last.options == options else None
+            last.plan = LinearPlan(points0[last.candidates], points0[last.targets], last.selected, options, reuse)
+            last.factors = None                      # held by the plan now
         return last.plan
 
     def jacobian(self, deformations):
@@ -261,9 +345,10 @@ class RBFAdapter:
         :meth:`cadadapt.Adapter.jacobian` (the re-projecting adaptation)."""
         from .derivatives import pole_jacobian, rbf_replay
 
-        dpoles, dcad = pole_jacobian(self.setup.cad, deformations)
+        state = self.adapted_for(deformations)
+        dpoles, dcad = pole_jacobian(self.setup.cad, deformations, dcad=state.dcad if state is not None else None)
         n = next(iter(dpoles.values())).shape[-1] if dpoles else 0
-        return rbf_replay(self, dcad, dpoles, n)
+        return rbf_replay(self, dcad, dpoles, n, state)
 
     def jvp(self, deformations, dx, *, volume=None, volume_options=None, volume_name: str = "volume grid",
             return_report: bool = False):
@@ -282,13 +367,20 @@ class RBFAdapter:
         point stopped at its face's parameter bound. With ``volume`` (and
         ``volume_options``, ``volume_name``), also the volume's nodes, as
         for :meth:`cadadapt.Adapter.jvp`: returns (surface, volume) tangents.
+
+        After :meth:`adapt` of the same spec (and design vector), its primal
+        is reused (:attr:`adapted`): the deformed CAD, the interpolation and
+        the foot points are not solved again, and the derivative is that of
+        the very points adapt returned.
         """
         from .derivatives import pole_jacobian, rbf_replay
         from .nurbs import _design_array, _with_volume_tangent
 
         dx = _design_array(deformations, dx)
-        tang, dcad = pole_jacobian(self.setup.cad, deformations, seed=dx[:, None])
-        pts, dpts, report = rbf_replay(self, dcad, tang, 1)
+        state = self.adapted_for(deformations)
+        tang, dcad = pole_jacobian(self.setup.cad, deformations, seed=dx[:, None],
+                                   dcad=state.dcad if state is not None else None)
+        pts, dpts, report = rbf_replay(self, dcad, tang, 1, state)
         return _with_volume_tangent(self, pts, dpts, report, volume, volume_options, volume_name, return_report)
 
     def vjp(self, deformations, w, *, volume=None, w_volume=None, volume_options=None,
@@ -298,7 +390,7 @@ class RBFAdapter:
         interpolation by G^T = C_ss^-T A_as^T, the positions by the
         transposed spline basis). With ``volume`` and ``w_volume`` (V, 3),
         of ``sum(w * points) + sum(w_volume * nodes)``, as for
-        :meth:`cadadapt.Adapter.vjp`."""
+        :meth:`cadadapt.Adapter.vjp`. Reuses adapt's primal as :meth:`jvp`."""
         from .derivatives import rbf_reverse
         from .nurbs import _volume_weights
 
@@ -440,7 +532,9 @@ class RBFAdapter:
                  else 4.0 * slide[slid])
         points0 = s.grid.points
         near = cKDTree(points0[cand]).query_ball_point(points0[multi[slid]], reach, return_sorted=False)
-        hit = np.fromiter((k for ks in near for k in ks), dtype=np.int64)
+        # One list per slid vertex (a few hundred, ~1000 long each): joined
+        # list by list, not element by element (0.2-0.4 s at 56k).
+        hit = np.concatenate([np.asarray(ks, dtype=np.int64) for ks in near]) if len(near) else []
         out[cand[hit]] = True
         return out
 
@@ -454,13 +548,7 @@ class RBFAdapter:
         if last is not None and np.array_equal(last.candidates, cand) and np.array_equal(last.targets, fidx):
             # The same centres and targets as last time (an optimisation
             # loop): the coupling route, factorised once (eq. 16, route a).
-            if last.plan is None:
-                # The reduction's own factorisations where its settings were
-                # these (a support taken from the model size may have moved).
-                reuse = last.factors if last.options == options else None
-                last.plan = LinearPlan(points0[cand], points0[fidx], last.selected, options, reuse)
-                last.factors = None                      # held by the plan now
-            h, err = last.plan(known[cand])
+            h, err = self._linear(last, options)(known[cand])
             info.update(n_centres=int(len(last.selected)), max_error=err, route="coupling (reused)")
             return h
         log.info("RBF: reducing %d candidate centres for %d vertices (%s kernel)", len(cand), len(fidx),
