@@ -1,13 +1,17 @@
-"""Cost of the derivatives of the NURBS adaptation (issue 20).
+"""Cost of the derivatives of the NURBS and RBF adaptations (issue 20).
 
-    python benchmarks/bench_derivatives.py [--vertices 56000] [--repeat 3] [--method nurbs|rbf]
+    python benchmarks/bench_derivatives.py [--vertices 56000] [--repeat 3] [--method nurbs rbf]
                                            [--volume BODY_SIZE]
 
 On the F6-like model: one adaptation, a jvp (one design direction; issue:
 <= the cost of one adaptation) and a vjp with 100 design variables (a
 translation, a rotation and a 2 x 4 x 4 FFD lattice over the wing; issue:
 <= 1 s after one adapt), against the baseline of central finite differences
-(two adaptations per design variable), measured in the same run.
+(two adaptations per design variable), measured in the same run. Both
+methods by default (``--method`` one of them alone); the RBF adapter has a
+fixed radius (the same interpolated vertices and centres from one design to
+the next), and its jvp and vjp reuse the adaptation's primal at the same
+design (:attr:`cadadapt.RBFAdapter.adapted`).
 
 ``--volume BODY_SIZE``: a gmsh volume grid around the model instead (cells
 of BODY_SIZE model units on the body, its wall the surface grid; --vertices
@@ -19,6 +23,7 @@ of both).
 from __future__ import annotations
 
 import argparse
+import os
 import time
 from pathlib import Path
 
@@ -53,12 +58,12 @@ def main(argv=None):
     ap.add_argument("--cad", type=Path, default=REPO / "step_models" / "f6_wingbody.step")
     ap.add_argument("--vertices", type=int, default=56000)
     ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--method", choices=("nurbs", "rbf"), default="nurbs")
+    ap.add_argument("--method", choices=("nurbs", "rbf"), nargs="+", default=["nurbs", "rbf"])
     ap.add_argument("--volume", type=float, default=None, metavar="BODY_SIZE",
                     help="differentiate through a gmsh volume grid with cells of this size on the body")
     args = ap.parse_args(argv)
     cad = ca.load_cad(args.cad)
-    vol, kw = None, {}
+    vol = None
     if args.volume:
         from cadadapt.grid.mesh import mesh_volume
 
@@ -70,7 +75,16 @@ def main(argv=None):
               f"({time.perf_counter() - t0:.0f} s to mesh and associate)")
     else:
         grid = mesh_surface(cad, vertices=args.vertices).grid
-    if args.method == "rbf":
+    for method in args.method:
+        run(method, cad, grid, vol, args.repeat)
+        # The machine may be shared: absolute seconds are upper bounds there.
+        print("load average (1, 5, 15 min): " + " ".join(f"{x:.2f}" for x in os.getloadavg()))
+
+
+def run(method, cad, grid, vol, repeat):
+    """Print the figures of one method."""
+    kw = {}
+    if method == "rbf":
         # A fixed radius: the same interpolated vertices and centres from one design to the next.
         ad = RBFAdapter(cad, grid, options=RBFOptions(fixed_radius=0.1 * cad.size))
     else:
@@ -86,7 +100,7 @@ def main(argv=None):
     def best(f):
         """The best of ``--repeat`` runs (the machine may be shared)."""
         times = []
-        for _ in range(args.repeat):
+        for _ in range(repeat):
             t0 = time.perf_counter()
             out = f()
             times.append(time.perf_counter() - t0)
@@ -101,8 +115,8 @@ def main(argv=None):
     else:
         t_vjp, _ = best(lambda: ad.vjp(defs, w))
     fd_one, fd_all = 2 * t_adapt, 2 * n * t_adapt
-    print(f"{args.method} method; grid {ad.setup.n_vertices:,} vertices; {n} design variables; differentiable: "
-          f"{rep['differentiable']} {rep['reasons']}; best of {args.repeat}")
+    print(f"{method} method; grid {ad.setup.n_vertices:,} vertices; {n} design variables; differentiable: "
+          f"{rep['differentiable']} {rep['reasons']}; best of {repeat}")
     if vol is not None:
         print(f"with the volume's {vol.n_points:,} nodes (volume=): adapt, jvp and vjp include them")
     print(f"one adaptation    {t_adapt:.3f} s (checks off)")
