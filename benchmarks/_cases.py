@@ -2,10 +2,30 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
 from cadadapt.adaptation.deform import parse_deformations
 from cadadapt.demo import paper_bump
+
+
+def meshed_grid(cad, cad_path: Path, vertices: int, cache: Path | None = None):
+    """The F6 grid of about ``vertices`` vertices (a SurfaceGrid), meshed
+    by :func:`cadadapt.grid.mesh.mesh_surface`; with ``cache`` a folder, read
+    from ``cache/<cad stem>_<vertices>.vtu`` when there (associated), else
+    meshed and written there (meshing a 220k grid takes ~25 min under load)."""
+    from cadadapt.grid.carrier import SurfaceGrid
+    from cadadapt.grid.io import load_grid, save_grid
+    from cadadapt.grid.mesh import mesh_surface
+
+    path = None if cache is None else Path(cache) / f"{Path(cad_path).stem}_{vertices}.vtu"
+    if path is not None and path.exists():
+        return SurfaceGrid.from_pyvista(load_grid(path))
+    grid = mesh_surface(cad, vertices=vertices).grid
+    if path is not None:
+        save_grid(grid.to_pyvista(), path)
+    return grid
 
 
 def f6_cases(cad) -> dict:

@@ -1,6 +1,6 @@
 """Growth of every stage with the grid size (issue 19, point 5).
 
-    python benchmarks/bench_growth.py [--vertices 14000 56000 220000]
+    python benchmarks/bench_growth.py [--vertices 14000 56000 220000] [--cache DIR]
 
 Meshes the F6-like model at each size (not timed), then times each stage
 on that grid: association of the bare grid with the CAD, the NURBS set-up,
@@ -10,7 +10,8 @@ the same RBFAdapter (fixed radius: the factorised coupling route). For each
 pair of successive sizes it prints the growth of each stage and its
 exponent log(t2 / t1) / log(n2 / n1) (issue: every stage <= 4.5x for 4x the
 vertices, i.e. an exponent <= 1.08). The machine is shared: the smallest
-grid's times are the noisiest.
+grid's times are the noisiest. ``--cache DIR`` keeps the meshed grids (with
+their association) in DIR and reads them from there on later runs.
 """
 
 from __future__ import annotations
@@ -25,7 +26,8 @@ from cadadapt.adaptation.nurbs import Adapter
 from cadadapt.adaptation.rbf import RBFOptions
 from cadadapt.adaptation.rbf_method import RBFAdapter
 from cadadapt.demo import paper_bump
-from cadadapt.grid.mesh import mesh_surface
+
+from _cases import meshed_grid
 
 REPO = Path(__file__).resolve().parents[1]
 STAGES = ("associate", "nurbs set-up", "nurbs adapt", "check", "rbf first", "rbf further")
@@ -60,11 +62,13 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cad", type=Path, default=REPO / "step_models" / "f6_wingbody.step")
     ap.add_argument("--vertices", type=int, nargs="+", default=[14000, 56000, 220000])
+    ap.add_argument("--cache", type=Path, default=None,
+                    help="folder of meshed grids (read when there, written otherwise)")
     args = ap.parse_args(argv)
     cad = ca.load_cad(args.cad)
     rows = []
     for nv in args.vertices:
-        grid = mesh_surface(cad, vertices=nv).grid
+        grid = meshed_grid(cad, args.cad, nv, args.cache)
         t = stages(cad, grid)
         rows.append((grid.n_vertices, t))
         print(f"{grid.n_vertices:>9,} vertices  " + "  ".join(f"{k} {v:.3f} s" for k, v in t.items()), flush=True)

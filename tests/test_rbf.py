@@ -74,3 +74,39 @@ def test_bad_kernels_are_refused(cloud):
     with pytest.raises(ValueError, match="support"):
         fit(x, x, kernel="gaussian")
     assert set(KERNELS) == {"linear", "thin_plate", "gaussian", "wendland_c2"}
+
+
+@pytest.mark.parametrize("kernel,support", [("linear", None), ("thin_plate", None),
+                                            ("gaussian", 150.0), ("wendland_c2", 900.0)])
+def test_null_space_factor_grown_and_reordered_solves_the_saddle_system(cloud, kernel, support):
+    # The greedy's factor, built from a first batch and grown by two more,
+    # then put in another order, solves C_ss (any right-hand side, also a
+    # nonzero polynomial part, as the transposed solves have) as an LU does.
+    from cadadapt.adaptation.rbf import SaddleLU, SaddleNullSpace, _system, poly_basis
+
+    rng, x = cloud
+    basis = poly_basis(x)
+    f = SaddleNullSpace(x[:100], kernel, support, basis)
+    f.add(x[100:180])
+    f.add(x[180:])
+    idx = rng.permutation(len(x))
+    f.reorder(idx)
+    C = _system(x[idx], kernel, support)
+    rhs = rng.normal(size=(len(x) + 4, 2))
+    y = f.solve(rhs)
+    assert np.abs(C @ y - rhs).max() <= 1e-9 * np.abs(C).max() * np.abs(y).max()
+    np.testing.assert_allclose(y, SaddleLU(x[idx], kernel, support, basis).solve(rhs),
+                               atol=1e-9 * np.abs(y).max())
+
+
+def test_nearly_coplanar_centres_fall_back_to_lu(cloud):
+    # The null-space route needs four well affinely independent anchors; in
+    # a thin slab it refuses and the factor is an LU.
+    from cadadapt.adaptation.rbf import SaddleLU, SaddleNullSpace, _factor_saddle
+
+    rng, x = cloud
+    flat = x * [1, 1, 1e-7]
+    with pytest.raises(np.linalg.LinAlgError):
+        SaddleNullSpace(flat, "linear", None)
+    assert isinstance(_factor_saddle(flat, "linear", None), SaddleLU)
+    assert isinstance(_factor_saddle(x, "linear", None), SaddleNullSpace)

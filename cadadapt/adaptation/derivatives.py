@@ -1255,8 +1255,6 @@ def _plan_transpose(plan, g):
 
     out = A_t w + B w_l, w = C^-1 [v_sel; 0], w_l = K^-1 (v - A_p w), so
     out^T g = v . (z + E_sel^T C^-T (A_t^T g - A_p^T z)), z = K^-T B^T g."""
-    from scipy.linalg import lu_solve
-
     from .rbf import scaled_poly_rows
 
     g = np.asarray(g, dtype=float)
@@ -1267,7 +1265,8 @@ def _plan_transpose(plan, g):
         out += z
         t = t - _evaluation_transpose(plan, plan._points, z)
     n = len(plan.selected)
-    y = lu_solve(plan._lu, np.vstack([t[:n], scaled_poly_rows(t[n:], plan._basis)]), trans=1)
+    # C_ss is symmetric: its factor's solve is also the transposed one.
+    y = plan._saddle.solve(np.vstack([t[:n], scaled_poly_rows(t[n:], plan._basis)]))
     out[plan.selected] += y[:len(plan.selected)]
     return out
 

@@ -16,7 +16,8 @@ linear polynomial; thin-plate, Gaussian and the compactly supported
 Wendland C2 (whose interpolation matrix is sparse) are selectable. A dense
 system is O(N^3): :func:`greedy_centres` (Rendall and Allen's data
 reduction) picks the centres that matter until the interpolation error on
-all candidates is below a tolerance; what it leaves (where the motion
+all candidates is below a tolerance, its factorisation grown with the
+centres (:class:`SaddleNullSpace`); what it leaves (where the motion
 changes over a few grid spacings, e.g. across a thin trailing edge) is
 taken by a second, local level: a Wendland C2 interpolant of the residual
 with a support of a few spacings, a sparse system solved exactly
@@ -47,7 +48,7 @@ from ._rbf_kernels import evaluate_sum, kernel_matrix
 log = logging.getLogger(__name__)
 
 __all__ = ["KERNELS", "wendland_c2", "RBFOptions", "RBFInterpolant", "LocalInterpolant", "TwoLevel", "LinearPlan",
-           "Factors", "fit", "fit_local", "coupling_matrix", "greedy_centres", "reduce"]
+           "Factors", "SaddleLU", "SaddleNullSpace", "fit", "fit_local", "coupling_matrix", "greedy_centres", "reduce"]
 
 
 def _linear(r, support):
@@ -258,9 +259,13 @@ def _wendland_matrix(x, tree, support, fmt="csr"):
 
 
 def _factor_local(K):
-    """Sparse LU of a local level's matrix (positive definite for distinct centres)."""
+    """Sparse LU of a local level's matrix (positive definite for distinct
+    centres: symmetric ordering, diagonal pivots, a Cholesky in effect; on
+    the 56k F6 bump's 17.5k candidates 0.31 s and 1.8M factor entries,
+    against 0.43 s and 2.6M with SuperLU's default COLAMD and partial pivoting)."""
     try:
-        return scipy.sparse.linalg.splu(K)
+        return scipy.sparse.linalg.splu(K, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                                        options={"SymmetricMode": True})
     except RuntimeError as err:                   # exactly singular: coincident centres
         raise ValueError("the local RBF level is singular: two candidate centres coincide") from err
 
@@ -289,8 +294,7 @@ def fit(centres, values, *, kernel: str = "linear", support: float | None = None
 
 
 def _fit_factored(centres, values, kernel, support):
-    """:func:`fit` and the LU factors of its C_ss (kept by :func:`reduce`
-    for a :class:`LinearPlan` of the same centres).
+    """:func:`fit` and the LU factors of its C_ss.
 
     LU with partial pivoting: the saddle-point matrix is symmetric but
     indefinite, and LAPACK's LU is 2-3x faster here than its LDL^T. getrf
@@ -306,6 +310,197 @@ def _fit_factored(centres, values, kernel, support):
             raise np.linalg.LinAlgError("Matrix is singular.")
         sol = scipy.linalg.lu_solve(lu, rhs, check_finite=False)
     return RBFInterpolant(centres, sol[:n], to_monomial(sol[n:], poly_basis(centres)), kernel, support), lu
+
+
+class SaddleLU:
+    """C_ss of eq. (14) LU-factorised (``scipy.linalg.lu_factor``), any
+    centres: the fallback of :class:`SaddleNullSpace`.
+
+    Attributes
+    ----------
+    lu : tuple
+        The LU factors of C_ss in the basis ``basis``.
+    basis : tuple
+        (c (3,), s) of :func:`poly_basis`.
+    """
+
+    def __init__(self, centres, kernel, support, basis=None):
+        self.basis = poly_basis(centres) if basis is None else basis
+        with _blas_threads(len(centres)):
+            self.lu = scipy.linalg.lu_factor(_system(centres, kernel, support), check_finite=False)
+        if np.any(np.diag(self.lu[0]) == 0):
+            raise np.linalg.LinAlgError("Matrix is singular.")
+
+    def solve(self, rhs) -> np.ndarray:
+        """C_ss^-1 rhs, rhs (n + 4, k) (C_ss is symmetric: also C_ss^-T rhs)."""
+        with _blas_threads(len(rhs)):
+            return scipy.linalg.lu_solve(self.lu, rhs, check_finite=False)
+
+
+#: Sign of phi on the null space of the linear polynomial's conditions (13):
+#: -r is conditionally positive definite of order 1, r^2 log r of order 2,
+#: the Gaussian and Wendland's C2 positive definite. sign * Q^T K Q is then
+#: positive definite (Q a basis of that null space).
+_DEFINITE_SIGN = {"linear": -1.0, "thin_plate": 1.0, "gaussian": 1.0, "wendland_c2": 1.0}
+
+#: Smallest |det| of the four anchor centres' polynomial rows [1, (x - c) / s]
+#: (6 x the volume of their tetrahedron over s^3) for the null-space route;
+#: below it the centres are nearly coplanar and :class:`SaddleLU` is used.
+_MIN_ANCHOR_VOLUME = 1e-6
+
+
+def _anchors(centres) -> np.ndarray:
+    """Four well-spread centres (indices): the farthest from the centroid,
+    the farthest from it, the farthest from their line, the farthest from
+    their plane (the null-space basis is conditioned by their tetrahedron)."""
+    x = centres
+    i0 = int(np.argmax(np.einsum("ij,ij->i", x - x.mean(axis=0), x - x.mean(axis=0))))
+    d = x - x[i0]
+    i1 = int(np.argmax(np.einsum("ij,ij->i", d, d)))
+    e = d[i1] / (np.linalg.norm(d[i1]) or 1.0)
+    perp = d - np.outer(d @ e, e)
+    i2 = int(np.argmax(np.einsum("ij,ij->i", perp, perp)))
+    nrm = np.cross(d[i1], d[i2])
+    i3 = int(np.argmax(np.abs(d @ nrm)))
+    return np.array([i0, i1, i2, i3])
+
+
+class SaddleNullSpace:
+    """C_ss of eq. (14) factorised on the null space of the zero conditions
+    (13), growable: a Cholesky factor that a greedy reduction extends by
+    the rows of the centres it adds instead of refactorising.
+
+    With four anchor centres a (affinely independent), every other centre j
+    has barycentric coordinates b_j (P_a^T b_j = p_j), and the columns
+    e_j - sum_a b_ja e_a span the null space of P^T: a basis Q that a new
+    centre extends by one column without changing the others. On it
+    M = sign Q^T K Q is positive definite (:data:`_DEFINITE_SIGN`), so
+    C_ss [w; c] = [h; r] is solved by w = w_p + Q z with P_a^T w_p,a = r,
+    M z = sign Q^T (h - K w_p), and P_a c = (h - K w)_a. Adding m centres to
+    n costs a triangular solve (n^2 m) and a Cholesky of their m x m Schur
+    complement: the greedy's rounds together cost one n^3 / 3 Cholesky,
+    against the sum of its (n + 4)^3 2/3 LUs from scratch (3.5x the flops
+    for its growth by a third per round). The result is C_ss^-1 rhs to
+    round-off, as :class:`SaddleLU`'s.
+
+    Parameters
+    ----------
+    centres : (n, 3) float
+        Centres, at least 5, with four affinely independent ones among them.
+    kernel, support
+        As :func:`fit`.
+    basis : tuple, optional
+        (c, s) of :func:`poly_basis` (that of ``centres`` when not given);
+        the polynomial's coefficients are in it.
+
+    Attributes
+    ----------
+    centres : (n, 3) float
+        In the factor's order: the anchors first, then in the order added.
+    perm : (n,) int
+        Where the caller's centre i is in the factor's order: the caller's
+        order is that of ``centres``, then of those added (:meth:`add`),
+        unless :meth:`reorder` changed it. :meth:`solve` takes and returns
+        rows in the caller's order.
+
+    Raises
+    ------
+    numpy.linalg.LinAlgError
+        Nearly coplanar centres, or M not numerically positive definite
+        (coincident centres); :class:`SaddleLU` then.
+    """
+
+    def __init__(self, centres, kernel, support, basis=None):
+        centres = np.ascontiguousarray(centres, dtype=float)
+        self.kernel, self.support, self.sign = kernel, support, _DEFINITE_SIGN[kernel]
+        self.basis = poly_basis(centres) if basis is None else basis
+        a = _anchors(centres)
+        rest = np.setdiff1d(np.arange(len(centres)), a)
+        self.perm = np.arange(4)
+        self.centres = centres[a]
+        P4 = _basis_rows(self.centres, self.basis)
+        unit = np.c_[np.ones(4), (self.centres - self.basis[0]) / self.basis[1]]
+        if len(centres) < 5 or abs(np.linalg.det(unit)) < _MIN_ANCHOR_VOLUME:
+            raise np.linalg.LinAlgError("the RBF centres are nearly coplanar")
+        self._P4 = scipy.linalg.lu_factor(P4)
+        self._K44 = kernel_matrix(self.centres, self.centres, kernel, support)
+        self._Ka = np.zeros((0, 4))            # K between the other centres and the anchors
+        self._B = np.zeros((4, 0))             # their barycentric coordinates
+        self._L = np.zeros((0, 0))             # lower Cholesky factor of M
+        self.add(centres[rest])
+        self.perm = np.argsort(np.r_[a, rest])
+
+    @property
+    def n(self) -> int:
+        return len(self.centres)
+
+    def _block(self, x, Kx, Bx, col, Kcol, Bcol) -> np.ndarray:
+        """M between centres x (rows) and col (columns): sign (K - B_x^T Kcol^T
+        - Kx B_col + B_x^T K44 B_col)."""
+        M = kernel_matrix(x, col, self.kernel, self.support)
+        left = np.c_[Bx.T, Kx]
+        right = np.vstack([Kcol.T - self._K44 @ Bcol, Bcol])
+        M -= left @ right
+        if self.sign < 0:
+            M = np.negative(M, out=M)
+        return M
+
+    def add(self, new) -> None:
+        """Extend the factor by centres ``new`` (m, 3) (appended in this order)."""
+        new = np.ascontiguousarray(new, dtype=float).reshape(-1, 3)
+        if not len(new):
+            return
+        old = self.centres[4:]
+        n1, m = len(old), len(new)
+        # L is kept C-ordered: L.T is then a Fortran-ordered upper factor
+        # U (U^T U = M) that LAPACK takes without a copy.
+        L = np.zeros((n1 + m, n1 + m))
+        L[:n1, :n1] = self._L
+        with _blas_threads(n1 + m):
+            Kn = kernel_matrix(new, self.centres[:4], self.kernel, self.support)
+            Bn = scipy.linalg.lu_solve(self._P4, _basis_rows(new, self.basis).T, trans=1, check_finite=False)
+            S = self._block(new, Kn, Bn, new, Kn, Bn)
+            if n1:
+                Mon = self._block(old, self._Ka, self._B, new, Kn, Bn)        # (n1, m)
+                X = scipy.linalg.solve_triangular(self._L.T, Mon, trans="T", lower=False, check_finite=False)
+                L[n1:, :n1] = X.T
+                S -= X.T @ X
+            L[n1:, n1:] = scipy.linalg.cholesky(S, lower=True, check_finite=False)
+        self._L = L
+        self.perm = np.r_[self.perm, np.arange(self.n, self.n + m)]
+        self.centres = np.vstack([self.centres, new])
+        self._Ka = np.vstack([self._Ka, Kn])
+        self._B = np.hstack([self._B, Bn])
+
+    def reorder(self, idx) -> None:
+        """The caller's centre i becomes its present centre ``idx[i]``."""
+        self.perm = self.perm[idx]
+
+    def solve(self, rhs) -> np.ndarray:
+        """C_ss^-1 rhs, rhs (n + 4, k) rows in the caller's order (C_ss is
+        symmetric: also C_ss^-T rhs)."""
+        rhs = np.asarray(rhs, dtype=float)
+        n = self.n
+        h = np.empty((n, rhs.shape[1]))
+        h[self.perm] = rhs[:n]
+        with _blas_threads(n):
+            wp = scipy.linalg.lu_solve(self._P4, rhs[n:], trans=1, check_finite=False)   # P_a^T w_p = r
+            Ka = np.vstack([self._K44, self._Ka])                                        # K[:, anchors]
+            g = h - Ka @ wp
+            q = g[4:] - self._B.T @ g[:4]
+            z = scipy.linalg.cho_solve((self._L.T, False), self.sign * q, check_finite=False)
+            w = np.vstack([wp - self._B @ z, z])
+            c = scipy.linalg.lu_solve(self._P4, h[:4] - Ka.T @ w, check_finite=False)
+        return np.vstack([w[self.perm], c])
+
+
+def _factor_saddle(centres, kernel, support, basis=None):
+    """C_ss of ``centres`` factorised: :class:`SaddleNullSpace`, or
+    :class:`SaddleLU` where that one refuses."""
+    try:
+        return SaddleNullSpace(centres, kernel, support, basis)
+    except np.linalg.LinAlgError:
+        return SaddleLU(centres, kernel, support, basis)
 
 
 def coupling_matrix(centres, x, *, kernel: str = "linear", support: float | None = None) -> np.ndarray:
@@ -358,7 +553,9 @@ def greedy_centres(points, values, *, tol: float, kernel: str = "linear", suppor
 
 
 def _greedy(points, values, *, tol, kernel, support, start=128, batch=64, max_centres=8000, rng=None):
-    """:func:`greedy_centres` and the LU factors of its last fit."""
+    """:func:`greedy_centres`, the factorisation of its last fit
+    (:class:`SaddleNullSpace`, grown round by round, or :class:`SaddleLU`)
+    and the residual (N, k) values - interpolant(points) it left."""
     points = as_points(points, "points")
     values = np.asarray(values, dtype=float).reshape(len(points), -1)
     scale = float(np.abs(values).max()) or 1.0
@@ -366,25 +563,48 @@ def _greedy(points, values, *, tol, kernel, support, start=128, batch=64, max_ce
     # Spread start: the extremes along each axis plus random points.
     seeds = set(np.r_[np.argmin(points, axis=0), np.argmax(points, axis=0)].tolist())
     seeds |= set(rng.choice(len(points), min(start, len(points)), replace=False).tolist())
-    selected = np.array(sorted(seeds))
+    _check(kernel, support)
+    # The extremes are centres from the start: the basis is that of every round's centres.
+    basis = poly_basis(points)
+    order = np.array(sorted(seeds))               # the centres in the order chosen
+    try:
+        factor = SaddleNullSpace(points[order], kernel, support, basis)
+    except np.linalg.LinAlgError:
+        factor = None
     while True:
-        _check(kernel, support)
-        interp, lu = _fit_factored(points[selected], values[selected], kernel, support)
-        err = np.linalg.norm(interp(points) - values, axis=1)
+        if factor is None:
+            order = np.sort(order)
+            factor = SaddleLU(points[order], kernel, support, basis)
+        sol = factor.solve(np.vstack([values[order], np.zeros((4, values.shape[1]))]))
+        n = len(order)
+        interp = RBFInterpolant(points[order], sol[:n], to_monomial(sol[n:], basis), kernel, support)
+        residual = values - interp(points)
+        err = np.linalg.norm(residual, axis=1)
         worst = float(err.max())
-        if worst <= tol * scale or len(selected) >= min(max_centres, len(points)):
-            return selected, interp, worst, lu
-        err[selected] = -1.0
-        # Grow geometrically: refits are dense, so few large steps beat many small ones.
-        room = min(max_centres, len(points)) - len(selected)
-        add = np.argsort(err)[::-1][:min(room, max(batch, len(selected) // 3))]
-        add = add[err[add] > tol * scale]
-        if not len(add):
-            # The worst error sits at a centre already chosen (round-off of an
-            # ill-conditioned system): more centres cannot help; stop here
-            # and let the caller compare max_error with the tolerance.
-            return selected, interp, worst, lu
-        selected = np.union1d(selected, add)
+        stop = worst <= tol * scale or n >= min(max_centres, len(points))
+        if not stop:
+            err[order] = -1.0
+            # Grow geometrically: refits are dense, so few large steps beat many small ones.
+            room = min(max_centres, len(points)) - n
+            add = np.argsort(err)[::-1][:min(room, max(batch, n // 3))]
+            add = np.sort(add[err[add] > tol * scale])
+            # Empty: the worst error sits at a centre already chosen (round-off
+            # of an ill-conditioned system): more centres cannot help; stop
+            # here and let the caller compare max_error with the tolerance.
+            stop = not len(add)
+        if stop:
+            perm = np.argsort(order)
+            selected = order[perm]
+            if isinstance(factor, SaddleNullSpace):
+                factor.reorder(perm)
+            interp = RBFInterpolant(points[selected], interp.weights[perm], interp.poly, kernel, support)
+            return selected, interp, worst, factor, residual
+        order = np.r_[order, add]
+        if isinstance(factor, SaddleNullSpace):
+            try:
+                factor.add(points[add])
+            except np.linalg.LinAlgError:
+                factor = None
 
 
 @dataclass
@@ -481,15 +701,16 @@ class Factors:
 
     Attributes
     ----------
-    lu : tuple
-        ``scipy.linalg.lu_factor`` of C_ss of the greedy centres.
+    saddle : SaddleNullSpace or SaddleLU
+        C_ss of the greedy centres factorised (rows in the order of the
+        selected centres).
     K : scipy.sparse.csc_matrix or None
         The local level's matrix over the candidates (None: no local level).
     local : scipy.sparse.linalg.SuperLU or None
         Its sparse LU.
     """
 
-    lu: tuple
+    saddle: object
     K: object = None
     local: object = None
 
@@ -498,20 +719,20 @@ def _reduce(points, values, options: RBFOptions):
     """:func:`reduce` and its :class:`Factors`."""
     points = as_points(points, "points")
     values = np.asarray(values, dtype=float).reshape(len(points), -1)
-    sel, coarse, err, lu = _greedy(points, values, tol=options.tolerance, kernel=options.kernel,
-                                   support=options.support, max_centres=options.max_centres)
+    sel, coarse, err, saddle, residual = _greedy(points, values, tol=options.tolerance, kernel=options.kernel,
+                                                 support=options.support, max_centres=options.max_centres)
     interp = TwoLevel(coarse, None, err)
-    factors = Factors(lu)
+    factors = Factors(saddle)
     scale = float(np.abs(values).max()) or 1.0
     if options.correct and err > 1e-12 * scale:
-        residual = values - coarse(points)
         support = _local_support(points, options)
         # fit_local, with its matrix and factor kept.
         K = _wendland_matrix(points, cKDTree(points), support, "csc")
         factor = _factor_local(K)
         interp = TwoLevel(coarse, LocalInterpolant(points, factor.solve(residual), float(support)), err)
-        factors = Factors(lu, K, factor)
-        err = float(np.linalg.norm(interp(points) - values, axis=1).max())
+        factors = Factors(saddle, K, factor)
+        # interp(points) - values, the greedy level's part not evaluated again.
+        err = float(np.linalg.norm(interp.local(points) - residual, axis=1).max())
         log.debug("RBF: %d greedy centres (error %.2e), local level on %d candidates (support %.3g)",
                   len(sel), interp.greedy_error, len(points), support)
     return sel, interp, err, factors
@@ -528,9 +749,9 @@ class LinearPlan:
     the targets.
 
     This is the factored form of the paper's coupling-matrix route
-    G = A_as C_ss^-1 (eq. 16, route a): C_ss is factorised once and A_as
-    kept, so a later displacement of the same candidates costs two
-    triangular solves, one sparse solve (the local level) and a few matrix
+    G = A_as C_ss^-1 (eq. 16, route a): C_ss is factorised once
+    (:func:`_factor_saddle`) and A_as kept, so a later displacement of the
+    same candidates costs two triangular solves, one sparse solve (the local level) and a few matrix
     products, instead of a new greedy reduction. The centres are those the
     greedy reduction chose for an earlier displacement; the local level
     keeps the result exact at every candidate for any displacement.
@@ -555,12 +776,11 @@ class LinearPlan:
         self.options = options
         self._points, self._targets = points, targets
         self._centres = points[self.selected]
-        self._basis = poly_basis(self._centres)
         if factors is not None:
-            self._lu = factors.lu
+            self._saddle = factors.saddle
         else:
-            with _blas_threads(len(self.selected)):
-                self._lu = scipy.linalg.lu_factor(_system(self._centres, options.kernel, options.support))
+            self._saddle = _factor_saddle(self._centres, options.kernel, options.support)
+        self._basis = self._saddle.basis
         self._local = None
         if options.correct:
             support = _local_support(points, options)
@@ -582,8 +802,7 @@ class LinearPlan:
         """
         values = np.asarray(values, dtype=float).reshape(len(self._points), -1)
         rhs = np.vstack([values[self.selected], np.zeros((4, values.shape[1]))])
-        with _blas_threads(len(self.selected)):
-            w = scipy.linalg.lu_solve(self._lu, rhs)
+        w = self._saddle.solve(rhs)
         n, o = len(self.selected), self.options
         w = np.vstack([w[:n], to_monomial(w[n:], self._basis)])
         # A_as [w; c] evaluated (eq. 16), never formed: the two (N, n) and
