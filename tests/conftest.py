@@ -147,6 +147,9 @@ def surface_mesh():
         # sizes keep theirs.
         if vertices is not None or "size" in options:
             options.setdefault("min_face_vertices", 0)
+            # ... and without the bounds at thin faces, short curves and
+            # corners (issue 17, item 4) the same grids.
+            options.setdefault("cell_bounds", False)
         key = (id(cad), vertices, _frozen(options))
         if key not in meshes:
             meshes[key] = (cad, mesh_surface(cad, vertices=vertices, **options))   # cad kept: its id stays its own

@@ -108,3 +108,49 @@ def test_tangent_seam_vertices_stay_where_gmsh_put_them(cad_model, surface_mesh)
     assert m.stats["edge_kept_near_gmsh"] > 0
     assert m.stats["n_merged_vertices"] == 0
     assert m.stats["edge_max_spread_over_edge_tolerance"] <= 1.0
+
+
+#: Grids sized by a vertex count or a size (``--vertices``, ``--size``),
+#: with the CLI's floor and bounds: (file, options, the count asked for
+#: and how near the grid must come to it).
+ASKED = [
+    pytest.param(str(STEP_MODELS / "f6_wingbody.step"), {"vertices": 20000}, 20000, 0.05, id="f6-vertices-20000",
+                 marks=pytest.mark.slow),
+    pytest.param(str(STEP_MODELS / "f6_wingbody.step"), {"size": 20.0}, None, None, id="f6-size-20"),
+    # The floor of 50 vertices a face and the wing's thin trailing-edge and tip faces hold about 4,900 of
+    # them: the count comes within 15 % (as in test_mesh_sizing).
+    pytest.param("onera-m6-sharp-te.stp", {"vertices": 5000}, 5000, 0.15, id="m6-vertices-5000"),
+]
+
+
+@pytest.mark.parametrize("name, options, target, within", ASKED)
+def test_asked_grid_has_no_sliver_and_hits_its_count(cad_model, surface_mesh, name, options, target, within):
+    from cadadapt.grid.mesh import MIN_FACE_VERTICES
+
+    cad = cad_model(name)
+    m = surface_mesh(cad, options.get("vertices"), **{k: v for k, v in options.items() if k != "vertices"},
+                     min_face_vertices=MIN_FACE_VERTICES, cell_bounds=True)
+    g = m.grid
+    angle = min_angles(g.points, g.triangles)
+    print(f"{name} {options}: {g.n_vertices} vertices, smallest angle {angle.min():.2f} deg, "
+          f"{int((angle < 10).sum())} below 10, {int((angle < 20).sum())} below 20")
+    assert angle.min() >= 10.0
+    assert len(cKDTree(g.points).query_pairs(1e-9 * cad.size)) == 0
+    if target is not None:
+        assert abs(g.n_vertices - target) <= within * target
+
+
+def test_size_on_keeps_its_sizes_and_names_the_slivers(cad_model, caplog):
+    from cadadapt.grid.mesh import mesh_surface
+
+    cad = cad_model(str(STEP_MODELS / "f6_wingbody.step"))
+    # The wing at 8 includes its trailing-edge strips (0.22 to 0.65 wide): kept at 8 as given, slivers and all.
+    with caplog.at_level("WARNING", logger="cadadapt.grid.mesh"):
+        m = mesh_surface(cad, size=20.0, size_on={"wing": 8.0})
+    h = np.asarray(m.stats["face_sizes"])
+    assert np.all(h[cad.components["wing"]] == 8.0)
+    angle = min_angles(m.grid.points, m.grid.triangles)
+    bad = sorted(set(m.triangle_face[angle < 10.0].tolist()))
+    assert bad and set(bad) <= set(cad.components["wing"])
+    said = [r.getMessage() for r in caplog.records if "below 10 degrees" in r.getMessage()]
+    assert len(said) == 1 and f"on faces {', '.join(map(str, bad))}," in said[0]

@@ -87,6 +87,13 @@ def test_size_on_takes_names_and_face_lists_alike(cad_model):
     b = mesh_surface(cad, size=60.0, size_on={tuple(big): 12.0})
     assert np.array_equal(a.grid.points, b.grid.points) and np.array_equal(a.grid.triangles, b.grid.triangles)
     plain = mesh_surface(cad, size=60.0)
+    # With the bounds at thin faces (the trailing-edge strips next to faces 2, 3) the sizes given are kept ...
+    h0, h1 = np.asarray(plain.stats["face_sizes"]), np.asarray(a.stats["face_sizes"])
+    assert np.all(h1[big] == 12.0) and np.array_equal(h0[4:], h1[4:])
+    # ... but the strips' fine edges, graded into faces 2, 3, hold most of their vertices at H = 60 either
+    # way: the density given is compared by H and the floor alone.
+    a = mesh_surface(cad, size=60.0, size_on={"0-3": 12.0}, cell_bounds=False)
+    plain = mesh_surface(cad, size=60.0, cell_bounds=False)
     # At H = 60 those faces are at their floors (31 to 49): 12 is finer on each, the others are as they were.
     h0, h1 = np.asarray(plain.stats["face_sizes"]), np.asarray(a.stats["face_sizes"])
     assert np.all(h0[big] > 12.0) and np.all(h1[big] == 12.0)
@@ -147,7 +154,7 @@ def test_a_size_too_small_for_the_memory_is_refused_at_once(cad_model, tmp_path,
 
 
 @pytest.mark.parametrize("name,options", [
-    pytest.param(F6, {"vertices": 4000, "min_face_vertices": MIN_FACE_VERTICES}, id="f6-vertices"),
+    pytest.param(F6, {"vertices": 4000, "min_face_vertices": MIN_FACE_VERTICES, "cell_bounds": True}, id="f6-vertices"),
     pytest.param(M6, {}, id="m6-defaults"),
 ])
 def test_the_same_input_gives_the_same_grid(cad_model, surface_mesh, name, options):

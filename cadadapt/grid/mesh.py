@@ -141,6 +141,18 @@ THIN_FACE_DIVISIONS = 400.0
 #: where its extent's size left 3-degree slivers (the F6's trailing edge,
 #: 0.2-0.55 wide, had its edge spacing at 4.8).
 THIN_FACE_WIDTHS = 3.0
+#: With a size or a vertex count asked for (``--size``, ``--vertices``) a
+#: thin face's size is bounded by this many mean widths (its own size and
+#: its neighbours' grading: the vertices a count has to spare) ...
+THIN_FACE_WIDTHS_ASKED = 6.0
+#: ... and its curves' spacing by this many local widths (the distance to
+#: the face's curve across): a strip one triangle across whose two sides'
+#: nodes do not face each other has its smallest angle near atan(w / s),
+#: 10.3 degrees here (10.45 measured on the F6's trailing edge at 5,000
+#: vertices, 0.55 wide at the root, 0.22 at the tip, where 6 mean widths
+#: alone left 5.7-degree slivers; 4 local widths gave the M6 in its sphere
+#: 5,854 vertices for 5,000, 5.5 gave 5,731).
+THIN_LOCAL_WIDTHS = 5.5
 #: Edge spacing next to a short curve at most this many times its length
 #: over 2: gmsh gives every curve at least two segments, and a thin face's
 #: end (the F6's trailing edge at the tip, 0.22 long, halved) between
@@ -264,14 +276,14 @@ def _size_for_count(geometry: FaceGeometry, count: float, edge_factor: float) ->
 
 
 def plan_face_sizes(geometry: FaceGeometry, base, *, edge_tolerance: float, edge_factor: float,
-                    given=None, min_vertices: int = MIN_FACE_VERTICES, thin_faces: bool = False, relax=None):
+                    given=None, min_vertices: int = MIN_FACE_VERTICES, thin_faces: float = 0.0, relax=None):
     """Element size of every face: ``base`` (the default extent / 30, the
     user's size or the size a vertex count gives), made finer where the
     face would get fewer than about 80 vertices (counting the ones on its
     edges), but not below its extent / 400, and (``thin_faces``) fine
-    enough that its edge spacing is at most 3 of its mean widths (a thin
-    face's triangles across it keep their angles); never below 5 edge
-    tolerances at its edges (2.5 on the faces ``relax``).
+    enough that its edge spacing is at most ``thin_faces`` of its mean
+    widths (a thin face's triangles across it keep their angles); never
+    below 5 edge tolerances at its edges (2.5 on the faces ``relax``).
 
     Parameters
     ----------
@@ -283,10 +295,10 @@ def plan_face_sizes(geometry: FaceGeometry, base, *, edge_tolerance: float, edge
     min_vertices : int
         The floor: sizes aim at 1.6 times this many vertices per face; 0
         sizes by ``base`` alone.
-    thin_faces : bool
-        Bound every face's size by 3 of its mean widths (2 area /
-        perimeter) over ``edge_factor`` (the default sizes: a vertex count
-        or a size asked for is kept).
+    thin_faces : float
+        Bound every face's size by this many of its mean widths (2 area /
+        perimeter) over ``edge_factor`` (:data:`THIN_FACE_WIDTHS`); 0
+        leaves the sizes as they are.
     edge_tolerance : float
         The file's edge tolerance (model units).
     edge_factor : float
@@ -308,10 +320,10 @@ def plan_face_sizes(geometry: FaceGeometry, base, *, edge_tolerance: float, edge
         h = np.minimum(h, np.maximum(floor, geometry.extent / THIN_FACE_DIVISIONS))
     if relax is not None:
         lowest[np.asarray(relax, dtype=int)] = MIN_FLOOR_SPACING_OVER_EDGE_TOLERANCE * edge_tolerance / edge_factor
-    if thin_faces:
+    if thin_faces > 0:
         perimeter = np.array([sum(geometry.curve_length[c] for c in cs) for cs in geometry.curves])
         width = 2.0 * geometry.area / np.maximum(perimeter, 1e-300)
-        h = np.minimum(h, THIN_FACE_WIDTHS * width / edge_factor)
+        h = np.minimum(h, float(thin_faces) * width / edge_factor)
     for f, hf in (given or {}).items():
         h[f] = hf
     return np.maximum(h, lowest)
@@ -340,14 +352,16 @@ def estimate_vertices(geometry: FaceGeometry, h, edge_factor: float) -> int:
     return int(min(n, 1e18))
 
 
-def _corner_widths(gmsh, mapping: dict[int, int], geometry: FaceGeometry, floor: float) -> dict[int, float]:
+def _corner_widths(gmsh, mapping: dict[int, int], geometry: FaceGeometry, floor: float,
+                   skip=()) -> dict[int, float]:
     """Width of each face corner (gmsh point tag -> length): the smallest
     distance from the point to a curve of one of its faces that does not
     end at it (to a polyline through the curve's samples). A curve not
     longer than ``floor`` (a degenerate edge) and a curve passing within
     ``floor`` of the point (one point of the CAD) count as ending at it.
     Only corners narrower than their curves are of interest: a rectangle's
-    corner has its shorter side as width."""
+    corner has its shorter side as width. The faces ``skip`` (sizes the
+    user gave) have no corners here."""
     ends: dict[int, set] = {}
     poly: dict[int, np.ndarray] = {}
     for c, length in geometry.curve_length.items():
@@ -357,7 +371,10 @@ def _corner_widths(gmsh, mapping: dict[int, int], geometry: FaceGeometry, floor:
             t = np.linspace(lo[0], hi[0], _CORNER_SAMPLES)
             poly[c] = np.asarray(gmsh.model.getValue(1, c, t), dtype=float).reshape(-1, 3)
     width: dict[int, float] = {}
+    skip = set(int(f) for f in skip)
     for tag, f in mapping.items():
+        if f in skip:
+            continue
         corners = set().union(*(ends[c] for c in geometry.curves[f])) if geometry.curves[f] else set()
         for p in corners:
             x = np.asarray(gmsh.model.getValue(0, p, []), dtype=float)
@@ -375,7 +392,8 @@ def _corner_widths(gmsh, mapping: dict[int, int], geometry: FaceGeometry, floor:
 
 
 def _set_face_fields(gmsh, mapping: dict[int, int], geometry: FaceGeometry, h, edge_factor: float,
-                     curvature: int, min_size: float, floor: float | None = None) -> None:
+                     curvature: int, min_size: float, floor: float | None = None, given=(),
+                     thin=()) -> None:
     """Background size field for per-face sizes ``h`` (F,): each face's
     own size inside it, and at every curve the finest size of its faces
     times ``edge_factor`` (at most 1.5 times a short curve's length: its
@@ -383,9 +401,14 @@ def _set_face_fields(gmsh, mapping: dict[int, int], geometry: FaceGeometry, h, e
     uniform sizing has (from ef H at H / 2 to H at 4 H), into every face
     it reaches: a coarse far field grades from a fine wing's edges.
     ``min_size`` is gmsh's smallest size, lowered to half a short curve's
-    size, when ``floor`` is given (the default sizes): no size below it (5
-    edge tolerances: closer curve nodes are one point of the CAD), and a
-    curve not longer than it is a point."""
+    size, when ``floor`` is given (the bounds at short curves and narrow
+    corners): no size below it (5 edge tolerances: closer curve nodes are
+    one point of the CAD), and a curve not longer than it is a point. The
+    faces ``given`` (the user's ``size_on``) keep their sizes: their
+    corners and the short curves of theirs alone set no bound. On each
+    curve of the faces ``thin`` the spacing is at most
+    :data:`THIN_LOCAL_WIDTHS` times the distance to the face's curves that
+    share no end with it (the face's local width)."""
     h = np.asarray(h, dtype=float)
     big = float(h.max())
     gmsh.option.setNumber("Mesh.MeshSizeMax", big)
@@ -396,16 +419,20 @@ def _set_face_fields(gmsh, mapping: dict[int, int], geometry: FaceGeometry, h, e
     field = gmsh.model.mesh.field
     for tag in list(field.list()):
         field.remove(int(tag))
+    given = set(int(f) for f in given)
     curve_h: dict[int, float] = {}
+    bounded: set = set()                 # curves of a face whose size is not the user's
     for tag, f in mapping.items():
         for c in geometry.curves[f]:
             curve_h[c] = min(curve_h.get(c, math.inf), float(h[f]))
+            if f not in given:
+                bounded.add(c)
     if floor is not None:
         for c, hc in curve_h.items():
             # A short curve's two segments set the spacing around it (a
             # degenerate one, a point, sets none).
             length = geometry.curve_length[c]
-            if length > floor:
+            if length > floor and c in bounded:
                 curve_h[c] = min(hc, max(0.5 * SHORT_CURVE_SEGMENTS * length, floor) / edge_factor)
         finest = min(curve_h.values(), default=big)
         # Not below the floor, but for a sliver face the per-face floor
@@ -447,7 +474,7 @@ def _set_face_fields(gmsh, mapping: dict[int, int], geometry: FaceGeometry, h, e
         # Near a corner narrower than its curves' spacing: CORNER_WIDTHS
         # widths there, growing by GRADING (a few point fields, by size).
         points: dict[int, list] = {}
-        for p, w in sorted(_corner_widths(gmsh, mapping, geometry, floor).items()):
+        for p, w in sorted(_corner_widths(gmsh, mapping, geometry, floor, skip=given).items()):
             s = max(CORNER_WIDTHS * w, floor)
             if s < big:
                 points.setdefault(int(math.floor(4.0 * math.log2(s))), []).append((p, s))
@@ -462,6 +489,29 @@ def _set_face_fields(gmsh, mapping: dict[int, int], geometry: FaceGeometry, h, e
             field.setNumber(t, "DistMin", 0.5 * s)
             field.setNumber(t, "DistMax", 0.5 * s + (big - s) / GRADING)
             parts.append(t)
+    if thin:
+        ends = {c: {int(t) for d, t in gmsh.model.getBoundary([(1, c)], combined=False, oriented=False) if d == 0}
+                for f in thin for c in geometry.curves[f]}
+        for f in thin:
+            perimeter = sum(geometry.curve_length[c] for c in geometry.curves[f])
+            width = 2.0 * geometry.area[f] / max(perimeter, 1e-300)
+            long = [c for c in geometry.curves[f] if geometry.curve_length[c] > (floor or 0.0)]
+            for c in long:
+                across = [o for o in long if o != c and not ends[o] & ends[c]]
+                if not across:
+                    continue
+                d = field.add("Distance")
+                field.setNumbers(d, "CurvesList", across)
+                # Samples half a mean width apart: the distance to the
+                # nearest is the width to about 3 %.
+                field.setNumber(d, "Sampling", int(min(max(2.0 * geometry.curve_length[across[0]] / width, 100),
+                                                       20000)))
+                e = field.add("MathEval")
+                field.setString(e, "F", f"{THIN_LOCAL_WIDTHS!r}*F{d}")
+                r = field.add("Restrict")
+                field.setNumber(r, "InField", e)
+                field.setNumbers(r, "CurvesList", [c])
+                parts.append(r)
     for tag, f in sorted(mapping.items()):
         if h[f] < big:
             k = field.add("Constant")
@@ -504,11 +554,12 @@ def _generate(gmsh, size, edge_factor, curvature, smallest=None) -> int:
     return len(gmsh.model.mesh.getNodes()[0])
 
 
-def _generate_faces(gmsh, mapping, geometry, h, edge_factor, curvature, min_size, floor=None) -> int:
+def _generate_faces(gmsh, mapping, geometry, h, edge_factor, curvature, min_size, floor=None, given=(),
+                    thin=()) -> int:
     """Mesh all surfaces at the per-face sizes ``h`` (F,); return the
     vertex count."""
     gmsh.model.mesh.clear()
-    _set_face_fields(gmsh, mapping, geometry, h, edge_factor, curvature, min_size, floor)
+    _set_face_fields(gmsh, mapping, geometry, h, edge_factor, curvature, min_size, floor, given, thin)
     gmsh.model.mesh.generate(2)
     return len(gmsh.model.mesh.getNodes()[0])
 
@@ -753,7 +804,7 @@ def _orient(cad, points, tris, tri_face, faces, uv):
 def mesh_surface(cad, *, size: float | None = None, vertices: int | None = None,
                  edge_factor: float = 0.35, curvature: int = 0, max_passes: int = 4,
                  face_sizes: dict | None = None, size_on=None, min_face_vertices: int = MIN_FACE_VERTICES,
-                 tolerances: Tolerances = DEFAULT_TOLERANCES) -> SurfaceMesh:
+                 cell_bounds: bool = True, tolerances: Tolerances = DEFAULT_TOLERANCES) -> SurfaceMesh:
     """Triangulate every face of ``cad`` with gmsh, association included.
 
     Sizing: with neither ``size`` nor ``vertices``, each face's element
@@ -793,6 +844,15 @@ def mesh_surface(cad, *, size: float | None = None, vertices: int | None = None,
         The floor of vertices per face (default 50): a face sized to fewer
         is made finer, and one left below it is named in a warning. 0 sizes
         by area alone (a wing in a far field then gets almost nothing).
+    cell_bounds : bool
+        Bound the spacing at thin faces (:data:`THIN_FACE_WIDTHS` mean
+        widths), next to short curves
+        (:data:`SHORT_CURVE_SEGMENTS`) and at narrow corners
+        (:data:`CORNER_WIDTHS`), so that no triangle is far below 10
+        degrees; a vertex count is met with them (the faces at H take what
+        they leave). The faces ``size_on`` names keep their sizes (a sliver
+        there is named in a warning). False sizes by H (and the floor)
+        alone, as gmsh would.
     tolerances : Tolerances
 
     Returns
@@ -831,11 +891,22 @@ def mesh_surface(cad, *, size: float | None = None, vertices: int | None = None,
         area = float(geometry.area.sum())
 
         default = size is None and vertices is None
+        thin = (THIN_FACE_WIDTHS if default else THIN_FACE_WIDTHS_ASKED) if cell_bounds else 0.0
+        perimeter = np.array([sum(geometry.curve_length[c] for c in cs) for cs in geometry.curves])
+        width = 2.0 * geometry.area / np.maximum(perimeter, 1e-300)
+
+        def thin_faces(h):
+            """Faces at their thin-face bound (a size or a count asked for:
+            their curves are spaced by their local widths)."""
+            if default or not cell_bounds:
+                return []
+            at = h <= THIN_FACE_WIDTHS_ASKED * width / edge_factor * (1 + 1e-12)
+            return [f for f in np.flatnonzero(at).tolist() if f not in overrides]
 
         def plan(h, relax=None):
             base = np.broadcast_to(np.asarray(h, dtype=float), (cad.n_faces,))
             return plan_face_sizes(geometry, base, edge_tolerance=cad.edge_tolerance, edge_factor=edge_factor,
-                                   given=overrides, min_vertices=int(min_face_vertices), thin_faces=default,
+                                   given=overrides, min_vertices=int(min_face_vertices), thin_faces=thin,
                                    relax=relax)
 
         if default:
@@ -851,13 +922,15 @@ def mesh_surface(cad, *, size: float | None = None, vertices: int | None = None,
         gmsh.option.setNumber("Mesh.MaxNumThreads2D", 1)
         gmsh.option.setNumber("Mesh.RandomSeed", 1)
         min_size = MIN_SPACING_OVER_EDGE_TOLERANCE * cad.edge_tolerance
+        # The bounds at short curves and narrow corners (at that floor).
+        bound = min_size if cell_bounds else None
         target = int(vertices) if vertices is not None else None
         passes = []
         if default:
             h = plan(geometry.extent / FACE_EXTENT_DIVISIONS)
             t1 = time.perf_counter()
             n = _generate_faces(gmsh, mapping, geometry, h, edge_factor, curvature,
-                                max(0.5 * edge_factor * float(h.min()), min_size), min_size)
+                                max(0.5 * edge_factor * float(h.min()), min_size), bound, overrides)
             passes.append({"size": float(h.max()), "vertices": n, "seconds": time.perf_counter() - t1})
             log.info("gmsh: per-face sizes %.4g to %.4g, %d vertices", h.min(), h.max(), n)
             # A face left below the floor at the 5-tolerance spacing bound (a
@@ -869,7 +942,7 @@ def mesh_surface(cad, *, size: float | None = None, vertices: int | None = None,
                 h = plan(geometry.extent / FACE_EXTENT_DIVISIONS, relax)
                 t1 = time.perf_counter()
                 n = _generate_faces(gmsh, mapping, geometry, h, edge_factor, curvature,
-                                    max(0.5 * edge_factor * float(h.min()), min_size), min_size)
+                                    max(0.5 * edge_factor * float(h.min()), min_size), bound, overrides)
                 passes.append({"size": float(h.max()), "vertices": n, "seconds": time.perf_counter() - t1})
                 log.info("gmsh: faces %s below %d vertices at 5 edge tolerances, meshed again at 2.5: %d vertices",
                          ", ".join(map(str, sorted(relax))), min_face_vertices, n)
@@ -882,14 +955,17 @@ def mesh_surface(cad, *, size: float | None = None, vertices: int | None = None,
                 n_cal = _generate(gmsh, h_cal, edge_factor, curvature, smallest)
                 size = h_cal * math.sqrt(n_cal / (target or 20000))
                 log.info("gmsh calibration: H = %.4g gives %d vertices", h_cal, n_cal)
+            tried: list = []                     # (1 / H^2, vertices) of each pass
             for k in range(max_passes if target is not None else 1):
                 t1 = time.perf_counter()
                 h = plan(size)
-                own = np.flatnonzero(h != size)      # faces at their own size (floor, --size-on)
-                if len(own):
+                own = np.flatnonzero(h != size)      # faces at their own size (floor, thin, --size-on)
+                if len(own) or cell_bounds:
+                    low = 0.5 * edge_factor * min(float(h.min()), smallest or math.inf)
                     n = _generate_faces(gmsh, mapping, geometry, h, edge_factor, curvature,
-                                        max(0.5 * edge_factor * min(float(h.min()), smallest or math.inf),
-                                            min(min_size, edge_factor * float(h.min()))))
+                                        max(low, min_size) if cell_bounds
+                                        else max(low, min(min_size, edge_factor * float(h.min()))),
+                                        bound, overrides, thin_faces(h))
                 else:
                     n = _generate(gmsh, size, edge_factor, curvature, smallest)
                 passes.append({"size": size, "vertices": n, "seconds": time.perf_counter() - t1})
@@ -897,7 +973,7 @@ def mesh_surface(cad, *, size: float | None = None, vertices: int | None = None,
                          len(own))
                 if target is None or abs(n - target) <= 0.05 * target:
                     break
-                # Only the faces at H follow H (as 1 / H^2).
+                # Only the faces at H follow H (as 1 / H^2) ...
                 fixed = _interior_nodes(gmsh, mapping, own) if len(own) else 0
                 if target - fixed <= 0.1 * target:
                     # The floor of vertices per face (or the sizes given)
@@ -906,7 +982,17 @@ def mesh_surface(cad, *, size: float | None = None, vertices: int | None = None,
                                 "hold %s of the %s vertices asked for: the grid has %s", min_face_vertices,
                                 f"{fixed:,}", f"{target:,}", f"{n:,}")
                     break
-                size *= math.sqrt(max(n - fixed, 1) / (target - fixed))
+                tried.append((size ** -2, n))
+                x = size ** -2 * max(target - fixed, 1) / max(n - fixed, 1)
+                if len(tried) >= 2:
+                    # ... but the bounds at thin faces, short curves and
+                    # corners add vertices on faces at H too (their edges,
+                    # their grading): after two passes the count is taken
+                    # as linear in 1 / H^2 through the last two.
+                    (x0, n0), (x1, n1) = tried[-2], tried[-1]
+                    if n1 != n0 and (n1 - n0) / (x1 - x0) > 0:
+                        x = min(max(x1 + (target - n1) * (x1 - x0) / (n1 - n0), 0.25 * x1), 4.0 * x1)
+                size = x ** -0.5
         coords, tris, tri_face, node_idx, node_face, node_uv = _extract(gmsh, mapping)
     faces, uv, nfaces = _associate_nodes(len(coords), node_idx, node_face, node_uv)
     if np.any(faces[:, 0] < 0):
@@ -942,18 +1028,41 @@ def mesh_surface(cad, *, size: float | None = None, vertices: int | None = None,
         log.warning("mesh: faces %s get fewer than %d vertices (%s); give them a size with --size-on %s=H",
                     ", ".join(map(str, few)), min_face_vertices, ", ".join(map(str, per_face[few])),
                     ",".join(map(str, few)))
+    quality = cell_report(cad, grid, tri_face)
+    if overrides:
+        # The sizes given are kept, slivers or not: said, not overridden.
+        angle = min_angles(grid)
+        bad = np.flatnonzero((angle < SLIVER_DEG) & np.isin(tri_face, list(overrides)))
+        if len(bad):
+            names = sorted(set(int(f) for f in tri_face[bad]))
+            log.warning("mesh: %d triangles below %g degrees (smallest %.2f) on faces %s, at the sizes --size-on "
+                        "gives them (kept as given); a finer size there, or the default sizes, avoid them",
+                        len(bad), SLIVER_DEG, float(angle[bad].min()), ", ".join(map(str, names)))
     stats = {
         "size": size, "face_sizes": [float(x) for x in h], "estimated_vertices": estimate,
         "vertices_per_face": per_face.tolist(), "faces_below_min_vertices": few.tolist(), "passes": passes, "n_vertices": len(points), "n_triangles": len(tris),
         "n_edge_vertices": int((grid.association.n_faces == 2).sum()),
         "n_corner_vertices": int((grid.association.n_faces == 3).sum()),
         "n_vertices_on_more_than_3_faces": int((nfaces > SLOTS).sum()), "max_cad_deviation": dev,
-        "max_cad_deviation_over_L": dev / cad.size, "quality": cell_report(cad, grid, tri_face), **info,
+        "max_cad_deviation_over_L": dev / cad.size, "quality": quality, **info,
         "seconds": time.perf_counter() - t0,
     }
     log.info("mesh: %d vertices, %d triangles, max CAD deviation %.2e L, smallest angle %.2f deg, %.1f s",
              len(points), len(tris), dev / cad.size, stats["quality"]["min_angle_deg"], stats["seconds"])
     return SurfaceMesh(grid, tri_face.astype(np.int32), stats)
+
+
+#: A triangle with an angle below this (degrees) is a sliver: the cells'
+#: bound of issue 17, and the warning on faces sized by ``size_on``.
+SLIVER_DEG = 10.0
+
+
+def min_angles(grid) -> np.ndarray:
+    """Smallest angle of every cell of ``grid`` (SurfaceGrid), degrees (M,),
+    by VTK's measure."""
+    from .cells import cell_measures, to_unstructured
+
+    return cell_measures(to_unstructured(grid.points, grid.types, grid.cells), ("min_angle",))["min_angle"]
 
 
 def cell_report(cad, grid, triangle_face) -> dict:
@@ -974,9 +1083,7 @@ def cell_report(cad, grid, triangle_face) -> dict:
     """
     from scipy.spatial import cKDTree
 
-    from .cells import cell_measures, to_unstructured
-
-    angle = cell_measures(to_unstructured(grid.points, grid.types, grid.cells), ("min_angle",))["min_angle"]
+    angle = min_angles(grid)
     worst = int(np.argmin(angle))
     return {
         "min_angle_deg": float(angle[worst]), "p01_min_angle_deg": float(np.percentile(angle, 1)),
