@@ -950,19 +950,23 @@ def mesh_surface(cad, *, size: float | None = None, vertices: int | None = None,
                 log.info("gmsh: faces %s below %d vertices at 5 edge tolerances, meshed again at 2.5: %d vertices",
                          ", ".join(map(str, sorted(relax))), min_face_vertices, n)
         else:
-            if size is None:
-                # A cheap calibration pass at a coarse size: the vertex count
-                # scales as 1 / H^2 (edge refinement included), so one pass
-                # predicts the size for the target count.
-                h_cal = math.sqrt(2.0 * area / (math.sqrt(3.0) * 0.5 * max(target or 20000, 20) / 16.0))
-                n_cal = _generate(gmsh, h_cal, edge_factor, curvature, smallest)
-                size = h_cal * math.sqrt(n_cal / (target or 20000))
-                log.info("gmsh calibration: H = %.4g gives %d vertices", h_cal, n_cal)
+            calibrating = size is None
+            if calibrating:
+                # A cheap calibration pass at a coarse size, meshed as the
+                # passes are (the per-face fields grade a curve's size into
+                # its faces by distance, the uniform sizing extends it from
+                # the boundary: 4x the vertices at one H, so a calibration
+                # by the one and passes by the other never met the count:
+                # F6 at 220,000 went 60k, 53k, 849k, 236k, 53k): the vertex
+                # count scales as 1 / H^2, so one pass predicts the size.
+                size = math.sqrt(2.0 * area / (math.sqrt(3.0) * 0.5 * max(target or 20000, 20) / 16.0))
             tried: list = []                     # (1 / H^2, vertices) of each pass
-            for k in range(max_passes if target is not None else 1):
-                t1 = time.perf_counter()
+
+            def generate(size):
+                """Mesh at base size H = ``size``; the vertex count and the
+                faces at their own size (floor, thin, --size-on)."""
                 h = plan(size)
-                own = np.flatnonzero(h != size)      # faces at their own size (floor, thin, --size-on)
+                own = np.flatnonzero(h != size)
                 if len(own) or cell_bounds:
                     low = 0.5 * edge_factor * min(float(h.min()), smallest or math.inf)
                     n = _generate_faces(gmsh, mapping, geometry, h, edge_factor, curvature,
@@ -971,13 +975,24 @@ def mesh_surface(cad, *, size: float | None = None, vertices: int | None = None,
                                         bound, overrides, thin_faces(h))
                 else:
                     n = _generate(gmsh, size, edge_factor, curvature, smallest)
-                passes.append({"size": size, "vertices": n, "seconds": time.perf_counter() - t1})
-                log.info("gmsh pass %d: H = %.4g, %d vertices (%d faces at their own size)", k + 1, size, n,
-                         len(own))
-                if target is None or abs(n - target) <= 0.05 * target:
-                    break
+                return n, own, h
+
+            best = None                          # (miss, H) of the closest pass
+            for k in range((max_passes if target is not None else 1) + calibrating):
+                t1 = time.perf_counter()
+                n, own, h = generate(size)
+                if calibrating and k == 0:
+                    log.info("gmsh calibration: H = %.4g gives %d vertices", size, n)
+                else:
+                    passes.append({"size": size, "vertices": n, "seconds": time.perf_counter() - t1})
+                    log.info("gmsh pass %d: H = %.4g, %d vertices (%d faces at their own size)", k + 1 - calibrating,
+                             size, n, len(own))
+                    if target is None or abs(n - target) <= 0.05 * target:
+                        break
+                    if best is None or abs(n - target) < best[0]:
+                        best = (abs(n - target), size)
                 # Only the faces at H follow H (as 1 / H^2) ...
-                fixed = _interior_nodes(gmsh, mapping, own) if len(own) else 0
+                fixed = _interior_nodes(gmsh, mapping, own) if len(own) and not (calibrating and k == 0) else 0
                 if target - fixed <= 0.1 * target:
                     # The floor of vertices per face (or the sizes given)
                     # needs more than the count asked: said, not hidden.
@@ -985,7 +1000,8 @@ def mesh_surface(cad, *, size: float | None = None, vertices: int | None = None,
                                 "hold %s of the %s vertices asked for: the grid has %s", min_face_vertices,
                                 f"{fixed:,}", f"{target:,}", f"{n:,}")
                     break
-                tried.append((size ** -2, n))
+                if not (calibrating and k == 0):
+                    tried.append((size ** -2, n))
                 x = size ** -2 * max(target - fixed, 1) / max(n - fixed, 1)
                 if len(tried) >= 2:
                     # ... but the bounds at thin faces, short curves and
@@ -996,6 +1012,16 @@ def mesh_surface(cad, *, size: float | None = None, vertices: int | None = None,
                     if n1 != n0 and (n1 - n0) / (x1 - x0) > 0:
                         x = min(max(x1 + (target - n1) * (x1 - x0) / (n1 - n0), 0.25 * x1), 4.0 * x1)
                 size = x ** -0.5
+            else:
+                if target is not None and best is not None and best[0] < abs(n - target):
+                    # The passes ran out farther from the count than an
+                    # earlier one: that one's grid, and said.
+                    t1, size = time.perf_counter(), best[1]
+                    n, _, h = generate(size)
+                    passes.append({"size": size, "vertices": n, "seconds": time.perf_counter() - t1})
+                if target is not None and abs(n - target) > 0.05 * target:
+                    log.warning("mesh: %s vertices after %d passes, %s asked for (--vertices)", f"{n:,}",
+                                max_passes, f"{target:,}")
         coords, tris, tri_face, node_idx, node_face, node_uv = _extract(gmsh, mapping)
     faces, uv, nfaces = _associate_nodes(len(coords), node_idx, node_face, node_uv)
     if np.any(faces[:, 0] < 0):
