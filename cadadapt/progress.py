@@ -64,7 +64,17 @@ def interactive() -> bool:
         tty = stream is not None and stream.isatty()
     except (AttributeError, ValueError):        # a replaced or closed stream
         tty = False
-    return bool(tty) or "ipykernel" in sys.modules
+    return bool(tty) or _in_kernel()
+
+
+def _in_kernel() -> bool:
+    """Whether this code runs in an IPython kernel (Jupyter), not merely in
+    a process that imported ipykernel (papermill's client, a test runner)."""
+    ipython = sys.modules.get("IPython")
+    if ipython is None or "ipykernel" not in sys.modules:
+        return False
+    shell = ipython.get_ipython()
+    return shell is not None and type(shell).__name__ == "ZMQInteractiveShell"
 
 
 @contextlib.contextmanager

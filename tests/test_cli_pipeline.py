@@ -47,7 +47,9 @@ taper_axis = [0, 1, 0]
 @pytest.fixture(scope="module")
 def grids(tmp_path_factory):
     d = tmp_path_factory.mktemp("pipeline")
-    assert main(["mesh", str(CAD), "-o", str(d / "grid.vtu"), "--vertices", "4000"]) == 0
+    # 7,000: the coarse model's floor of vertices per face and its cell bounds
+    # (the thin trailing-edge strip resolved across) hold about 5,000.
+    assert main(["mesh", str(CAD), "-o", str(d / "grid.vtu"), "--vertices", "7000"]) == 0
     g = ca.grid.strip_association(ca.load_grid(d / "grid.vtu"))
     ca.save_grid(g, d / "bare.vtk")
     (d / "bump.toml").write_text(BUMP)
@@ -57,7 +59,7 @@ def grids(tmp_path_factory):
 
 def test_mesh_writes_an_associated_grid(grids):
     g = ca.load_grid(grids / "grid.vtu")
-    assert 3400 <= g.n_points <= 4600
+    assert 0.85 * 7000 <= g.n_points <= 1.15 * 7000
     assert g.point_data["cad_face"].dtype == np.int32 and g.point_data["cad_uv"].shape == (g.n_points, 2)
 
 

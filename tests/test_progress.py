@@ -151,6 +151,13 @@ def test_piped_mesh_shows_a_long_pass_without_any_patch(tmp_path):
 
 # --- the API ------------------------------------------------------------------
 
+def test_a_process_that_imported_ipykernel_is_no_jupyter():
+    """papermill's client (the notebook tests) imports ipykernel in this
+    process: that is no kernel, no bar (the log lines stay)."""
+    pytest.importorskip("ipykernel")
+    assert "ipykernel" in sys.modules and not progress.interactive()
+
+
 def test_api_logs_its_steps_when_stderr_is_no_terminal(cad_model, surface_mesh, caplog, no_delay):
     """Under pytest stderr is captured (no terminal, no IPython kernel): the
     stages are records of cadadapt.progress at INFO, nothing is printed."""
