@@ -392,6 +392,18 @@ def _corner_widths(gmsh, mapping: dict[int, int], geometry: FaceGeometry, floor:
     return width
 
 
+def _graded(field, distance: int, size: float, big: float, start: float) -> int:
+    """A Threshold field on ``distance``: ``size`` out to ``start``, then
+    growing by GRADING per unit distance up to ``big``; its tag."""
+    t = field.add("Threshold")
+    field.setNumber(t, "InField", distance)
+    field.setNumber(t, "SizeMin", size)
+    field.setNumber(t, "SizeMax", big)
+    field.setNumber(t, "DistMin", start)
+    field.setNumber(t, "DistMax", start + (big - size) / GRADING)
+    return t
+
+
 def _set_face_fields(gmsh, mapping: dict[int, int], geometry: FaceGeometry, h, edge_factor: float,
                      curvature: int, min_size: float, floor: float | None = None, given=(),
                      thin=()) -> None:
@@ -464,13 +476,7 @@ def _set_face_fields(gmsh, mapping: dict[int, int], geometry: FaceGeometry, h, e
         if hg < big:
             # ... then h grows by GRADING per unit distance up to the largest
             # size, into the coarser faces around.
-            t = field.add("Threshold")
-            field.setNumber(t, "InField", d)
-            field.setNumber(t, "SizeMin", hg)
-            field.setNumber(t, "SizeMax", big)
-            field.setNumber(t, "DistMin", 4.0 * hg)
-            field.setNumber(t, "DistMax", 4.0 * hg + (big - hg) / GRADING)
-            parts.append(t)
+            parts.append(_graded(field, d, hg, big, 4.0 * hg))
     if floor is not None:
         # Near a corner narrower than its curves' spacing: CORNER_WIDTHS
         # widths there, growing by GRADING (a few point fields, by size).
@@ -483,13 +489,7 @@ def _set_face_fields(gmsh, mapping: dict[int, int], geometry: FaceGeometry, h, e
             s = min(x for _, x in ps)
             d = field.add("Distance")
             field.setNumbers(d, "PointsList", [p for p, _ in ps])
-            t = field.add("Threshold")
-            field.setNumber(t, "InField", d)
-            field.setNumber(t, "SizeMin", s)
-            field.setNumber(t, "SizeMax", big)
-            field.setNumber(t, "DistMin", 0.5 * s)
-            field.setNumber(t, "DistMax", 0.5 * s + (big - s) / GRADING)
-            parts.append(t)
+            parts.append(_graded(field, d, s, big, 0.5 * s))
     if thin:
         ends = {c: {int(t) for d, t in gmsh.model.getBoundary([(1, c)], combined=False, oriented=False) if d == 0}
                 for f in thin for c in geometry.curves[f]}
