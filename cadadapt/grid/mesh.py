@@ -198,12 +198,18 @@ class FaceGeometry:
         gmsh curve tags bounding each face.
     curve_length : dict of int to float
         Length of each curve.
+    curve_ends : dict of int to set of int
+        gmsh point tags at the ends of each curve.
+    width : (F,) float
+        Mean width, 2 area / perimeter (a strip's width).
     """
 
     area: np.ndarray
     extent: np.ndarray
     curves: list
     curve_length: dict
+    curve_ends: dict
+    width: np.ndarray
 
 
 def _face_geometry(gmsh, cad, mapping: dict[int, int]) -> FaceGeometry:
@@ -214,7 +220,10 @@ def _face_geometry(gmsh, cad, mapping: dict[int, int]) -> FaceGeometry:
         curves[f] = [int(c) for c in gmsh.model.getAdjacencies(2, tag)[1]]
     extent = np.array([float(np.linalg.norm(np.subtract(*face.bbox[::-1]))) for face in cad.faces])
     length = {int(c): float(gmsh.model.occ.getMass(1, c)) for _, c in gmsh.model.getEntities(1)}
-    return FaceGeometry(area, extent, curves, length)
+    ends = {c: {int(t) for d, t in gmsh.model.getBoundary([(1, c)], combined=False, oriented=False) if d == 0}
+            for c in length}
+    perimeter = np.array([sum(length[c] for c in cs) for cs in curves])
+    return FaceGeometry(area, extent, curves, length, ends, 2.0 * area / np.maximum(perimeter, 1e-300))
 
 
 def resolve_size_on(cad, size_on) -> dict[int, float]:
@@ -322,9 +331,7 @@ def plan_face_sizes(geometry: FaceGeometry, base, *, edge_tolerance: float, edge
     if relax is not None:
         lowest[np.asarray(relax, dtype=int)] = MIN_FLOOR_SPACING_OVER_EDGE_TOLERANCE * edge_tolerance / edge_factor
     if thin_faces > 0:
-        perimeter = np.array([sum(geometry.curve_length[c] for c in cs) for cs in geometry.curves])
-        width = 2.0 * geometry.area / np.maximum(perimeter, 1e-300)
-        h = np.minimum(h, float(thin_faces) * width / edge_factor)
+        h = np.minimum(h, float(thin_faces) * geometry.width / edge_factor)
     for f, hf in (given or {}).items():
         h[f] = hf
     return np.maximum(h, lowest)
@@ -363,10 +370,9 @@ def _corner_widths(gmsh, mapping: dict[int, int], geometry: FaceGeometry, floor:
     Only corners narrower than their curves are of interest: a rectangle's
     corner has its shorter side as width. The faces ``skip`` (sizes the
     user gave) have no corners here."""
-    ends: dict[int, set] = {}
+    ends = geometry.curve_ends
     poly: dict[int, np.ndarray] = {}
     for c, length in geometry.curve_length.items():
-        ends[c] = {int(t) for d, t in gmsh.model.getBoundary([(1, c)], combined=False, oriented=False) if d == 0}
         if length > floor:
             lo, hi = gmsh.model.getParametrizationBounds(1, c)
             t = np.linspace(lo[0], hi[0], _CORNER_SAMPLES)
@@ -491,11 +497,9 @@ def _set_face_fields(gmsh, mapping: dict[int, int], geometry: FaceGeometry, h, e
             field.setNumbers(d, "PointsList", [p for p, _ in ps])
             parts.append(_graded(field, d, s, big, 0.5 * s))
     if thin:
-        ends = {c: {int(t) for d, t in gmsh.model.getBoundary([(1, c)], combined=False, oriented=False) if d == 0}
-                for f in thin for c in geometry.curves[f]}
+        ends = geometry.curve_ends
         for f in thin:
-            perimeter = sum(geometry.curve_length[c] for c in geometry.curves[f])
-            width = 2.0 * geometry.area[f] / max(perimeter, 1e-300)
+            width = float(geometry.width[f])
             long = [c for c in geometry.curves[f] if geometry.curve_length[c] > (floor or 0.0)]
             for c in long:
                 across = [o for o in long if o != c and not ends[o] & ends[c]]
@@ -895,15 +899,13 @@ def mesh_surface(cad, *, size: float | None = None, vertices: int | None = None,
 
         default = size is None and vertices is None
         thin = (THIN_FACE_WIDTHS if default else THIN_FACE_WIDTHS_ASKED) if cell_bounds else 0.0
-        perimeter = np.array([sum(geometry.curve_length[c] for c in cs) for cs in geometry.curves])
-        width = 2.0 * geometry.area / np.maximum(perimeter, 1e-300)
 
         def thin_faces(h):
             """Faces at their thin-face bound (a size or a count asked for:
             their curves are spaced by their local widths)."""
             if default or not cell_bounds:
                 return []
-            at = h <= THIN_FACE_WIDTHS_ASKED * width / edge_factor * (1 + 1e-12)
+            at = h <= THIN_FACE_WIDTHS_ASKED * geometry.width / edge_factor * (1 + 1e-12)
             return [f for f in np.flatnonzero(at).tolist() if f not in overrides]
 
         def plan(h, relax=None):
