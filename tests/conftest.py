@@ -14,6 +14,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import os
+import re
 from pathlib import Path
 
 import numpy as np
@@ -104,6 +105,21 @@ def _frozen(value):
 # SurfaceGrid (read-only arrays) and the NURBS Adapter (stateless after its
 # set-up) are shared; a test that changes something works on a copy.
 # ---------------------------------------------------------------------------
+
+#: Compiled and BLAS threads per pytest-xdist worker: the suite runs on as
+#: many workers as the machine has cores (pyproject's addopts), and a
+#: worker's second thread would only contend with the other workers.
+_WORKER_THREADS = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
+                   "NUMBA_NUM_THREADS": "1"}
+
+
+def pytest_configure(config):
+    # The controller runs this before it starts the workers, which inherit
+    # the environment (numpy and numba read it once, when imported).
+    if config.getoption("numprocesses", default=None) and not os.environ.get("PYTEST_XDIST_WORKER"):
+        for name, value in _WORKER_THREADS.items():
+            os.environ.setdefault(name, value)
+
 
 @pytest.fixture(scope="session")
 def cad_model():
@@ -210,6 +226,18 @@ def numpy_global_seed():
 @pytest.fixture
 def rng():
     return np.random.default_rng(20261214)
+
+
+#: A progress line of the command line in a pipe (cadadapt.progress):
+#: ``cadadapt: STAGE: PART (k/n) ...`` or ``cadadapt: STAGE[: PART]: done in
+#: 1.2 s``. A step that runs past the 2 s delay (a busy machine) says one.
+PROGRESS_LINE = re.compile(r"^cadadapt: [a-z][a-z-]*: .*( \.\.\.|: done in [\d.]+ s)$")
+
+
+def message_lines(err: str) -> list[str]:
+    """The non-empty lines of a run's stderr that are not progress lines:
+    what "one clear line" is about (the error, the warnings)."""
+    return [ln for ln in err.splitlines() if ln.strip() and not PROGRESS_LINE.match(ln)]
 
 
 def deviation_bound(cad, report) -> float:

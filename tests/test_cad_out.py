@@ -16,7 +16,7 @@ import cadadapt as ca
 from cadadapt.adaptation.deform import deform_cad, parse_deformations
 from cadadapt.cli import main
 
-from conftest import STEP_MODELS
+from conftest import STEP_MODELS, message_lines
 
 CAD = STEP_MODELS / "f6_wingbody_coarse.step"
 
@@ -306,6 +306,6 @@ def test_cad_out_of_a_lifted_wing_exits_3_with_no_file(cad_model, surface_mesh, 
     code = main(["adapt", str(CAD), str(tmp_path / "grid.vtu"), "--deform", str(tmp_path / "t.toml"),
                  "-o", str(out / "a.vtu"), "--cad-out", str(out / "d.step")])
     err = capsys.readouterr().err
-    assert code == 3 and len(err.strip().splitlines()) == 1, err
+    assert code == 3 and len(message_lines(err)) == 1, err
     assert "d.step" in err or "lift" in err or "meet" in err, err
     assert not out.exists()

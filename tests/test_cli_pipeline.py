@@ -14,7 +14,7 @@ import pytest
 import cadadapt as ca
 from cadadapt.cli import main
 
-from conftest import REPO, STEP_MODELS
+from conftest import REPO, STEP_MODELS, message_lines
 
 CAD = STEP_MODELS / "f6_wingbody_coarse.step"
 
@@ -111,7 +111,7 @@ def test_lifted_off_wing_exits_3_and_writes_the_report(grids, capsys):
     code = main(["adapt", str(CAD), str(grids / "grid.vtu"), "--deform", str(spec), "-o", str(grids / "lift.vtu"),
                  "--report", str(grids / "lift.json")])
     err = capsys.readouterr().err
-    assert code == 3 and "no longer meet" in err and len(err.strip().splitlines()) == 1
+    assert code == 3 and "no longer meet" in err and len(message_lines(err)) == 1
     assert json.loads((grids / "lift.json").read_text())["valid"] is False
 
 
@@ -121,7 +121,7 @@ def test_grid_far_from_the_cad_exits_2(grids, capsys):
     ca.save_grid(g, grids / "far.vtk")
     code = main(["associate", str(CAD), str(grids / "far.vtk"), "-o", str(grids / "far_out.vtu")])
     err = capsys.readouterr().err
-    assert code == 2 and "farther than" in err and len(err.strip().splitlines()) == 1
+    assert code == 2 and "farther than" in err and len(message_lines(err)) == 1
     assert not (grids / "far_out.vtu").exists()
 
 
@@ -183,7 +183,7 @@ def test_bad_adapt_options_exit_2(grids, capsys, extra, needle):
     code = main(["adapt", str(CAD), str(grids / "grid.vtu"), "--deform", str(grids / "bump.toml"),
                  "-o", str(out), *extra])
     err = capsys.readouterr().err
-    assert code == 2 and needle in err and len(err.strip().splitlines()) == 1
+    assert code == 2 and needle in err and len(message_lines(err)) == 1
     assert not out.exists()
 
 
@@ -193,7 +193,7 @@ def test_lifted_off_wing_by_rbf_exits_3(grids, capsys):
     code = main(["adapt", str(CAD), str(grids / "grid.vtu"), "--deform", str(spec), "--method", "rbf",
                  "-o", str(grids / "lift_rbf.vtu")])
     err = capsys.readouterr().err
-    assert code == 3 and "no longer meet" in err and len(err.strip().splitlines()) == 1
+    assert code == 3 and "no longer meet" in err and len(message_lines(err)) == 1
 
 
 def test_bad_mesh_options_exit_2(capsys):
@@ -219,7 +219,7 @@ def test_an_output_that_cannot_be_written_leaves_no_output_at_all(grids, capsys,
                  "-o", str(tmp_path / "out.cgns"), "--report", str(tmp_path / "r.json"),
                  "--cad-out", str(tmp_path / "d.step")])
     err = capsys.readouterr().err
-    assert code == 2 and "out.cgns" in err and len(err.strip().splitlines()) == 1
+    assert code == 2 and "out.cgns" in err and len(message_lines(err)) == 1
     assert sorted(p.name for p in tmp_path.iterdir()) == []          # no output, no temporary file
 
 

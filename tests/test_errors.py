@@ -14,7 +14,7 @@ import pytest
 import cadadapt as ca
 from cadadapt.cli import main
 
-from conftest import REPO, shared_file
+from conftest import REPO, shared_file, message_lines
 
 
 def run_cli(*args):
@@ -26,7 +26,7 @@ def run_cli(*args):
 
 def assert_one_line_error(result, *needles):
     assert result.returncode == 2, (result.returncode, result.stderr)
-    lines = [ln for ln in result.stderr.splitlines() if ln.strip()]
+    lines = message_lines(result.stderr)
     assert len(lines) == 1, result.stderr
     assert "Traceback" not in result.stderr
     for needle in needles:
@@ -38,7 +38,7 @@ def assert_main_error(capsys, args, *needles):
     code = main(list(map(str, args)))
     err = capsys.readouterr().err
     assert code == 2, err
-    lines = [ln for ln in err.splitlines() if ln.strip()]
+    lines = message_lines(err)
     assert len(lines) == 1 and "Traceback" not in err, err
     for needle in needles:
         assert needle in lines[0], lines[0]

@@ -35,6 +35,29 @@ def scaled_errors(face, ours, ref, size):
             for (a, b), o, r in zip(ORDERS, ours, ref)]
 
 
+def one_sided_errors(face, ours, uv, size):
+    """``scaled_errors`` against OCCT, where a second derivative may be
+    either side's: on a knot where the surface is only C1 (a rational
+    circle's joints) the second derivatives jump, and OCCT and scipy take
+    them from opposite sides. Each point's second derivatives are compared
+    with OCCT's at the point and a hair (1e-12 of the range) to each side
+    in u and v, and the closest counts; first derivatives and points are
+    compared at the point only. Off a knot the nudge moves the reference by
+    ~1e-12 L, so a wrong derivative is caught all the same."""
+    du = face.uv_bounds[1] - face.uv_bounds[0]
+    dv = face.uv_bounds[3] - face.uv_bounds[2]
+    ref = _occt.occt_evaluate(face._occ_face, uv, order=2)
+    errs = scaled_errors(face, ours, ref, size)
+    nudged = [_occt.occt_evaluate(face._occ_face, uv + step, order=2)
+              for step in ([1e-12 * du, 0.0], [-1e-12 * du, 0.0], [0.0, 1e-12 * dv], [0.0, -1e-12 * dv])]
+    for k in (3, 4, 5):
+        a, b = ORDERS[k]
+        scale = du ** a * dv ** b / size
+        per_point = np.min([np.abs(ours[k] - r[k]).max(axis=1) for r in [ref, *nudged]], axis=0)
+        errs[k] = float(per_point.max()) * scale
+    return errs
+
+
 def params_in(face, frac):
     u0, u1, v0, v1 = face.uv_bounds
     return np.c_[u0 + frac[:, 0] * (u1 - u0), v0 + frac[:, 1] * (v1 - v0)]
@@ -42,12 +65,10 @@ def params_in(face, frac):
 
 fractions = arrays(np.float64, (24, 2), elements=st.floats(0.0, 1.0))
 
-# Hypothesis with derandomize=True seeds its examples from the test's source
-# text: the test below keeps its text (and so its examples) through this
-# alias of the module its reference moved to. Other examples find a known,
-# separate discrepancy: on the middle knot of a C0 rational circle in u
-# (fuse_solidworks.igs, face 1, u exactly mid-range), OCCT and scipy take
-# Suu from opposite sides.
+# Hypothesis's derandomized examples also depend on the modules already
+# imported (it draws constants from the code it finds loaded), so they
+# differ between a run of this file alone and of the suite on a worker:
+# the test must hold on any example, knots included (one_sided_errors).
 _occt = kernel
 
 
@@ -79,9 +100,7 @@ def test_evaluate_equals_occt_on_every_face(cad_file, frac):
     cad = load_cached(cad_file)
     for face in cad.faces:
         uv = params_in(face, frac)
-        ours = face.evaluate(uv, order=2)
-        ref = _occt.occt_evaluate(face._occ_face, uv, order=2)
-        errs = scaled_errors(face, ours, ref, cad.size)
+        errs = one_sided_errors(face, face.evaluate(uv, order=2), uv, cad.size)
         assert max(errs) <= TOL, f"face {face.index} ({face.surface_type}): {errs}"
 
 

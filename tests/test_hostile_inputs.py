@@ -22,7 +22,7 @@ import pytest
 import cadadapt as ca
 from cadadapt.cli import main
 
-from conftest import REPO, STEP_MODELS
+from conftest import REPO, STEP_MODELS, message_lines
 from test_cli_pipeline import BUMP
 
 CAD = STEP_MODELS / "f6_wingbody_coarse.step"
@@ -41,7 +41,7 @@ def case(cad_model, surface_mesh, tmp_path):
 
 def one_line_error(capsys, code, expected=2):
     err = capsys.readouterr().err
-    lines = [ln for ln in err.splitlines() if ln.strip()]
+    lines = message_lines(err)
     assert code == expected, err
     assert len(lines) == 1 and "Traceback" not in err, err
     return lines[0]

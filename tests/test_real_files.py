@@ -19,7 +19,7 @@ from cadadapt.cad import kernel
 from cadadapt.cli import main
 from cadadapt.errors import NotOnCadError
 
-from conftest import SHARED_FACE_COUNTS, STEP_MODELS, all_cad_files, shared_file
+from conftest import SHARED_FACE_COUNTS, STEP_MODELS, all_cad_files, shared_file, message_lines
 from synthetic import patch, research_iges
 
 
@@ -98,7 +98,7 @@ def test_step_with_a_dollar_in_its_metadata_loads_and_warns(tmp_path, capsys):
     assert main(["inspect", str(path), "--json"]) == 0
     out = capsys.readouterr()
     assert json.loads(out.out)["warnings"] == cad.warnings
-    lines = [ln for ln in out.err.splitlines() if ln.strip()]
+    lines = message_lines(out.err)
     assert len(lines) == 1 and "PRODUCT_DEFINITION_WITH_ASSOCIATED_DOCUMENTS" in lines[0]
 
 

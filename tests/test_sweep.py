@@ -23,7 +23,7 @@ from cadadapt.errors import UserInputError
 from cadadapt.files import json_default
 from cadadapt.sweep import BLAS_ENV, SUMMARY_FIELDS, sweep
 
-from conftest import REPO, STEP_MODELS
+from conftest import REPO, STEP_MODELS, message_lines
 
 CAD = STEP_MODELS / "f6_wingbody_coarse.step"
 #: test_viz's and test_notebooks' grid of the coarse F6 (one mesh per session).
@@ -214,7 +214,7 @@ def test_bad_sweep_options_exit_2(coarse, tmp_path, capsys, extra, needle):
              for a in extra]
     code = main(["sweep", str(CAD), str(grid), "--out", str(tmp_path / "out"), *extra])
     err = capsys.readouterr().err
-    assert code == 2 and needle in err and len(err.strip().splitlines()) == 1
+    assert code == 2 and needle in err and len(message_lines(err)) == 1
     assert not (tmp_path / "out").exists()
 
 

@@ -12,6 +12,7 @@ import cadadapt as ca
 from cadadapt.adaptation.deform import parse_deformations
 from cadadapt.cli import main
 
+from conftest import message_lines
 from synthetic import patch, research_iges
 
 
@@ -95,7 +96,7 @@ def test_every_command_refuses_an_unknown_unit(inch_iges, tmp_path, capsys, comm
             "adapt": [tmp_path / "g.vtu", "--deform", tmp_path / "d.toml", "-o", tmp_path / "o.vtu"]}[command]
     code = main([command, str(inch_iges), *map(str, args), "--units", "furlong"])
     err = capsys.readouterr().err
-    assert code == 2 and len(err.strip().splitlines()) == 1 and "furlong" in err
+    assert code == 2 and len(message_lines(err)) == 1 and "furlong" in err
 
 
 def test_the_commands_work_in_the_units_asked(inch_iges, tmp_path, capsys):

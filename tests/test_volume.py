@@ -24,7 +24,7 @@ from cadadapt.grid.mesh import mesh_volume
 from cadadapt.adaptation.rbf import RBFOptions
 from cadadapt.adaptation.volume import boundary_nodes, count_inverted, propagate, signed_corner_volumes
 
-from conftest import STEP_MODELS
+from conftest import STEP_MODELS, message_lines
 
 F6 = STEP_MODELS / "f6_wingbody_coarse.step"
 BODY_LO, BODY_HI = np.array([0.0, 0.0, -75.0]), np.array([1192.0, 585.647, 75.0])
@@ -514,7 +514,7 @@ def test_cli_volume_of_another_grid_exits_2(f6, tmp_path, capsys):
                  "-o", str(tmp_path / "w.vtu"), "--volume", str(tmp_path / "other.vtu"),
                  "--volume-out", str(tmp_path / "o.vtu")])
     err = capsys.readouterr().err
-    assert code == 2 and "other.vtu" in err and len(err.strip().splitlines()) == 1
+    assert code == 2 and "other.vtu" in err and len(message_lines(err)) == 1
     assert not (tmp_path / "o.vtu").exists() and not (tmp_path / "w.vtu").exists()
 
 
