@@ -203,7 +203,10 @@ class SeedTree:
         for f in (range(len(self.trees)) if faces is None else faces):
             tree, fuv = self.trees[f], self.uv[f]
             lo, hi = self.boxes[f, 0] - margin[f], self.boxes[f, 1] + margin[f]
-            sel = np.flatnonzero(np.all((points >= lo) & (points <= hi), axis=1))
+            # Coordinate by coordinate: np.all over the short axis of an
+            # (N, 3) array is several times slower than three comparisons.
+            sel = np.flatnonzero((points[:, 0] >= lo[0]) & (points[:, 0] <= hi[0]) & (points[:, 1] >= lo[1])
+                                 & (points[:, 1] <= hi[1]) & (points[:, 2] >= lo[2]) & (points[:, 2] <= hi[2]))
             if len(sel):
                 d, k = tree.query(points[sel], distance_upper_bound=2.0 * self.radius[f] + margin[f])
                 ok = np.isfinite(d)
@@ -681,7 +684,7 @@ def component_distances(cad, points, tree: SeedTree, components, member, band, *
         foot points (the input's, on the undeformed CAD), which seed the
         projection onto those faces instead of the nearest sample (fewer
         iterations; the faces measured are still every candidate's).
-    witness : (faces, uv), optional
+    witness : (faces, uv) or (faces, uv, derivatives), optional
         (N, K) int and (N, K, 2) float: points the caller holds on some
         faces (an association's slots). Where a slot's face is of the
         component and its (u, v) inside that trimmed face (to ``band``),
@@ -690,6 +693,9 @@ def component_distances(cad, points, tree: SeedTree, components, member, band, *
         measure runs and the smaller stands. A witness can only show a point
         on its component, never hide that it is off: a component the slots
         do not name, or name with a point too far, is measured afresh.
+        ``derivatives`` (3, N, K, 3): S, Su, Sv of the slots on ``cad``,
+        when the caller evaluated them
+        (:func:`~cadadapt.adaptation.slots.slot_derivatives`).
     accept : (N, C) float, optional
         Default: every valid witness is taken.
 
@@ -776,7 +782,7 @@ def _witness(cad, points, idx, comp_faces, witness, band):
     w_uv = np.full((n, 2), np.nan)
     if witness is None:
         return w_d, w_face, w_uv
-    faces, uv = witness
+    faces, uv = witness[:2]
     for slot in range(faces.shape[1]):
         ours = set(np.asarray(comp_faces).tolist())
         for f, sel in groups(faces[idx, slot]):
@@ -785,7 +791,7 @@ def _witness(cad, points, idx, comp_faces, witness, band):
             face = cad.faces[f]
             u = uv[idx[sel], slot]
             # One evaluation gives the point and the metric of the trimming test.
-            x, su, sv = face.evaluate(u, 1)
+            x, su, sv = face.evaluate(u, 1) if len(witness) < 3 else witness[2][:, idx[sel], slot]
             d = np.linalg.norm(x - points[idx[sel]], axis=1)
             metric = np.c_[np.linalg.norm(su, axis=1), np.linalg.norm(sv, axis=1)]
             d = np.where(face.contains(u, tol=band[f], metric=metric, exact=False), d, np.inf)

@@ -70,6 +70,11 @@ def _chains(idx, edges):
     return chains
 
 
+def _edges_among(edges, mask):
+    """The rows of ``edges`` (E, 2) with both ends in ``mask`` (N,) bool, in order."""
+    return edges[mask[edges[:, 0]] & mask[edges[:, 1]]]
+
+
 def _fractions(points, chain):
     """Arc-length fractions (0 to 1) of a chain's vertices."""
     seg = np.linalg.norm(np.diff(points[chain], axis=0), axis=1)
@@ -188,9 +193,13 @@ class Junction:
         idx = np.flatnonzero(mixed)
         corners = idx[(faces[idx] >= 0).sum(axis=1) == 3]
         chains, pairs = [], []
+        # The edges between junction vertices, once (in the grid's order):
+        # each pair's chains need no other, and a pass over every edge of
+        # the grid per pair cost more than the chains.
+        edges = _edges_among(grid.edges, mixed)
         for fa, fb in sorted(pair_keys):
             on_both = idx[np.any(faces[idx] == fa, axis=1) & np.any(faces[idx] == fb, axis=1)]
-            for ch in _chains(on_both, grid.edges):
+            for ch in _chains(on_both, edges):
                 chains.append(ch)
                 pairs.append((fa, fb))
         seam_chains, seam_pairs = _seam_chains(grid, comp, idx, corners)
@@ -245,7 +254,11 @@ def _seam_chains(grid, comp, junction, corners):
     faces = grid.association.faces
     is_junction = np.zeros(len(faces), dtype=bool)
     is_junction[junction] = True
-    n_faces = (faces >= 0).sum(axis=1)
+    # Seam vertices are on two or three faces: the few the chains are made
+    # of, and the only edges they use.
+    on_several = (faces >= 0).sum(axis=1) >= 2
+    multi = np.flatnonzero(on_several)
+    edges = _edges_among(grid.edges, on_several) if len(corners) else None
     out, pairs = [], []
     for c in corners.tolist():
         for i in range(3):
@@ -253,9 +266,9 @@ def _seam_chains(grid, comp, junction, corners):
                 if comp[c, i] != comp[c, j]:
                     continue
                 fa, fb = sorted((int(faces[c, i]), int(faces[c, j])))
-                on_both = np.flatnonzero(np.any(faces == fa, axis=1) & np.any(faces == fb, axis=1)
-                                         & (~is_junction | (np.arange(len(faces)) == c)) & (n_faces >= 2))
-                for ch in _chains(on_both, grid.edges):
+                on_both = multi[np.any(faces[multi] == fa, axis=1) & np.any(faces[multi] == fb, axis=1)
+                                & (~is_junction[multi] | (multi == c))]
+                for ch in _chains(on_both, edges):
                     if len(ch) < 3 or c not in (ch[0], ch[-1]):
                         continue
                     out.append(ch if ch[0] == c else ch[::-1])

@@ -47,19 +47,21 @@ def association_bound(cad, points, tolerances: Tolerances = DEFAULT_TOLERANCES) 
                4.0 * float(np.finfo(np.float32).eps) * extent)
 
 
-def _slot_distances(cad, faces, uv, points) -> np.ndarray:
+def _slot_distances(cad, faces, uv, points, at=None) -> np.ndarray:
     """(n, K) |x - S(u, v)| of each vertex on each of its faces (NaN in
-    empty slots; inf where the (u, v) give no point)."""
+    empty slots; inf where the (u, v) give no point); ``at`` (n, K, 3) the
+    slots' S(u, v) when already evaluated."""
     out = np.full(faces.shape, np.nan)
     for slot in range(faces.shape[1]):
         idx = np.flatnonzero(faces[:, slot] >= 0)
         if len(idx):
-            d = np.linalg.norm(evaluate_slot(cad, faces, uv, slot, idx) - points[idx], axis=1)
+            x = evaluate_slot(cad, faces, uv, slot, idx) if at is None else at[idx, slot]
+            d = np.linalg.norm(x - points[idx], axis=1)
             out[idx, slot] = np.where(np.isfinite(d), d, np.inf)
     return out
 
 
-def check_association(cad, grid, tolerances: Tolerances = DEFAULT_TOLERANCES) -> None:
+def check_association(cad, grid, tolerances: Tolerances = DEFAULT_TOLERANCES, at=None) -> None:
     """Refuse a grid whose association does not belong to ``cad``.
 
     Every vertex must name faces the CAD has, and lie at S(u, v) of each
@@ -70,6 +72,10 @@ def check_association(cad, grid, tolerances: Tolerances = DEFAULT_TOLERANCES) ->
     cad : CadModel
     grid : SurfaceGrid
         Every vertex associated.
+    at : (N, K, 3) float, optional
+        S(u, v) of every slot, when the caller evaluated them
+        (:func:`~cadadapt.adaptation.slots.slot_derivatives`; only for faces
+        the CAD has).
 
     Raises
     ------
@@ -87,7 +93,7 @@ def check_association(cad, grid, tolerances: Tolerances = DEFAULT_TOLERANCES) ->
         raise GridReadError(f"the grid's association does not match this CAD: vertex {k} names face "
                             f"{int(faces[k].max())}, but the CAD has faces 0..{cad.n_faces - 1}; {_REASSOCIATE}")
     bound = association_bound(cad, points, tolerances)
-    d = _slot_distances(cad, faces, uv, points)
+    d = _slot_distances(cad, faces, uv, points, at)
     off = np.where(np.isnan(d), -np.inf, d) > bound
     if not off.any():
         return

@@ -23,7 +23,8 @@ from ..tolerances import DEFAULT_TOLERANCES, Tolerances
 from .associate import SeedTree
 from .intersection import Junction
 from .mismatch import check_association
-from .slots import distances, face_spread, positions
+from ..cad.pairs import spread
+from .slots import distances, face_spread, positions, slot_derivatives
 
 log = logging.getLogger(__name__)
 
@@ -219,6 +220,18 @@ def settle_edges(cad, grid: SurfaceGrid, tolerances: Tolerances = DEFAULT_TOLERA
     return grid.with_points(grid.points, Association.from_slots(faces, uv)), int(len(done))
 
 
+def _reevaluated(cad, before: Association, after: Association, at: np.ndarray) -> np.ndarray:
+    """:func:`~cadadapt.adaptation.slots.slot_derivatives` of ``after``,
+    from ``at``, those of ``before``: only the vertices whose faces or
+    (u, v) changed (the completions of the set-up give a few their other
+    faces or settled parameters) are evaluated again."""
+    same_uv = (before.uv == after.uv) | (np.isnan(before.uv) & np.isnan(after.uv))
+    changed = np.flatnonzero(~(np.all(before.faces == after.faces, axis=1) & np.all(same_uv, axis=(1, 2))))
+    out = np.array(at)
+    out[:, changed] = slot_derivatives(cad, after.faces, after.uv, changed)
+    return out
+
+
 def trim_band(cad, tolerances: Tolerances = DEFAULT_TOLERANCES) -> np.ndarray:
     """(F,) how far outside its trimming a foot point may be and still count
     on the face, in the fresh distance measure: twice the association
@@ -228,18 +241,20 @@ def trim_band(cad, tolerances: Tolerances = DEFAULT_TOLERANCES) -> np.ndarray:
 
 
 def _components_of_vertices(cad, grid, tree, components, component_faces, face_component, input_distance,
-                            tolerances):
+                            tolerances, derivatives=None):
     """Which components each vertex lies on, and its fresh distance to them,
-    on the undeformed CAD (see :attr:`Setup.member`)."""
+    on the undeformed CAD (see :attr:`Setup.member`); ``derivatives`` the
+    slots' S, Su, Sv (:func:`~cadadapt.adaptation.slots.slot_derivatives`),
+    when evaluated already."""
     from .associate import component_distances, grid_accuracy
 
     n, c = grid.n_vertices, len(components)
     L = cad.size
     every = np.ones((n, c), dtype=bool)
     assoc = grid.association
+    witness = (assoc.faces, assoc.uv) if derivatives is None else (assoc.faces, assoc.uv, derivatives)
     d0, face0, uv0 = component_distances(cad, grid.points, tree, component_faces, every,
-                                         trim_band(cad, tolerances), witness=(assoc.faces, assoc.uv),
-                                         tolerances=tolerances)
+                                         trim_band(cad, tolerances), witness=witness, tolerances=tolerances)
     nearest = np.min(np.where(np.isfinite(d0), d0, np.inf), axis=1)
     accuracy = grid_accuracy(grid.points, nearest, tolerances.absolute("association", L))
     # On a component: as close to it as to the nearest one, to the vertex's
@@ -247,10 +262,13 @@ def _components_of_vertices(cad, grid, tree, components, component_faces, face_c
     member = np.isfinite(d0) & (d0 <= nearest[:, None] + 2.0 * cad.edge_tolerance + 2.0 * accuracy[:, None]
                                 + 1e-9 * L)
     faces = grid.association.faces
+    # Each face's component column, as integers: a dictionary look-up per
+    # vertex cost more than the rest of this.
     comp_index = {name: k for k, name in enumerate(components)}
+    face_col = np.array([comp_index[name] for name in face_component], dtype=np.int64)
     for slot in range(faces.shape[1]):
         has = np.flatnonzero(faces[:, slot] >= 0)
-        cols = np.array([comp_index[name] for name in face_component[faces[has, slot]]], dtype=int)
+        cols = face_col[faces[has, slot]]
         fresh = member[has, cols]
         member[has, cols] = True
         # A component the association names but the fresh measure did not
@@ -354,18 +372,26 @@ class Setup:
         """Set up ``grid`` (anything :func:`as_surface_grid` takes) on ``cad``."""
         carrier, t_assoc = as_surface_grid(grid, cad, tolerances)
         t0 = time.perf_counter()
+        # S, Su and Sv of every slot, once: the association's check, the
+        # vertices' positions, their distances from their faces, the
+        # components' witnesses and the seams' spread all take them.
+        given = carrier.association
+        at = slot_derivatives(cad, given.faces, given.uv) if given.faces.max(initial=-1) < cad.n_faces else None
         # Before any work: a grid associated with another CAD (another
         # file's faces or (u, v), other units) is refused, not adapted into
         # that other shape.
-        check_association(cad, carrier, tolerances)
+        check_association(cad, carrier, tolerances, at=None if at is None else at[0])
+        completed = carrier
         carrier, _ = complete_edges(cad, carrier, tolerances)
         carrier, n_completed = complete_corners(cad, carrier, tolerances)
         carrier, _ = settle_edges(cad, carrier, tolerances)
         face_component = np.array([f.component for f in cad.faces], dtype=object)
         assoc = carrier.association
+        if carrier is not completed:
+            at = _reevaluated(cad, given, assoc, at)
         # Where the (u, v) put the vertices: what the adaptation moves (the
         # chains' spacing is measured there, not on the input's rounding).
-        exact = positions(cad, assoc.faces, assoc.uv)
+        exact = positions(cad, assoc.faces, assoc.uv, at=at[0])
         # The grid's edges, once: the junction's chains and the smoothing's
         # springs both need them (with_points hands them on).
         carrier.edges
@@ -375,16 +401,16 @@ class Setup:
         for a in (orientation, *triangle_normals):
             a.setflags(write=False)
         quality = carrier.quality()
-        input_distance = distances(cad, assoc.faces, assoc.uv, carrier.points)
+        input_distance = distances(cad, assoc.faces, assoc.uv, carrier.points, at=at[0])
         tree = SeedTree.build(cad)
         components = tuple(dict.fromkeys(face_component.tolist()))
         component_faces = tuple(np.flatnonzero(face_component == c) for c in components)
         member, input_cad, input_foot = _components_of_vertices(cad, carrier, tree, components, component_faces,
-                                                    face_component, input_distance, tolerances)
+                                                    face_component, input_distance, tolerances, at)
         offset = carrier.points - exact
         apart = np.zeros(carrier.n_vertices, dtype=bool)
         multi = np.flatnonzero(assoc.n_faces >= 2)
-        apart[multi] = face_spread(cad, assoc.faces, assoc.uv, multi) > tolerances.absolute("intersection", cad.size)
+        apart[multi] = spread(at[0][multi]) > tolerances.absolute("intersection", cad.size)
         for a in (offset, apart):
             a.setflags(write=False)
         return cls(cad, carrier, tolerances, face_component, junction, orientation, tuple(triangle_normals), quality, input_distance,

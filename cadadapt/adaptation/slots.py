@@ -13,7 +13,8 @@ import numpy as np
 from ..cad.pairs import spread
 from ..cad.project import project_to_face
 
-__all__ = ["groups", "evaluate_slot", "slot_points", "face_spread", "positions", "distances", "seam_tolerance"]
+__all__ = ["groups", "evaluate_slot", "slot_points", "slot_derivatives", "face_spread", "positions", "distances",
+           "seam_tolerance"]
 
 
 def groups(values) -> list:
@@ -66,16 +67,41 @@ def slot_points(cad, faces: np.ndarray, uv: np.ndarray, idx: np.ndarray) -> np.n
     return pts
 
 
+def slot_derivatives(cad, faces: np.ndarray, uv: np.ndarray, idx: np.ndarray | None = None) -> np.ndarray:
+    """(3, n, K, 3) S, Su and Sv of vertices ``idx`` (default: all) on each
+    of their faces (NaN in empty slots), in one evaluation per face and slot.
+
+    S is bit for bit what :func:`slot_points` gives (the compiled evaluator
+    computes the point the same way at every order): a caller that needs
+    the points, their distances and the derivatives of the same slots (the
+    set-up) evaluates them once.
+    """
+    idx = np.arange(len(faces)) if idx is None else np.asarray(idx)
+    out = np.full((3, len(idx), faces.shape[1], 3), np.nan)
+    for slot in range(faces.shape[1]):
+        has = np.flatnonzero(faces[idx, slot] >= 0)
+        for face, sel in groups(faces[idx[has], slot]):
+            rows = has[sel]
+            out[:, rows, slot] = cad.faces[face].evaluate(uv[idx[rows], slot], 1)
+    return out
+
+
 def face_spread(cad, faces: np.ndarray, uv: np.ndarray, idx: np.ndarray) -> np.ndarray:
     """(n,) largest distance between the points of vertices ``idx`` on their
     faces: how far the parameter pairs of an edge or corner vertex disagree."""
     return spread(slot_points(cad, faces, uv, idx))
 
 
-def positions(cad, faces: np.ndarray, uv: np.ndarray) -> np.ndarray:
+def positions(cad, faces: np.ndarray, uv: np.ndarray, at: np.ndarray | None = None) -> np.ndarray:
     """Vertex positions from their (u, v): S on their face, the mean of
     S over their faces where they carry several (the parameter pairs of an
     edge or corner agree to the intersection tolerance).
+
+    Parameters
+    ----------
+    at : (N, K, 3) float, optional
+        S(u, v) of every slot, already evaluated (:func:`slot_derivatives`);
+        the same sums are taken in the same order.
 
     Returns
     -------
@@ -86,28 +112,48 @@ def positions(cad, faces: np.ndarray, uv: np.ndarray) -> np.ndarray:
     for slot in range(faces.shape[1]):
         idx = np.flatnonzero(faces[:, slot] >= 0)
         if len(idx):
-            total[idx] += evaluate_slot(cad, faces, uv, slot, idx)
+            total[idx] += evaluate_slot(cad, faces, uv, slot, idx) if at is None else at[idx, slot]
     return total / np.maximum(n_faces, 1)[:, None]
 
 
-def distances(cad, faces, uv, points) -> np.ndarray:
+def distances(cad, faces, uv, points, at: np.ndarray | None = None) -> np.ndarray:
     """Distance of each vertex to each of its faces, by projection.
 
     Independently of the (u, v) that placed the vertex (they only seed the
     projection): its distance to each of its faces' surfaces.
+
+    Parameters
+    ----------
+    at : (N, K, 3) float, optional
+        S(u, v) of every slot, already evaluated (:func:`slot_derivatives`):
+        a vertex within the projection's stopping distance (1e-15 L) of it,
+        at (u, v) inside the surface's range, is its own foot point, as
+        the projection from there would find at once (a meshed grid's
+        vertices all are); the others are projected.
 
     Returns
     -------
     (N, K) float
         Per vertex and slot (model units; NaN in empty slots).
     """
+    from ..cad.pairs import parameter_bounds
+
+    tol = 1e-15 * cad.size
     out = np.full(faces.shape, np.nan)
     for slot in range(faces.shape[1]):
         col = faces[:, slot]
         has = np.flatnonzero(col >= 0)
         for f, g in groups(col[has]):
             sel = has[g]
-            _, out[sel, slot] = project_to_face(cad.faces[f], points[sel], uv[sel, slot], tol_dist=1e-15 * cad.size)
+            if at is not None:
+                lo, hi = parameter_bounds(cad.faces[f])
+                d = np.linalg.norm(at[sel, slot] - points[sel], axis=1)
+                own = (d <= tol) & np.all((uv[sel, slot] >= lo) & (uv[sel, slot] <= hi), axis=1)
+                out[sel[own], slot] = d[own]
+                sel = sel[~own]
+                if not len(sel):
+                    continue
+            _, out[sel, slot] = project_to_face(cad.faces[f], points[sel], uv[sel, slot], tol_dist=tol)
     return out
 
 

@@ -256,7 +256,7 @@ class Face:
         cand = np.flatnonzero(inside)
         # The polygon is off the true loop by up to its sag (in (u, v)): at
         # the point's scale, a length of sag times the larger metric.
-        sag_len = 2.0 * sag * scale[cand].max(axis=1)
+        sag_len = 2.0 * sag * np.maximum(scale[cand, 0], scale[cand, 1])       # (not max(axis=1): 5x slower)
         # Without the exact refinement, a point inside the polygon is inside
         # (its distance to the loop decides nothing): measure only the others.
         odd, dist = _even_odd(uv[cand], loops, scale[cand], band=tol[cand] + sag_len, inside_too=exact)
