@@ -400,13 +400,19 @@ def _known_normals(setup, dcad, faces, uv):
     normal; the triangles' own normals are still computed from the adapted
     points."""
     assoc = setup.grid.association
-    same = np.all(faces == assoc.faces, axis=1) & np.all((uv == assoc.uv) | (np.isnan(uv) & np.isnan(assoc.uv)),
-                                                         axis=(1, 2))
+    # Slot by slot and corner by corner: reductions over the short axes of
+    # (N, K, 2) and (T, 3) arrays cost several times more.
+    same = np.ones(len(faces), dtype=bool)
+    for slot in range(faces.shape[1]):
+        same &= faces[:, slot] == assoc.faces[:, slot]
+        for c in range(2):
+            a, b = uv[:, slot, c], assoc.uv[:, slot, c]
+            same &= (a == b) | (np.isnan(a) & np.isnan(b))
     normals, face_of = setup.triangle_normals
     kept = np.array([len(dcad.faces) == setup.cad.n_faces and dcad.faces[f] is setup.cad.faces[f]
                      for f in range(setup.cad.n_faces)] + [True])
     tri = setup.grid.triangles
-    mask = same[tri].all(axis=1) & kept[face_of]                 # face -1 (none) indexes the final True
+    mask = same[tri[:, 0]] & same[tri[:, 1]] & same[tri[:, 2]] & kept[face_of]   # face -1 (none): the final True
     return mask, normals, face_of
 
 
@@ -521,18 +527,27 @@ def check_surface(setup, dcad, points, uv, inter_info: dict, outside, moving, *,
     comps = setup.components
     moved_comps = {setup.face_component[int(f)] for f in dcad.deformed_faces}
     fresh, nearest = cad_distances(setup, dcad, points, uv, faces=faces_in)
-    dist = np.nanmax(np.where(setup.member, fresh, -np.inf), axis=1).clip(0.0)
+    # Column by column (a reduction over the short axis of (N, C) costs
+    # several times more); fmax leaves out a NaN, as nanmax does.
+    member_d = np.where(setup.member, fresh, -np.inf)
+    dist = member_d[:, 0].copy()
+    for k in range(1, member_d.shape[1]):
+        dist = np.fmax(dist, member_d[:, k])
+    dist = dist.clip(0.0)
     per_face, per_component = {}, {}
     for k, c in enumerate(comps):
         idx = np.flatnonzero(setup.member[:, k])
         if not len(idx):
             continue
         per_component[c] = float(fresh[idx, k].max())
-        f = nearest[idx, k]
+        f = nearest[idx, k].copy()
         # A vertex no face of its component holds counts on the face its
         # association gives it there (or the component's first face).
-        own = np.where(np.isin(faces[idx], setup.component_faces[k]), faces[idx], -1).max(axis=1)
-        f = np.where(f >= 0, f, np.where(own >= 0, own, setup.component_faces[k][0]))
+        lost = np.flatnonzero(f < 0)
+        if len(lost):
+            slots = faces[idx[lost]]
+            own = np.where(np.isin(slots, setup.component_faces[k]), slots, -1).max(axis=1)
+            f[lost] = np.where(own >= 0, own, setup.component_faces[k][0])
         for face, g in groups(f):
             per_face[face] = max(per_face.get(face, 0.0), float(fresh[idx[g], k].max()))
     # Off is what the adaptation added to the input's own distance from its

@@ -220,10 +220,21 @@ def junction_loops(junction, face: int, others, edges) -> list:
     """
     pieces = [ch for ch, (a, b) in zip(junction.chains, junction.pairs)
               if (a == face and b in others) or (b == face and a in others)]
-    edge_set = {(int(a), int(b)) for a, b in edges.tolist()}
+    # The edges as sorted 1-D keys (lo * n + hi), searched only for the
+    # few chain ends: no Python set of every edge.
+    edges = np.asarray(edges, dtype=np.int64).reshape(-1, 2)
+    n = int(edges.max(initial=0)) + 1
+    keys = np.sort(np.minimum(edges[:, 0], edges[:, 1]) * n + np.maximum(edges[:, 0], edges[:, 1]))
 
     def joined(x, y):
-        return (min(x, y), max(x, y)) in edge_set or x == y
+        if x == y:
+            return True
+        lo, hi = min(x, y), max(x, y)
+        if hi >= n:
+            return False
+        k = lo * n + hi
+        i = int(np.searchsorted(keys, k))
+        return i < len(keys) and int(keys[i]) == k
 
     loops, used = [], [False] * len(pieces)
     for i, ch in enumerate(pieces):

@@ -180,17 +180,24 @@ def seam_tolerance(cad, faces: np.ndarray) -> np.ndarray:
     """
     faces = np.asarray(faces)
     out = np.zeros(len(faces))
-    n = (faces >= 0).sum(axis=1)
+    # Only the vertices on several faces (a few per cent of a grid) are
+    # looked at further.
+    n = np.zeros(len(faces), dtype=np.int64)
+    for a in range(faces.shape[1]):
+        n += faces[:, a] >= 0
+    multi = np.flatnonzero(n >= 2)
+    sub, n = faces[multi], n[multi]
     # Components as integer codes (-1 for an empty slot): comparing an
     # object array of names row by row cost more than the rest of this.
     names = [f.component for f in cad.faces]
     code = {name: k for k, name in enumerate(dict.fromkeys(names))}
     comp = np.array([code[name] for name in names] + [-1], dtype=np.int64)
-    c = comp[np.where(faces >= 0, faces, len(cad.faces))]
-    one = (n >= 2) & np.all((faces < 0) | (c == c[:, :1]), axis=1)
+    c = comp[np.where(sub >= 0, sub, len(cad.faces))]
+    one = (n >= 2) & np.all((sub < 0) | (c == c[:, :1]), axis=1)
     for a in range(faces.shape[1]):
         for b in range(a + 1, faces.shape[1]):
-            sel = np.flatnonzero(one & (faces[:, a] >= 0) & (faces[:, b] >= 0))
+            sel = np.flatnonzero(one & (sub[:, a] >= 0) & (sub[:, b] >= 0))
             if len(sel):
-                out[sel] = np.maximum(out[sel], cad.pair_tolerance(faces[sel, a], faces[sel, b]))
+                rows = multi[sel]
+                out[rows] = np.maximum(out[rows], cad.pair_tolerance(sub[sel, a], sub[sel, b]))
     return out

@@ -84,7 +84,8 @@ class FaceSmoother:
         local = -np.ones(int(vertices.max()) + 1 if len(vertices) else 0, dtype=np.int64)
         local[vertices] = np.arange(len(vertices))
         a, b = local[edges[:, 0]], local[edges[:, 1]]
-        d2 = np.einsum("ij,ij->i", uv0[a] - uv0[b], uv0[a] - uv0[b])
+        diff = uv0[a] - uv0[b]
+        d2 = np.einsum("ij,ij->i", diff, diff)
         # Coincident parameters (a collapsed pole) would give an infinite
         # spring: such edges take the face's stiffest finite value.
         finite = d2 > 0
@@ -92,20 +93,31 @@ class FaceSmoother:
         phi[finite] = 1.0 / d2[finite]
         phi[~finite] = phi[finite].max() if finite.any() else 1.0
         n = len(vertices)
-        W = sp.coo_matrix((np.r_[phi, phi], (np.r_[a, b], np.r_[b, a])), shape=(n, n)).tocsr()
-        Lap = sp.diags(np.asarray(W.sum(axis=1)).ravel()) - W
+        rows, cols, w = np.r_[a, b], np.r_[b, a], np.r_[phi, phi]
+        degree = np.asarray(sp.coo_matrix((w, (rows, cols)), shape=(n, n)).tocsr().sum(axis=1)).ravel()
+        free = np.asarray(free, dtype=bool)
         f = np.flatnonzero(free)
         d = np.flatnonzero(~free)
-        obj = cls(face, np.asarray(vertices), np.asarray(free, dtype=bool))
+        obj = cls(face, np.asarray(vertices), free)
         if len(f):
-            rows = Lap[f]                                    # the free rows, sliced once
-            Lff = rows[:, f].tocsc()
+            # The Laplacian's free rows (eq. 8: the degree on the diagonal,
+            # -phi off it), split into the free columns L_ff and the
+            # Dirichlet ones, assembled directly (slicing the whole
+            # Laplacian cost more than the rest of the set-up of a face).
+            at = np.full(n, -1, dtype=np.int64)
+            at[f] = np.arange(len(f))
+            at[d] = np.arange(len(d))
+            ff = free[rows] & free[cols]
+            fd = free[rows] & ~free[cols]
+            diag = degree[f]
             # A free vertex with no path to a Dirichlet one (an island of
             # the grid on this face) has a singular row: pin it with a tiny
             # diagonal, so it simply does not move.
-            obj._matrix = Lff + sp.identity(len(f), format="csc") * (1e-12 * (Lff.diagonal().max() if Lff.nnz
-                                                                                else 1.0))
-            obj._coupling = rows[:, d].tocsr()
+            pin = 1e-12 * (diag.max() if (diag != 0).any() else 1.0)
+            k = np.arange(len(f))
+            obj._matrix = sp.csc_matrix((np.r_[-w[ff], diag + pin], (np.r_[at[rows[ff]], k], np.r_[at[cols[ff]], k])),
+                                        shape=(len(f), len(f)))
+            obj._coupling = sp.csr_matrix((-w[fd], (at[rows[fd]], at[cols[fd]])), shape=(len(f), len(d)))
         return obj
 
     def solve(self, delta_fixed: np.ndarray) -> np.ndarray:

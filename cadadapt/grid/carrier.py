@@ -65,12 +65,16 @@ def uv_on_face(faces: np.ndarray, uv: np.ndarray, face: int, idx=None) -> np.nda
     -------
     (n, 2) float
     """
-    if idx is None:
-        idx = np.arange(len(faces))
-    hit = faces[idx] == face
-    k = np.argmax(hit, axis=1)
-    out = uv[idx, k].copy()
-    out[~hit.any(axis=1)] = np.nan
+    idx = np.arange(len(faces)) if idx is None else np.asarray(idx)
+    if idx.dtype == bool:
+        idx = np.flatnonzero(idx)
+    # Slot by slot, the last first so that the first slot holding the face
+    # wins (argmax and any over the short axis of (n, K) cost several times
+    # more than K passes).
+    out = np.full((len(idx), 2), np.nan, dtype=np.result_type(uv.dtype, float))
+    for slot in range(faces.shape[1] - 1, -1, -1):
+        hit = faces[idx, slot] == face
+        out[hit] = uv[idx[hit], slot]
     return out
 
 
@@ -230,7 +234,10 @@ class Association:
 
     def vertices_on(self, face: int) -> np.ndarray:
         """Indices of the vertices that carry ``face`` in any slot."""
-        return np.flatnonzero((self.faces == face).any(axis=1))
+        hit = self.faces[:, 0] == face
+        for slot in range(1, self.faces.shape[1]):
+            hit |= self.faces[:, slot] == face
+        return np.flatnonzero(hit)
 
     def __repr__(self) -> str:
         nf = self.n_faces

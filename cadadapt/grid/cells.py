@@ -104,12 +104,15 @@ def quality(points: np.ndarray, types: np.ndarray, cells: np.ndarray) -> dict:
 
     types = np.asarray(types)
     quad = types == QUAD
-    ma, sj = np.empty(len(types)), np.empty(len(types))
+    any_quad = bool(quad.any())
     # Triangles by the compiled pass (verdict's formulas, VTK's to
     # round-off); quads, if any, through VTK itself.
-    ma[~quad], sj[~quad] = triangle_quality(np.ascontiguousarray(points, dtype=float),
-                                            np.ascontiguousarray(np.asarray(cells)[~quad, :3], dtype=np.int64))
-    if quad.any():
+    tri = np.asarray(cells)[~quad, :3] if any_quad else np.asarray(cells)[:, :3]
+    ma, sj = triangle_quality(np.ascontiguousarray(points, dtype=float), np.ascontiguousarray(tri, dtype=np.int64))
+    if any_quad:
+        ma_tri, sj_tri = ma, sj
+        ma, sj = np.empty(len(types)), np.empty(len(types))
+        ma[~quad], sj[~quad] = ma_tri, sj_tri
         q = cell_measures(to_unstructured(points, types[quad], np.asarray(cells)[quad]),
                           ("min_angle", "scaled_jacobian"))
         ma[quad], sj[quad] = q["min_angle"], q["scaled_jacobian"]
@@ -203,12 +206,14 @@ def normal_signs(cad, points, triangles, faces, uv, triangle_face=None, *, known
     n_tri, common = triangle_frames(np.ascontiguousarray(points, dtype=float), tri, slots, 1e-12 * cad.size)
     if triangle_face is not None:
         common = np.asarray(triangle_face, dtype=np.int64)[:, None]
-    cad_n = np.zeros((len(tri), 3))
-    cad_f = np.full(len(tri), -1, dtype=np.int64)
-    done = np.zeros(len(tri), dtype=bool)
     if known is not None:
         done = np.array(known[0], dtype=bool)                # a copy: filled in below
-        cad_n[done], cad_f[done] = known[1][done], known[2][done]
+        cad_n = np.where(done[:, None], known[1], 0.0)
+        cad_f = np.where(done, known[2], -1).astype(np.int64)
+    else:
+        cad_n = np.zeros((len(tri), 3))
+        cad_f = np.full(len(tri), -1, dtype=np.int64)
+        done = np.zeros(len(tri), dtype=bool)
     lo = np.array([f.uv_bounds[0::2] for f in cad.faces], dtype=float).reshape(-1, 2)
     period = np.array([[per or 0.0 for per in f.period] for f in cad.faces], dtype=float).reshape(-1, 2)
     uv = np.ascontiguousarray(uv, dtype=float)
