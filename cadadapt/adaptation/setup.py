@@ -130,8 +130,14 @@ def complete_corners(cad, grid: SurfaceGrid, tolerances: Tolerances = DEFAULT_TO
     # the few corners finds the vertices near any of them (a tree over the
     # whole grid cost more than the rest of this).
     corners = np.asarray(cad.corner_points, dtype=float)
-    dc, _ = cKDTree(corners).query(grid.points, distance_upper_bound=radius)
-    cand = np.flatnonzero(np.isfinite(dc))
+    # Only the vertices in the corners' box (grown by the radius) can be
+    # within it of one: the tree is asked about those alone.
+    lo, hi = corners.min(axis=0) - radius, corners.max(axis=0) + radius
+    p = grid.points
+    box = np.flatnonzero((p[:, 0] >= lo[0]) & (p[:, 0] <= hi[0]) & (p[:, 1] >= lo[1]) & (p[:, 1] <= hi[1])
+                         & (p[:, 2] >= lo[2]) & (p[:, 2] <= hi[2]))
+    dc, _ = cKDTree(corners).query(p[box], distance_upper_bound=radius)
+    cand = box[np.isfinite(dc)]
     d, near = np.full(len(corners), np.inf), np.full(len(corners), grid.n_vertices)
     if len(cand):
         dist = np.linalg.norm(grid.points[cand][None, :, :] - corners[:, None, :], axis=2)

@@ -71,7 +71,7 @@ def uv_on_face(faces: np.ndarray, uv: np.ndarray, face: int, idx=None) -> np.nda
     # Slot by slot, the last first so that the first slot holding the face
     # wins (argmax and any over the short axis of (n, K) cost several times
     # more than K passes).
-    out = np.full((len(idx), 2), np.nan, dtype=np.result_type(uv.dtype, float))
+    out = np.full((len(idx),) + uv.shape[2:], np.nan, dtype=np.result_type(uv.dtype, float))   # (n, 2, ...)
     for slot in range(faces.shape[1] - 1, -1, -1):
         hit = faces[idx, slot] == face
         out[hit] = uv[idx[hit], slot]
