@@ -10,8 +10,12 @@ adaptation (set-up and greedy reduction included) and a further one through
 the same RBFAdapter (fixed radius: the factorised coupling route). For each
 pair of successive sizes it prints the growth of each stage and its
 exponent log(t2 / t1) / log(n2 / n1) (issue: every stage <= 4.5x for 4x the
-vertices, i.e. an exponent <= 1.08). The machine is shared: the smallest
-grid's times are the noisiest. ``--cache DIR`` keeps the meshed grids (with
+vertices, i.e. an exponent <= 1.08). Before the timed runs the stages run
+once, untimed, on the smallest grid (``--no-warmup`` skips it): the first
+call of each stage loads compiled kernels and modules, which would
+otherwise land in the smallest grid's times and flatten the first
+exponents. The machine is shared: the smallest grid's times are the
+noisiest. ``--cache DIR`` keeps the meshed grids (with
 their association) in DIR and reads them from there on later runs.
 """
 
@@ -19,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import time
 from pathlib import Path
 
@@ -65,14 +70,19 @@ def main(argv=None):
     ap.add_argument("--vertices", type=int, nargs="+", default=[14000, 56000, 220000])
     ap.add_argument("--cache", type=Path, default=None,
                     help="folder of meshed grids (read when there, written otherwise)")
+    ap.add_argument("--warmup", action=argparse.BooleanOptionalAction, default=True,
+                    help="run the stages once, untimed, on the smallest grid first (default: yes)")
     args = ap.parse_args(argv)
     cad = ca.load_cad(args.cad)
+    grids = [meshed_grid(cad, args.cad, nv, args.cache) for nv in args.vertices]
+    if args.warmup:
+        stages(cad, min(grids, key=lambda g: g.n_vertices))
     rows = []
-    for nv in args.vertices:
-        grid = meshed_grid(cad, args.cad, nv, args.cache)
+    for grid in grids:
         t = stages(cad, grid)
         rows.append((grid.n_vertices, t))
-        print(f"{grid.n_vertices:>9,} vertices  " + "  ".join(f"{k} {v:.3f} s" for k, v in t.items()), flush=True)
+        print(f"{grid.n_vertices:>9,} vertices  " + "  ".join(f"{k} {v:.3f} s" for k, v in t.items())
+              + f"  (load average {os.getloadavg()[0]:.1f})", flush=True)
     for (n1, t1), (n2, t2) in zip(rows, rows[1:]):
         r = n2 / n1
         print(f"{n1:,} -> {n2:,} ({r:.2f}x vertices; issue: each stage <= 4.5x per 4x, exponent "

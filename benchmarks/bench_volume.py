@@ -12,7 +12,10 @@ grid (surface and volume share their vertices), associated with the CAD
 inboard wing patch (face 0). What is timed is one call of
 :func:`cadadapt.adaptation.volume.propagate` on the whole volume: topology, wall
 matching, the greedy RBF, its evaluation at every node, the near-wall
-correction and the inverted-cell check (goal: <= 30 s on 2 cores).
+correction and the inverted-cell check (issue 19: <= 10 s and <= 3 GB on
+2 cores). Besides its wall time it prints the CPU seconds of all its
+threads (less sensitive to a shared machine's load than the wall time)
+and the process's peak RSS against the 3 GB.
 """
 
 from __future__ import annotations
@@ -32,7 +35,8 @@ from cadadapt.adaptation.deform import parse_deformations
 from cadadapt.adaptation.volume import propagate
 
 REPO = Path(__file__).resolve().parents[1]
-GOAL_S = 30.0
+GOAL_S = 10.0      # issue 19, point 3
+GOAL_GB = 3.0
 
 
 def _gmsh_volume(cad_path: str, body_size: float, far_size: float, out: str) -> None:
@@ -98,9 +102,9 @@ def main(argv=None):
     load = os.getloadavg()[0]
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     tracemalloc.start()
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     out, rep = propagate(volume, p0, p1, model_size=cad.size)
-    t_prop = time.perf_counter() - t0
+    t_prop, c_prop = time.perf_counter() - t0, time.process_time() - c0
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
     rss1 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
@@ -115,8 +119,8 @@ def main(argv=None):
           f"{rep['n_fixed_boundary_nodes']:,} fixed boundary nodes; {rep['n_interior_nodes']:,} interior")
     print(f"surface adapted   NURBS bump a = {args.amplitude:g} mm on face 0: valid {res.valid}, "
           f"max wall displacement {dw.max():.3f} mm (associate {t_assoc:.1f} s, adapt {t_adapt:.1f} s, not timed)")
-    print(f"propagate         {t_prop:.2f} s  (goal {GOAL_S:.0f} s: {t_prop / GOAL_S:.2f} of it; "
-          f"load average {load:.1f} on {os.cpu_count()} cores when it started)")
+    print(f"propagate         {t_prop:.2f} s, {c_prop:.2f} CPU s  (goal {GOAL_S:.0f} s: {t_prop / GOAL_S:.2f} of it; "
+          f"load average {load:.1f} on {os.cpu_count()} cores when it started, {os.getloadavg()[0]:.1f} at its end)")
     print("  stages          " + ", ".join(f"{k} {v:.2f} s" for k, v in rep["timings_s"].items()))
     print(f"RBF               {rep['n_centres']:,} centres from {rep['n_candidates']['wall']:,} wall + "
           f"{rep['n_candidates']['fixed']:,} fixed candidates; max error at the candidates "
@@ -131,7 +135,8 @@ def main(argv=None):
           f"{rep['min_corner_volume_ratio']:.3f}; interior max displacement "
           f"{moved[~wall].max() if (~wall).any() else 0:.3f} mm")
     print(f"memory            peak traced (numpy) during propagate {peak / 2**20:,.0f} MiB; process peak RSS "
-          f"{rss1:,.0f} MiB (before propagate {rss0:,.0f} MiB)")
+          f"{rss1:,.0f} MiB (before propagate {rss0:,.0f} MiB; goal {GOAL_GB:g} GB: "
+          f"{rss1 * 2**20 / (GOAL_GB * 1e9):.2f} of it)")
 
 
 if __name__ == "__main__":

@@ -50,15 +50,20 @@ def test_first_of_rows_equals_unique_rows():
     assert np.array_equal(V._first_of_rows(key), np.unique(key, axis=0, return_index=True)[1])
 
 
-def test_face_keys_and_their_sort_equal_the_sorting_network():
+def test_single_faces_equal_the_counts_of_unique_keys():
     rng = np.random.default_rng(5)
     tets = np.array([rng.choice(5000, 4, replace=False) for _ in range(4000)], dtype=np.int64)
+    tets = np.r_[tets, tets[:300, ::-1], tets[:50]]          # faces used twice and three times
     s = V._sort4(*tets.T)
-    ref = np.concatenate([(a << 42) | (b << 21) | c for a, b, c in
-                          ((s[0], s[1], s[2]), (s[0], s[1], s[3]), (s[0], s[2], s[3]), (s[1], s[2], s[3]))])
-    keys = V._tet_face_keys(tets)
-    assert np.array_equal(np.sort(keys), np.sort(ref))
-    assert np.array_equal(V._sort_keys(keys, 5000), np.sort(ref))
+    tet_keys = [(a << 42) | (b << 21) | c for a, b, c in
+                ((s[0], s[1], s[2]), (s[0], s[1], s[3]), (s[0], s[2], s[3]), (s[1], s[2], s[3]))]
+    tri = np.sort(np.array([rng.choice(5000, 3, replace=False) for _ in range(2000)]), axis=1)
+    extra = np.r_[(tri[:, 0] << 42) | (tri[:, 1] << 21) | tri[:, 2], tet_keys[3][1000:1200]]
+    keys, counts = np.unique(np.concatenate(tet_keys + [extra]), return_counts=True)
+    single, n_multi = V._single_faces(tets, extra, 5000)
+    assert np.array_equal(single, keys[counts == 1])
+    assert n_multi == np.count_nonzero(counts > 2) > 0
+    assert np.array_equal(V._single_faces(tets[:0], extra, 5000)[0], np.unique(extra))
 
 
 def test_level_distance_gives_the_exact_levels():

@@ -379,24 +379,20 @@ def _boundary_mask(n_nodes: int, cells: dict) -> tuple[np.ndarray, int]:
     ``cells`` is :func:`_cells_by_type` with node ids already merged. Below
     2**21 nodes a face is keyed exactly by its three smallest node ids (two
     faces of a conforming grid never share three nodes) packed into one
-    int64, and the keys are sorted by value (numpy's vectorised sort, ~10x
-    an argsort); larger grids use :func:`_boundary_mask_large`.
+    int64, and :func:`_single_faces` groups the keys by their smallest node
+    (the tetrahedra's faces made in the same pass); larger grids use
+    :func:`_boundary_mask_large`.
     """
     if n_nodes >= 1 << _BITS:
         return _boundary_mask_large(n_nodes, cells)
     others = {t: v for t, v in cells.items() if t != C.TETRA}
     tris, quads = _sorted_faces(others)
     keys = [(a << (2 * _BITS)) | (b << _BITS) | c for a, b, c, *_ in tris]
-    if C.TETRA in cells:
-        keys.append(_tet_face_keys(np.ascontiguousarray(cells[C.TETRA][1], dtype=np.int64)))
-    keys += [(a << (2 * _BITS)) | (b << _BITS) | c for a, b, c, *_ in quads]
-    if not keys:
-        return np.zeros(n_nodes, dtype=bool), 0
-    s = _sort_keys(np.concatenate(keys), n_nodes)
-    same = s[1:] == s[:-1]
-    single_keys = s[~(np.r_[False, same] | np.r_[same, False])]
-    triple = same[1:] & same[:-1]
-    n_nonmanifold = int(np.count_nonzero(triple & ~np.r_[False, triple[:-1]]))
+    quad_keys = [(a << (2 * _BITS)) | (b << _BITS) | c for a, b, c, *_ in quads]
+    tets = (np.ascontiguousarray(cells[C.TETRA][1], dtype=np.int64) if C.TETRA in cells
+            else np.zeros((0, 4), dtype=np.int64))
+    extra = np.concatenate(keys + quad_keys) if keys or quad_keys else np.zeros(0, dtype=np.int64)
+    single_keys, n_nonmanifold = _single_faces(tets, extra.astype(np.int64, copy=False), n_nodes)
     mask = np.zeros(n_nodes, dtype=bool)
     low = (1 << _BITS) - 1
     mask[single_keys >> (2 * _BITS)] = True
@@ -404,21 +400,48 @@ def _boundary_mask(n_nodes: int, cells: dict) -> tuple[np.ndarray, int]:
     mask[single_keys & low] = True
     # A quad's fourth (largest) node is not in its key: look the quads up.
     if len(single_keys):
-        for q, k in zip(quads, keys[len(keys) - len(quads):]):
+        for q, k in zip(quads, quad_keys):
             pos = np.minimum(np.searchsorted(single_keys, k), len(single_keys) - 1)
             mask[q[3][single_keys[pos] == k]] = True
-    return mask, n_nonmanifold
+    return mask, int(n_nonmanifold)
 
 
 @njit(cache=True, nogil=True)
-def _tet_face_keys(nodes):
-    """The four face keys (a << 42 | b << 21 | c, a < b < c) of each
-    tetrahedron, (4 m,) int64: one pass per cell instead of the sorting
-    network's dozen full-array passes."""
-    m = nodes.shape[0]
-    out = np.empty(4 * m, dtype=np.int64)
+def _single_faces(tets, extra, n_nodes):
+    """The keys (a << 42 | b << 21 | c, a < b < c) of the faces that occur
+    once, sorted, and the number of keys that occur three times or more.
+
+    The faces are the four of each tetrahedron of ``tets`` ((m, 4) int64)
+    and the keys ``extra`` ((k,) int64, other cells' faces). They are
+    grouped by a counting sort on their smallest node ``a`` (below
+    ``n_nodes``), each group (a few dozen keys) sorted in place and its runs
+    counted: one pass to count, one to place (b << 21 | c only, ``a`` is the
+    group), one to sort and count, instead of materialising the 4 m keys,
+    sorting them and comparing neighbours in numpy (24M keys, ~400 MB, at a
+    million nodes).
+    """
+    m = tets.shape[0]
+    count = np.zeros(n_nodes + 1, dtype=np.int64)
     for i in range(m):
-        a, b, c, d = nodes[i, 0], nodes[i, 1], nodes[i, 2], nodes[i, 3]
+        a, b, c, d = tets[i, 0], tets[i, 1], tets[i, 2], tets[i, 3]
+        if a > b:
+            a, b = b, a
+        if c > d:
+            c, d = d, c
+        if a > c:
+            a, c = c, a
+        if b > d:
+            b, d = d, b
+        count[a + 1] += 3                     # abc, abd, acd
+        count[min(b, c) + 1] += 1             # bcd
+    for k in extra:
+        count[(k >> 42) + 1] += 1
+    for i in range(n_nodes):
+        count[i + 1] += count[i]
+    pos = count[:-1].copy()
+    rest = np.empty(count[n_nodes], dtype=np.int64)
+    for i in range(m):
+        a, b, c, d = tets[i, 0], tets[i, 1], tets[i, 2], tets[i, 3]
         if a > b:
             a, b = b, a
         if c > d:
@@ -429,43 +452,46 @@ def _tet_face_keys(nodes):
             b, d = d, b
         if b > c:
             b, c = c, b
-        out[i] = (a << 42) | (b << 21) | c
-        out[m + i] = (a << 42) | (b << 21) | d
-        out[2 * m + i] = (a << 42) | (c << 21) | d
-        out[3 * m + i] = (b << 42) | (c << 21) | d
-    return out
-
-
-@njit(cache=True, nogil=True)
-def _sort_keys(keys, n_nodes):
-    """``np.sort(keys)`` of face keys whose top bits (>> 42) are a node id
-    below ``n_nodes``: a counting sort on that id, then each bucket (the
-    faces whose smallest node it is, a few dozen) sorted in place -- one
-    pass over the keys instead of an O(n log n) sort of 24M of them."""
-    count = np.zeros(n_nodes + 1, dtype=np.int64)
-    for k in keys:
-        count[(k >> 42) + 1] += 1
-    for i in range(n_nodes):
-        count[i + 1] += count[i]
-    pos = count[:-1].copy()
-    out = np.empty_like(keys)
-    for k in keys:
+        j = pos[a]
+        rest[j] = (b << 21) | c
+        rest[j + 1] = (b << 21) | d
+        rest[j + 2] = (c << 21) | d
+        pos[a] = j + 3
+        rest[pos[b]] = (c << 21) | d
+        pos[b] += 1
+    low = (np.int64(1) << 42) - 1
+    for k in extra:
         a = k >> 42
-        out[pos[a]] = k
+        rest[pos[a]] = k & low
         pos[a] += 1
+    # Group by group, the singles are written over the keys already read
+    # (their count never exceeds the keys read so far).
+    n_single = 0
+    n_multi = 0
     for a in range(n_nodes):
         lo, hi = count[a], count[a + 1]
         if hi - lo > 32:
-            out[lo:hi] = np.sort(out[lo:hi])
-            continue
-        for i in range(lo + 1, hi):            # insertion sort of a short bucket
-            v = out[i]
-            j = i - 1
-            while j >= lo and out[j] > v:
-                out[j + 1] = out[j]
-                j -= 1
-            out[j + 1] = v
-    return out
+            rest[lo:hi] = np.sort(rest[lo:hi])
+        else:
+            for i in range(lo + 1, hi):        # insertion sort of a short group
+                v = rest[i]
+                j = i - 1
+                while j >= lo and rest[j] > v:
+                    rest[j + 1] = rest[j]
+                    j -= 1
+                rest[j + 1] = v
+        i = lo
+        while i < hi:
+            j = i + 1
+            while j < hi and rest[j] == rest[i]:
+                j += 1
+            if j - i == 1:
+                rest[n_single] = (a << 42) | rest[i]
+                n_single += 1
+            elif j - i > 2:
+                n_multi += 1
+            i = j
+    return rest[:n_single].copy(), n_multi
 
 
 def _boundary_mask_large(n_nodes: int, cells: dict) -> tuple[np.ndarray, int]:
@@ -994,7 +1020,9 @@ def linearise(volume, surface_points0, surface_points1, *, model_size: float, op
     cells = _cells_by_type(celltypes, connectivity, offset, name)
     if not cells:
         raise UserInputError(f"{name}: none of its {len(celltypes)} cells is 3-D (is it a surface grid?)")
-    tree = cKDTree(points)
+    # The sliding-midpoint tree (no median split per node) builds in about half
+    # the time at a million nodes; its queries are exact all the same.
+    tree = cKDTree(points, balanced_tree=False)
     # Coincident to round-off (on_cad, 1e-10 L): block interfaces, which a
     # mesher writes with identical coordinates.
     uid, first = _merge_coincident(tree, n, tolerances.absolute("on_cad", L))
