@@ -1,6 +1,6 @@
 """Growth of every stage with the grid size (issue 19, point 5).
 
-    python benchmarks/bench_growth.py [--vertices 14000 56000 220000] [--cache DIR]
+    python benchmarks/bench_growth.py [--vertices 14000 56000 220000] [--cache DIR] [--repeat 3]
 
 Meshes the F6-like model at each size (not timed), then times each stage
 on that grid: association of the bare grid with the CAD, the NURBS set-up,
@@ -14,8 +14,11 @@ vertices, i.e. an exponent <= 1.08). Before the timed runs the stages run
 once, untimed, on the smallest grid (``--no-warmup`` skips it): the first
 call of each stage loads compiled kernels and modules, which would
 otherwise land in the smallest grid's times and flatten the first
-exponents. The machine is shared: the smallest grid's times are the
-noisiest. ``--cache DIR`` keeps the meshed grids (with
+exponents. The machine is shared: each stage's time is the least of
+``--repeat`` runs of all stages on the grid (each run with fresh adapters,
+so "first" is a first adaptation every time; a single run's exponents
+moved by up to 0.5 between runs at load 5), and the smallest grid's times
+are still the noisiest. ``--cache DIR`` keeps the meshed grids (with
 their association) in DIR and reads them from there on later runs.
 """
 
@@ -70,6 +73,7 @@ def main(argv=None):
     ap.add_argument("--vertices", type=int, nargs="+", default=[14000, 56000, 220000])
     ap.add_argument("--cache", type=Path, default=None,
                     help="folder of meshed grids (read when there, written otherwise)")
+    ap.add_argument("--repeat", type=int, default=3, help="runs per grid, the least time of each stage kept")
     ap.add_argument("--warmup", action=argparse.BooleanOptionalAction, default=True,
                     help="run the stages once, untimed, on the smallest grid first (default: yes)")
     args = ap.parse_args(argv)
@@ -79,7 +83,8 @@ def main(argv=None):
         stages(cad, min(grids, key=lambda g: g.n_vertices))
     rows = []
     for grid in grids:
-        t = stages(cad, grid)
+        runs = [stages(cad, grid) for _ in range(max(args.repeat, 1))]
+        t = {k: min(r[k] for r in runs) for k in STAGES}
         rows.append((grid.n_vertices, t))
         print(f"{grid.n_vertices:>9,} vertices  " + "  ".join(f"{k} {v:.3f} s" for k, v in t.items())
               + f"  (load average {os.getloadavg()[0]:.1f})", flush=True)

@@ -464,7 +464,9 @@ class RBFAdapter:
             dmax = float(np.linalg.norm(disp_exact[on_moved | np.isin(np.arange(n), I)], axis=1).max())
             extent = float(np.linalg.norm(np.ptp(points0[I], axis=0)))
             radius = self.options.fixed_radius or max(10.0 * dmax, 0.25 * extent)
-            d_I, _ = cKDTree(points0[I]).query(points0, distance_upper_bound=radius)
+            # Every vertex queried (all of them, a radius of many cells: the
+            # query grows faster than the grid), on both cores.
+            d_I, _ = cKDTree(points0[I]).query(points0, distance_upper_bound=radius, workers=-1)
             free |= single & ~on_moved & (d_I < radius)
             if reproject:
                 slide = float(np.linalg.norm(exact[I] - carried, axis=1).max())
@@ -482,8 +484,10 @@ class RBFAdapter:
         if free.any():
             # Only the interpolated vertices are evaluated, so only centres
             # around them matter: the known vertices within the radius of one.
-            d_free, _ = cKDTree(points0[free]).query(points0, distance_upper_bound=radius)
-            cand = np.flatnonzero(~free & (d_free < radius))
+            # (The free vertices themselves are no candidates: not queried.)
+            rest = np.flatnonzero(~free)
+            d_free, _ = cKDTree(points0[free]).query(points0[rest], distance_upper_bound=radius, workers=-1)
+            cand = rest[d_free < radius]
         return RBFProblem(cand, np.flatnonzero(free), known, radius, slide)
 
     def _seam_band(self, dcad, exact, eligible) -> np.ndarray:
