@@ -32,6 +32,7 @@ from ..resources import check_memory
 from ..cad.pairs import nearest_common_points, solve_points
 from .carrier import SLOTS, SurfaceGrid, uv_on_face
 from .cells import normal_signs, unwrap_corners
+from .curvature import CurvatureSamples, curvature_samples, thinned
 from ..tolerances import DEFAULT_TOLERANCES, Tolerances
 
 log = logging.getLogger(__name__)
@@ -337,14 +338,21 @@ def plan_face_sizes(geometry: FaceGeometry, base, *, edge_tolerance: float, edge
     return np.maximum(h, lowest)
 
 
-def estimate_vertices(geometry: FaceGeometry, h, edge_factor: float) -> int:
+def estimate_vertices(geometry: FaceGeometry, h, edge_factor: float, bend: CurvatureSamples | None = None) -> int:
     """About how many vertices the sizes ``h`` (F,) give: each face's area
     over a vertex's share of triangles at its size, plus, along each of
     its curves (length l, size h_c, the finest of the curve's faces), the
     band of the edge refinement (ef h_c to h_c over 4 h_c: about 13 l /
     h_c) and the grading from h_c up to the face's h (l / (sqrt(3)/2 g)
-    (1 / h_c - 1 / h)); a face holds at most its area at the edge size."""
+    (1 / h_c - 1 / h)); a face holds at most its area at the edge size;
+    plus, where the curvature samples ``bend`` ask for a size s below the
+    face's, the area each stands for at s instead of h."""
     h = np.asarray(h, dtype=float)
+    extra = 0.0
+    if bend is not None:
+        use = _relevant(bend, h, 0.0)
+        s, hf = bend.size[use], h[bend.face[use]]
+        extra = float((bend.area[use] * (1.0 / s ** 2 - 1.0 / hf ** 2)).sum() / _AREA_PER_VERTEX)
     curve_h: dict[int, float] = {}
     for f, cs in enumerate(geometry.curves):
         for c in cs:
@@ -357,7 +365,7 @@ def estimate_vertices(geometry: FaceGeometry, h, edge_factor: float) -> int:
             face += 13.0 * length / hc + length / (_AREA_PER_VERTEX * GRADING) * max(1.0 / hc - 1.0 / h[f], 0.0)
         finest = min((curve_h[c] for c in cs), default=h[f])
         n += min(face, geometry.area[f] / (_AREA_PER_VERTEX * (edge_factor * finest) ** 2))
-    return int(min(n, 1e18))
+    return int(min(n + extra, 1e18))
 
 
 def _corner_widths(gmsh, mapping: dict[int, int], geometry: FaceGeometry, floor: float,
@@ -411,8 +419,8 @@ def _graded(field, distance: int, size: float, big: float, start: float) -> int:
 
 
 def _set_face_fields(gmsh, mapping: dict[int, int], geometry: FaceGeometry, h, edge_factor: float,
-                     curvature: int, min_size: float, floor: float | None = None, given=(),
-                     thin=()) -> None:
+                     bend: CurvatureSamples | None, min_size: float, floor: float | None = None, given=(),
+                     thin=(), made: dict | None = None) -> None:
     """Background size field for per-face sizes ``h`` (F,): each face's
     own size inside it, and at every curve the finest size of its faces
     times ``edge_factor`` (at most 1.5 times a short curve's length: its
@@ -427,11 +435,15 @@ def _set_face_fields(gmsh, mapping: dict[int, int], geometry: FaceGeometry, h, e
     corners and the short curves of theirs alone set no bound. On each
     curve of the faces ``thin`` the spacing is at most
     :data:`THIN_LOCAL_WIDTHS` times the distance to the face's curves that
-    share no end with it (the face's local width)."""
+    share no end with it (the face's local width). Where the curvature
+    samples ``bend`` ask for less than their face's size, that size out to
+    its own distance from them, growing by GRADING (gmsh's points made for
+    them are kept in ``made``, sample -> point tag, across passes)."""
     h = np.asarray(h, dtype=float)
     big = float(h.max())
     gmsh.option.setNumber("Mesh.MeshSizeMax", big)
-    gmsh.option.setNumber("Mesh.MeshSizeFromCurvature", int(curvature))
+    # gmsh's own curvature sizing stalls (see cadadapt.grid.curvature).
+    gmsh.option.setNumber("Mesh.MeshSizeFromCurvature", 0)
     # The sizes interpolated from the boundary would spread a fine edge's
     # size over a whole coarse face; the grading below does it by distance.
     gmsh.option.setNumber("Mesh.MeshSizeExtendFromBoundary", 0)
@@ -517,6 +529,8 @@ def _set_face_fields(gmsh, mapping: dict[int, int], geometry: FaceGeometry, h, e
                 field.setNumber(r, "InField", e)
                 field.setNumbers(r, "CurvesList", [c])
                 parts.append(r)
+    if bend is not None and made is not None:
+        parts += _curvature_fields(gmsh, bend, h, big, min_size, made)
     for tag, f in sorted(mapping.items()):
         if h[f] < big:
             k = field.add("Constant")
@@ -530,11 +544,47 @@ def _set_face_fields(gmsh, mapping: dict[int, int], geometry: FaceGeometry, h, e
     field.setAsBackgroundMesh(m)
 
 
-def _set_sizes(gmsh, h: float, edge_factor: float, curvature: int, smallest: float | None = None) -> None:
+#: Curvature samples grouped by size in bins of 2^(1/2) (each at its
+#: finest): a few distance fields, over-refined by at most that.
+_CURVATURE_BINS_PER_OCTAVE = 2
+
+
+def _relevant(bend: CurvatureSamples, h, min_size: float) -> np.ndarray:
+    """Samples whose size is finer than their face's ``h`` (F,), with their
+    sizes not below ``min_size`` (gmsh's smallest)."""
+    return np.flatnonzero(np.maximum(bend.size, min_size) < np.asarray(h)[bend.face])
+
+
+def _curvature_fields(gmsh, bend: CurvatureSamples, h, big: float, min_size: float, made: dict) -> list:
+    """Threshold fields of the curvature samples finer than their faces:
+    per bin of size s, s out to 2 s from a sample (thinned to one per cube
+    of 2 s), growing by GRADING; their tags. The samples become gmsh
+    points (discrete, not meshed into any face; ``made`` keeps them)."""
+    field = gmsh.model.mesh.field
+    use = _relevant(bend, h, min_size)
+    size = np.maximum(bend.size[use], min_size)
+    key = np.floor(_CURVATURE_BINS_PER_OCTAVE * np.log2(size)).astype(np.int64)
+    parts = []
+    for b in np.unique(key):
+        sel = use[key == b]
+        s = float(np.maximum(bend.size[sel], min_size).min())
+        sel = sel[thinned(bend.points[sel], 2.0 * s)]
+        tags = []
+        for i in sel.tolist():
+            if i not in made:
+                made[i] = gmsh.model.addDiscreteEntity(0)
+                gmsh.model.setCoordinates(made[i], *bend.points[i].tolist())
+            tags.append(made[i])
+        d = field.add("Distance")
+        field.setNumbers(d, "PointsList", tags)
+        parts.append(_graded(field, d, s, big, 2.0 * s))
+    return parts
+
+
+def _set_sizes(gmsh, h: float, edge_factor: float, smallest: float | None = None) -> None:
     gmsh.option.setNumber("Mesh.MeshSizeMax", h)
-    gmsh.option.setNumber("Mesh.MeshSizeFromCurvature", int(curvature))
+    gmsh.option.setNumber("Mesh.MeshSizeFromCurvature", 0)
     gmsh.option.setNumber("Mesh.MeshSizeExtendFromBoundary", 1)
-    # Without a floor, curvature sizing runs away at degenerate points.
     gmsh.option.setNumber("Mesh.MeshSizeMin", min(h, smallest or h) * edge_factor * 0.5)
     for tag in list(gmsh.model.mesh.field.list()):
         gmsh.model.mesh.field.remove(int(tag))
@@ -551,24 +601,25 @@ def _set_sizes(gmsh, h: float, edge_factor: float, curvature: int, smallest: flo
     gmsh.model.mesh.field.setAsBackgroundMesh(2)
 
 
-def _generate(gmsh, size, edge_factor, curvature, smallest=None) -> int:
+def _generate(gmsh, size, edge_factor, smallest=None) -> int:
     """Mesh all surfaces at element size ``size``; return the vertex count."""
     gmsh.model.mesh.clear()
-    _set_sizes(gmsh, size, edge_factor, curvature, smallest)
+    _set_sizes(gmsh, size, edge_factor, smallest)
     with stage("mesh", f"gmsh meshing {len(gmsh.model.getEntities(2))} faces at size {size:.4g}"):
         gmsh.model.mesh.generate(2)
     return len(gmsh.model.mesh.getNodes()[0])
 
 
-def _generate_faces(gmsh, mapping, geometry, h, edge_factor, curvature, min_size, floor=None, given=(),
-                    thin=()) -> int:
-    """Mesh all surfaces at the per-face sizes ``h`` (F,); return the
-    vertex count."""
+def _generate_faces(gmsh, mapping, geometry, h, edge_factor, bend, min_size, floor=None, given=(),
+                    thin=(), made=None) -> int:
+    """Mesh all surfaces at the per-face sizes ``h`` (F,) (and the
+    curvature samples ``bend``); return the vertex count (the curvature's
+    gmsh points, one node each, left out)."""
     gmsh.model.mesh.clear()
-    _set_face_fields(gmsh, mapping, geometry, h, edge_factor, curvature, min_size, floor, given, thin)
+    _set_face_fields(gmsh, mapping, geometry, h, edge_factor, bend, min_size, floor, given, thin, made)
     with stage("mesh", f"gmsh meshing {len(mapping)} faces at sizes {h.min():.4g} to {h.max():.4g}"):
         gmsh.model.mesh.generate(2)
-    return len(gmsh.model.mesh.getNodes()[0])
+    return len(gmsh.model.mesh.getNodes()[0]) - len(made or ())
 
 
 def _interior_nodes(gmsh, mapping, faces) -> int:
@@ -599,7 +650,14 @@ def _extract(gmsh, mapping: dict[int, int]):
             tri = np.searchsorted(tags, np.asarray(en, dtype=np.int64)).reshape(-1, 3)
             tris.append(np.c_[tri, np.full(len(tri), face)])
     tris = np.vstack(tris)
-    return coords, tris[:, :3], tris[:, 3], np.concatenate(node_idx), np.concatenate(node_face), np.vstack(node_uv)
+    node_idx = np.concatenate(node_idx)
+    # Only the surfaces' nodes: the curvature's points (discrete, sizing
+    # only) have a node each on no surface.
+    used = np.unique(node_idx)
+    new = np.full(len(tags), -1, dtype=np.int64)
+    new[used] = np.arange(len(used))
+    return (coords[used], new[tris[:, :3]], tris[:, 3], new[node_idx], np.concatenate(node_face),
+            np.vstack(node_uv))
 
 
 def _associate_nodes(n, node_idx, node_face, node_uv):
@@ -838,8 +896,12 @@ def mesh_surface(cad, *, size: float | None = None, vertices: int | None = None,
         Size near every CAD edge (intersections, leading/trailing edges, tip)
         as a fraction of H.
     curvature : int
-        Elements per 2 pi of curvature (gmsh's ``Mesh.MeshSizeFromCurvature``:
-        leading edges, fuselage nose); 0 (default) sizes by H and the edges only.
+        Elements per 2 pi of curvature (spacing at most 2 pi R / N: leading
+        edges, fuselage nose), from cadadapt's own principal curvatures
+        (:mod:`cadadapt.grid.curvature`; gmsh's ``Mesh.MeshSizeFromCurvature``
+        stalled on the bundled F6); 0 (default) sizes by H and the edges
+        only. Work in progress: N > 0 still has gmsh run past 6 minutes on
+        the bundled F6.
     face_sizes : dict of int to float, optional
         Size at the corner points of given faces (gmsh point sizes; the
         interior follows by interpolation). ``size_on`` is the stronger form.
@@ -898,6 +960,14 @@ def mesh_surface(cad, *, size: float | None = None, vertices: int | None = None,
         area = float(geometry.area.sum())
 
         default = size is None and vertices is None
+        min_size = MIN_SPACING_OVER_EDGE_TOLERANCE * cad.edge_tolerance
+        bend = None
+        if curvature:
+            # Not finer than 5 edge tolerances (closer curve nodes are one
+            # point of the CAD).
+            with stage("mesh", "sampling the faces' curvature"):
+                bend = curvature_samples(cad, geometry, int(curvature), min_size)
+        made: dict = {}
         thin = (THIN_FACE_WIDTHS if default else THIN_FACE_WIDTHS_ASKED) if cell_bounds else 0.0
 
         def thin_faces(h):
@@ -915,9 +985,9 @@ def mesh_surface(cad, *, size: float | None = None, vertices: int | None = None,
                                    relax=relax)
 
         if default:
-            estimate = estimate_vertices(geometry, plan(geometry.extent / FACE_EXTENT_DIVISIONS), edge_factor)
+            estimate = estimate_vertices(geometry, plan(geometry.extent / FACE_EXTENT_DIVISIONS), edge_factor, bend)
         elif size is not None:
-            estimate = estimate_vertices(geometry, plan(size), edge_factor)
+            estimate = estimate_vertices(geometry, plan(size), edge_factor, bend)
         else:
             estimate = int(vertices)
         log.info("mesh: about %s vertices expected (%s)", f"{estimate:,}", option)
@@ -926,7 +996,6 @@ def mesh_surface(cad, *, size: float | None = None, vertices: int | None = None,
         gmsh.option.setNumber("Mesh.Algorithm", 6)
         gmsh.option.setNumber("Mesh.MaxNumThreads2D", 1)
         gmsh.option.setNumber("Mesh.RandomSeed", 1)
-        min_size = MIN_SPACING_OVER_EDGE_TOLERANCE * cad.edge_tolerance
         # The bounds at short curves and narrow corners (at that floor).
         bound = min_size if cell_bounds else None
         target = int(vertices) if vertices is not None else None
@@ -934,8 +1003,8 @@ def mesh_surface(cad, *, size: float | None = None, vertices: int | None = None,
         if default:
             h = plan(geometry.extent / FACE_EXTENT_DIVISIONS)
             t1 = time.perf_counter()
-            n = _generate_faces(gmsh, mapping, geometry, h, edge_factor, curvature,
-                                max(0.5 * edge_factor * float(h.min()), min_size), bound, overrides)
+            n = _generate_faces(gmsh, mapping, geometry, h, edge_factor, bend,
+                                max(0.5 * edge_factor * float(h.min()), min_size), bound, overrides, made=made)
             passes.append({"size": float(h.max()), "vertices": n, "seconds": time.perf_counter() - t1})
             log.info("gmsh: per-face sizes %.4g to %.4g, %d vertices", h.min(), h.max(), n)
             # A face left below the floor at the 5-tolerance spacing bound (a
@@ -946,8 +1015,8 @@ def mesh_surface(cad, *, size: float | None = None, vertices: int | None = None,
             if relax:
                 h = plan(geometry.extent / FACE_EXTENT_DIVISIONS, relax)
                 t1 = time.perf_counter()
-                n = _generate_faces(gmsh, mapping, geometry, h, edge_factor, curvature,
-                                    max(0.5 * edge_factor * float(h.min()), min_size), bound, overrides)
+                n = _generate_faces(gmsh, mapping, geometry, h, edge_factor, bend,
+                                    max(0.5 * edge_factor * float(h.min()), min_size), bound, overrides, made=made)
                 passes.append({"size": float(h.max()), "vertices": n, "seconds": time.perf_counter() - t1})
                 log.info("gmsh: faces %s below %d vertices at 5 edge tolerances, meshed again at 2.5: %d vertices",
                          ", ".join(map(str, sorted(relax))), min_face_vertices, n)
@@ -969,14 +1038,14 @@ def mesh_surface(cad, *, size: float | None = None, vertices: int | None = None,
                 faces at their own size (floor, thin, --size-on)."""
                 h = plan(size)
                 own = np.flatnonzero(h != size)
-                if len(own) or cell_bounds:
+                if len(own) or cell_bounds or (bend is not None and len(_relevant(bend, h, min_size))):
                     low = 0.5 * edge_factor * min(float(h.min()), smallest or math.inf)
-                    n = _generate_faces(gmsh, mapping, geometry, h, edge_factor, curvature,
+                    n = _generate_faces(gmsh, mapping, geometry, h, edge_factor, bend,
                                         max(low, min_size) if cell_bounds
                                         else max(low, min(min_size, edge_factor * float(h.min()))),
-                                        bound, overrides, thin_faces(h))
+                                        bound, overrides, thin_faces(h), made)
                 else:
-                    n = _generate(gmsh, size, edge_factor, curvature, smallest)
+                    n = _generate(gmsh, size, edge_factor, smallest)
                 return n, own, h
 
             best = None                          # (miss, H) of the closest pass
