@@ -28,7 +28,7 @@ METHODS = ("nurbs", "rbf")
 
 
 def mesh(cad, *, size: float | None = None, vertices: int | None = None, size_on=None,
-         tolerances: Tolerances = DEFAULT_TOLERANCES, return_report: bool = False, progress: bool | None = None):
+         curvature: int | None = None, tolerances: Tolerances = DEFAULT_TOLERANCES, return_report: bool = False, progress: bool | None = None):
     """Surface grid of ``cad`` by gmsh, association included.
 
     By default every face is sized by its own extent (bounding-box diagonal
@@ -48,6 +48,13 @@ def mesh(cad, *, size: float | None = None, vertices: int | None = None, size_on
         Element size on named faces: ``{"wing": 0.02, "4,5,6": 0.01, 7: 0.005}``
         (a component name, a face list as text, a face index or a tuple of
         indices; sizes in model units).
+    curvature : int, optional
+        Elements per 2 pi of the faces' curvature: each face's size is at
+        most 2 pi R / N over its most curved tenth, and a CAD edge its faces
+        bend sharply across (a leading edge) is spaced at 2 pi R / N
+        (:mod:`cadadapt.grid.curvature`); opt-in: default 0, off
+        (:data:`~cadadapt.grid.curvature.CURVATURE_ELEMENTS`, 16, is the
+        value measured, with the default sizes).
     return_report : bool
         Also return the meshing statistics (sizes, counts, timings, worst
         distance to the CAD).
@@ -64,7 +71,8 @@ def mesh(cad, *, size: float | None = None, vertices: int | None = None, size_on
     from .grid.mesh import mesh_surface
 
     with showing(progress):
-        m = mesh_surface(cad, size=size, vertices=vertices, size_on=size_on, tolerances=tolerances)
+        m = mesh_surface(cad, size=size, vertices=vertices, size_on=size_on, tolerances=tolerances,
+                         **({} if curvature is None else {"curvature": int(curvature)}))
     grid = m.to_pyvista()
     return (grid, m.stats) if return_report else grid
 

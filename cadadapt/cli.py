@@ -89,6 +89,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--size-on", action="append", default=[], type=_size_on, metavar="NAME_OR_FACES=H",
                    help="element size H on a component or faces, e.g. wing=0.02 or 4,5,6=0.01 or 4-6=0.01 "
                         "(repeatable; taken as given: a face left with fewer than 50 vertices is named in a warning)")
+    p.add_argument("--curvature", type=_curvature_elements, default=None, metavar="N",
+                   help="elements per 2 pi of the faces' curvature: spacing at most 2 pi R / N at a leading "
+                        "edge, a nose, a sphere (default 0: off, sizes by extent and edges only; 16 measured, with the "
+                        "default sizes)")
     p.add_argument("--json", action="store_true", help="print the meshing statistics as JSON")
     _add_component_option(p)
     _add_units_option(p)
@@ -212,6 +216,16 @@ def _positive_float(text):
     return x
 
 
+def _curvature_elements(text):
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if n < 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be 0 (off) or a number of elements per 2 pi")
+    return n
+
+
 def _positive_int(text):
     try:
         n = int(text)
@@ -255,7 +269,8 @@ def _cmd_mesh(args) -> int:
         size_on: dict = {}
         for key, h in args.size_on:
             size_on[key] = min(h, size_on.get(key, h))
-        grid, stats = mesh(cad, size=args.size, vertices=args.vertices, size_on=size_on, return_report=True)
+        grid, stats = mesh(cad, size=args.size, vertices=args.vertices, size_on=size_on, curvature=args.curvature,
+                           return_report=True)
         save_grid(grid, target)
         out.commit()
     if args.json:

@@ -12,6 +12,7 @@ import pytest
 
 import cadadapt as ca
 from cadadapt.cli import main
+from cadadapt.grid.curvature import CURVATURE_ELEMENTS
 from cadadapt.grid.mesh import MIN_FACE_VERTICES, mesh_surface, resolve_size_on
 
 from conftest import STEP_MODELS
@@ -48,6 +49,49 @@ def test_m6_defaults_resolve_the_wing_in_its_sphere(m6_default):
     # Each face at its own scale: the wing's elements far finer than the sphere's.
     h = np.asarray(m.stats["face_sizes"])
     assert h[wing].max() < 0.02 * h[cad.components["farfield"]].min()
+
+
+def facets(cad, m, faces):
+    """Largest angle (degrees) between the normals of two triangles sharing
+    an edge inside one of ``faces``, and the largest distance / L of a
+    triangle's centroid from its face (a chord's sagitta)."""
+    from cadadapt.cad.project import project_to_face
+    from cadadapt.grid.carrier import uv_on_face
+
+    p, t, tf = m.grid.points, m.grid.triangles, m.triangle_face
+    n = np.cross(p[t[:, 1]] - p[t[:, 0]], p[t[:, 2]] - p[t[:, 0]])
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    e = np.sort(np.vstack([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]]), axis=1)
+    owner = np.tile(np.arange(len(t)), 3)
+    order = np.lexsort((e[:, 1], e[:, 0]))
+    e, owner = e[order], owner[order]
+    same = np.flatnonzero((e[1:] == e[:-1]).all(axis=1))
+    a, b = owner[same], owner[same + 1]
+    inside = (tf[a] == tf[b]) & np.isin(tf[a], faces)
+    turn = np.degrees(np.arccos(np.clip(np.abs(np.einsum("ij,ij->i", n[a[inside]], n[b[inside]])), 0.0, 1.0)))
+    sagitta = 0.0
+    for f in faces:
+        sel = np.flatnonzero(tf == f)
+        uv = np.stack([uv_on_face(m.grid.association.faces, m.grid.association.uv, f, t[sel, k])
+                       for k in range(3)], axis=1).mean(axis=1)
+        _, d = project_to_face(cad.faces[f], p[t[sel]].mean(axis=1), uv)
+        sagitta = max(sagitta, float(d.max()) / cad.size)
+    return float(turn.max()), sagitta
+
+
+def test_m6_curvature_follows_the_leading_edge(cad_model, surface_mesh):
+    # The wing's upper and lower faces meet at its leading edge (a CAD
+    # edge, radius about 0.01 at the tip): with the curvature bounds (16
+    # elements per 2 pi, 22.5 degrees a triangle) the triangles there turn
+    # by at most 30.0 degrees and their chords lie within 2.6e-6 L of the
+    # wing; without them (the default sizes) 40.1 degrees and 1.3e-5 L.
+    cad = cad_model(M6)
+    m = surface_mesh(cad, curvature=CURVATURE_ELEMENTS)
+    wing = sorted(cad.components["body"], key=lambda f: -np.ptp(np.asarray(cad.faces[f].bbox), axis=0).sum())[:2]
+    turn, sagitta = facets(cad, m, wing)
+    print(f"M6 defaults, wing faces {wing}: largest turn {turn:.1f} deg, sagitta {sagitta:.2e} L")
+    assert turn <= 35.0
+    assert sagitta <= 5e-6
 
 
 @pytest.mark.parametrize("name", [
@@ -122,6 +166,20 @@ def test_cli_size_on_equals_the_api(cad_model, tmp_path, capsys):
     assert np.array_equal(np.asarray(grid.points), np.asarray(ref.points))
     assert main(["mesh", F6, "-o", str(tmp_path / "h.vtu"), "--size-on", "wing"]) == 2
     assert "expected NAME=H" in capsys.readouterr().err
+
+
+def test_cli_curvature_equals_the_api(cad_model, tmp_path, capsys):
+    cad = cad_model("hemisph-cyl.stp")
+    out = tmp_path / "g.vtu"
+    assert main(["mesh", str(cad.path), "-o", str(out), "--curvature", str(CURVATURE_ELEMENTS)]) == 0
+    grid = ca.load_grid(out)
+    ref = ca.mesh(cad, curvature=CURVATURE_ELEMENTS)
+    assert np.array_equal(np.asarray(grid.points), np.asarray(ref.points))
+    # The option reaches the sizing: off (the default) the grid is coarser
+    # (9,916 vertices for 11,654 measured).
+    assert ca.mesh(cad).n_points < ref.n_points
+    assert main(["mesh", str(cad.path), "-o", str(tmp_path / "h.vtu"), "--curvature", "-1"]) == 2
+    assert "--curvature" in capsys.readouterr().err
 
 
 def test_faces_left_with_few_vertices_are_named(cad_model, caplog, tmp_path, capsys):

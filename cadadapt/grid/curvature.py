@@ -1,19 +1,27 @@
 """Element sizes from the faces' curvature, computed from the exact surfaces.
 
 A curved region of radius R is meshed with at most ``2 pi R / N`` spacing
-(N elements per 2 pi of arc: a wing's leading edge, a fuselage's nose), by
-points on the faces where that size is finer than the face's own. gmsh's
-own option (``Mesh.MeshSizeFromCurvature``) is not used: it takes each
-curve's spacing from the largest curvature of the faces along it and does
-not grade it into the faces, so a thin blunt trailing edge (the bundled
-F6's, 0.2-0.55 wide, radius about half that) put the curves it shares with
-the wing at gmsh's smallest size (790-2,500 nodes on curves that had
-52-360), Frontal-Delaunay failed on the wing's faces next to them, gmsh
-fell back to MeshAdapt, and the grid had not finished after 5 minutes.
-Here the size follows each face's own principal curvatures, is never finer
-than the face's edges are at its thin-face bound (a face narrower than the
-circle is resolved across by its edges) nor than 5 edge tolerances, and
-grows away from the curved region by the grading of the other bounds.
+(N elements per 2 pi of arc). Two bounds, both on sizes the meshing already
+has (no extra gmsh points, no extra gmsh option):
+
+- per face: a face's size is at most 2 pi / (N k_f), k_f the curvature
+  exceeded on :data:`FACE_PEAK_AREA` of its area (a sphere, a fuselage, a
+  pipe), and
+- per curve: a CAD edge across which its faces bend sharply (a wing's
+  leading edge when the upper and lower surfaces meet there) is spaced at
+  most 2 pi / (N k_c), k_c exceeded on :data:`CURVE_PEAK_LENGTH` of its
+  length by the largest curvature of its faces within :data:`CURVE_BAND`
+  face sizes of it, held out to 1.5 / k_c from the edge and then graded
+  as the edges are.
+
+gmsh's own ``Mesh.MeshSizeFromCurvature`` is not used: it takes each curve's
+spacing from the largest curvature of its faces along it and does not
+grade it, so the bundled F6's wing surfaces, whose curvature spikes in the
+last 0.01 mm before the trailing edge (on 0.0002-0.4 mm^2 of 38,000), put
+the trailing-edge curves at gmsh's smallest size (360 -> 2,512 nodes),
+Frontal-Delaunay failed on the wing and gmsh crawled in MeshAdapt. The
+area fractions here leave such spikes, and the poles (a nose's tip, NaN),
+out.
 """
 
 from __future__ import annotations
@@ -23,23 +31,28 @@ from dataclasses import dataclass
 
 import numpy as np
 
-#: Elements per 2 pi of curvature by default: spacing at most 2 pi R / 20
-#: (an 18-degree turn of the normal per element, a chord's sagitta about
-#: R (1 - cos(9 deg)) = 0.012 R).
-CURVATURE_ELEMENTS = 20
+#: Elements per 2 pi of curvature by default: spacing at most 2 pi R / 16
+#: (a 22.5-degree turn of the normal per element, a chord's sagitta about
+#: R (1 - cos(11.25 deg)) = 0.019 R).
+CURVATURE_ELEMENTS = 16
 #: Samples per parameter direction of a face's first pass (its curvature
 #: is then sampled finer where the coarse cells are longer than the size).
 _COARSE = 33
 #: Most subdivisions of one coarse interval, and most samples on a face.
-_MAX_SPLIT = 64
-_MAX_SAMPLES = 400_000
-#: The curvature's size on a face is not below the size on its most
-#: curved this fraction of its area: peaks on less (a pole, a tail cone's
-#: tip, the F6 wing's last 0.01 mm before its trailing edge, where the
-#: sizes went down to the edge-tolerance floor on 0.0002-0.4 mm^2 of
-#: 38,000) are not chased; a leading edge of radius R on a chord c covers
-#: about pi R / 2 c of its face, so any real one is kept.
-PEAK_AREA = 1e-4
+_MAX_SPLIT = 32
+_MAX_SAMPLES = 200_000
+#: A face's curvature bound is the curvature exceeded on this fraction of
+#: its area: a face bent all over (a sphere, a cylinder) is sized by it, a
+#: face curved only along one edge (a wing surface at its leading edge,
+#: about pi R / 2 c of it) is left to the curve bound.
+FACE_PEAK_AREA = 0.1
+#: A curve's bound is the curvature exceeded along this fraction of its
+#: length by the largest of its faces' within CURVE_BAND of their sizes
+#: from it: a leading edge's smaller radii (towards the tip) set it, the
+#: F6's trailing-edge spikes (along at most 36 mm of 300-400) and a wing's
+#: leading edge at one end of a wing-body intersection do not.
+CURVE_PEAK_LENGTH = 0.25
+CURVE_BAND = 0.5
 #: A sample whose parametrisation has sqrt(EG - F^2) below this fraction
 #: of |Su| |Sv| (a pole, a degenerate edge) has no curvature of its own.
 _DEGENERATE = 1e-6
@@ -49,22 +62,21 @@ _POLE = 1e-3
 
 @dataclass(frozen=True)
 class CurvatureSamples:
-    """Points of the faces where the curvature asks for a size finer than
-    the faces'.
+    """Samples of the faces' largest principal curvature, inside the
+    trimmed faces, poles left out.
 
     Attributes
     ----------
     points : (K, 3) float
-    size : (K,) float
-        2 pi R / N at each point (R the smallest principal radius), not
-        below the face's lowest size (see :func:`curvature_samples`).
+    kappa : (K,) float
+        Largest principal curvature |k|max (1 / length).
     face : (K,) int
     area : (K,) float
-        The face area each point stands for (for the vertex estimate).
+        The face area each sample stands for.
     """
 
     points: np.ndarray
-    size: np.ndarray
+    kappa: np.ndarray
     face: np.ndarray
     area: np.ndarray
 
@@ -109,86 +121,137 @@ def _node_widths(t: np.ndarray) -> np.ndarray:
     return 0.5 * (np.r_[0.0, d] + np.r_[d, 0.0])
 
 
-def curvature_samples(cad, geometry, elements: int, lowest) -> CurvatureSamples:
-    """The points of every face where 2 pi R / ``elements`` is finer than
-    the face's extent (any size a face gets is below it), not below the
-    size on the face's most curved :data:`PEAK_AREA` of its area.
+def curvature_samples(cad, sizes, elements: int) -> CurvatureSamples:
+    """Curvature samples of every face, fine enough where 2 pi R /
+    ``elements`` is below the face's size.
 
     Each face is sampled on a 33 x 33 grid of its (u, v) box, then on the
     tensor grid that splits every interval whose cells are longer than the
-    curvature's size there (up to 64 parts, 400,000 samples a face), so a
-    leading edge a few tenths of a millimetre round is sampled at its own
-    size; samples outside the trimmed face or at a degenerate
-    parametrisation are dropped.
+    curvature's size there (up to 32 parts, 200,000 samples a face), so a
+    leading edge a few tenths of a millimetre round is sampled at about its
+    own size; samples outside the trimmed face or at a degenerate
+    parametrisation are dropped. A face whose curvature nowhere asks for
+    less than its size has only its coarse samples.
 
     Parameters
     ----------
     cad : CadModel
-    geometry : FaceGeometry
+    sizes : (F,) float
+        Each face's element size without the curvature.
     elements : int
         N, elements per 2 pi.
-    lowest : (F,) float
-        Lowest size on each face (the edge-tolerance floor, and the face's
-        thin-face bound at its edges): sizes are not taken below it.
 
     Returns
     -------
     CurvatureSamples
     """
-    pts, size, face_of, area = [], [], [], []
-    lowest = np.broadcast_to(np.asarray(lowest, dtype=float), (cad.n_faces,))
+    pts, kap, face_of, area = [], [], [], []
+    step = 2.0 * math.pi / elements
     for f, face in enumerate(cad.faces):
-        cap = float(geometry.extent[f])
+        cap = float(sizes[f])
         u0, u1, v0, v1 = face.uv_bounds
         u, v = np.linspace(u0, u1, _COARSE), np.linspace(v0, v1, _COARSE)
         uu, vv = np.meshgrid(u, v, indexing="ij")
         uv = np.c_[uu.ravel(), vv.ravel()]
         k = max_curvature(face, uv).reshape(_COARSE, _COARSE)
-        hk = np.where(np.isfinite(k) & (k > 0), (2.0 * math.pi / elements) / np.maximum(k, 1e-300), np.inf)
-        hk = np.maximum(hk, lowest[f])
-        if not (hk < cap).any():
-            continue
-        x = face.evaluate(uv).reshape(_COARSE, _COARSE, 3)
-        lu = np.linalg.norm(np.diff(x, axis=0), axis=2)              # (n-1, n)
-        lv = np.linalg.norm(np.diff(x, axis=1), axis=2)              # (n, n-1)
-        cell = np.minimum(np.minimum(hk[:-1, :-1], hk[1:, :-1]), np.minimum(hk[:-1, 1:], hk[1:, 1:]))
-        need = cell < cap
-        ku = np.where(need, np.maximum(lu[:, :-1], lu[:, 1:]) / cell, 1.0).max(axis=1)
-        kv = np.where(need, np.maximum(lv[:-1], lv[1:]) / cell, 1.0).max(axis=0)
-        ku, kv = np.clip(np.ceil(ku), 1, _MAX_SPLIT), np.clip(np.ceil(kv), 1, _MAX_SPLIT)
-        total = (ku.sum() + 1) * (kv.sum() + 1)
-        if total > _MAX_SAMPLES:
-            shrink = math.sqrt(_MAX_SAMPLES / total)
-            ku, kv = np.maximum(np.ceil(ku * shrink), 1), np.maximum(np.ceil(kv * shrink), 1)
-        u, v = _refined(u, ku), _refined(v, kv)
-        uu, vv = np.meshgrid(u, v, indexing="ij")
-        uv = np.c_[uu.ravel(), vv.ravel()]
-        k = max_curvature(face, uv)
-        hk = np.maximum(np.where(np.isfinite(k) & (k > 0), (2.0 * math.pi / elements) / np.maximum(k, 1e-300),
-                                 np.inf), lowest[f])
-        _, su, sv = face.evaluate(uv, 1)
+        hk = np.where(np.isfinite(k) & (k > 0), step / np.maximum(k, 1e-300), np.inf)
+        if (hk < cap).any():
+            x = face.evaluate(uv).reshape(_COARSE, _COARSE, 3)
+            lu = np.linalg.norm(np.diff(x, axis=0), axis=2)              # (n-1, n)
+            lv = np.linalg.norm(np.diff(x, axis=1), axis=2)              # (n, n-1)
+            cell = np.minimum(np.minimum(hk[:-1, :-1], hk[1:, :-1]), np.minimum(hk[:-1, 1:], hk[1:, 1:]))
+            need = cell < cap
+            ku = np.where(need, np.maximum(lu[:, :-1], lu[:, 1:]) / cell, 1.0).max(axis=1)
+            kv = np.where(need, np.maximum(lv[:-1], lv[1:]) / cell, 1.0).max(axis=0)
+            ku, kv = np.clip(np.ceil(ku), 1, _MAX_SPLIT), np.clip(np.ceil(kv), 1, _MAX_SPLIT)
+            total = (ku.sum() + 1) * (kv.sum() + 1)
+            if total > _MAX_SAMPLES:
+                shrink = math.sqrt(_MAX_SAMPLES / total)
+                ku, kv = np.maximum(np.ceil(ku * shrink), 1), np.maximum(np.ceil(kv * shrink), 1)
+            u, v = _refined(u, ku), _refined(v, kv)
+            uu, vv = np.meshgrid(u, v, indexing="ij")
+            uv = np.c_[uu.ravel(), vv.ravel()]
+            k = max_curvature(face, uv)
+        k = k.ravel()
+        x, su, sv = face.evaluate(uv, 1)
         da = np.linalg.norm(np.cross(su, sv), axis=1) * np.outer(_node_widths(u), _node_widths(v)).ravel()
-        keep = np.flatnonzero(hk < cap)
+        keep = np.flatnonzero(np.isfinite(k))
         keep = keep[face.contains(uv[keep], exact=False)]
-        if not len(keep):
-            continue
-        order = keep[np.argsort(hk[keep], kind="stable")]
-        at = np.searchsorted(np.cumsum(da[order]), PEAK_AREA * float(geometry.area[f]))
-        hk[keep] = np.maximum(hk[keep], hk[order[min(at, len(order) - 1)]])
-        pts.append(face.evaluate(uv[keep]))
-        size.append(hk[keep])
+        pts.append(x[keep])
+        kap.append(k[keep])
         face_of.append(np.full(len(keep), f))
         area.append(da[keep])
-    if not pts:
-        return CurvatureSamples(np.zeros((0, 3)), np.zeros(0), np.zeros(0, dtype=int), np.zeros(0))
-    return CurvatureSamples(np.vstack(pts), np.concatenate(size), np.concatenate(face_of), np.concatenate(area))
+    return CurvatureSamples(np.vstack(pts), np.concatenate(kap), np.concatenate(face_of), np.concatenate(area))
 
 
-def thinned(points: np.ndarray, spacing: float) -> np.ndarray:
-    """Indices of ``points`` (K, 3), one in each cube of side ``spacing``
-    (the first in order): a distance field through them is within
-    ``spacing`` of one through all."""
-    cell = np.floor(points / spacing).astype(np.int64)
-    _, first = np.unique(cell, axis=0, return_index=True)
-    return np.sort(first)
+def _exceeded_on(kappa: np.ndarray, area: np.ndarray, fraction: float) -> float:
+    """The curvature exceeded on ``fraction`` of the samples' total area."""
+    if not len(kappa):
+        return 0.0
+    order = np.argsort(-kappa, kind="stable")
+    cum = np.cumsum(area[order])
+    return float(kappa[order[min(np.searchsorted(cum, fraction * cum[-1]), len(order) - 1)]])
 
+
+def face_bounds(samples: CurvatureSamples, n_faces: int, elements: int) -> np.ndarray:
+    """Each face's curvature bound 2 pi / (N k_f), k_f exceeded on
+    :data:`FACE_PEAK_AREA` of its sampled area (inf where flat).
+
+    Returns
+    -------
+    (F,) float
+    """
+    out = np.full(n_faces, np.inf)
+    for f in range(n_faces):
+        sel = samples.face == f
+        k = _exceeded_on(samples.kappa[sel], samples.area[sel], FACE_PEAK_AREA)
+        if k > 0:
+            out[f] = 2.0 * math.pi / (elements * k)
+    return out
+
+
+def curve_bounds(samples: CurvatureSamples, polylines: dict, curve_faces: dict, sizes, elements: int) -> dict:
+    """Each curve's curvature bound 2 pi / (N k_c), k_c exceeded along
+    :data:`CURVE_PEAK_LENGTH` of the curve by the largest curvature of the
+    samples of its faces within ``CURVE_BAND`` sizes of it that are
+    nearest each of its points (a point with none counts as flat);
+    curves with no such samples are left out.
+
+    Parameters
+    ----------
+    samples : CurvatureSamples
+    polylines : dict of int to (P, 3) float
+        Points along each curve, closer than a tenth of the band.
+    curve_faces : dict of int to list of int
+        Faces each curve bounds.
+    sizes : (F,) float
+        Each face's element size without the curvature.
+    elements : int
+
+    Returns
+    -------
+    dict of int to float
+        Curve -> largest spacing along it.
+    """
+    from scipy.spatial import cKDTree
+
+    by_face = {f: np.flatnonzero(samples.face == f) for f in np.unique(samples.face).tolist()}
+    out = {}
+    for c, line in sorted(polylines.items()):
+        faces = [f for f in curve_faces.get(c, ()) if f in by_face]
+        if not faces or len(line) < 2:
+            continue
+        band = CURVE_BAND * float(min(sizes[f] for f in faces))
+        sel = np.concatenate([by_face[f] for f in faces])
+        lo, hi = line.min(axis=0) - band, line.max(axis=0) + band
+        sel = sel[((samples.points[sel] >= lo) & (samples.points[sel] <= hi)).all(axis=1)]
+        if not len(sel):
+            continue
+        d, at = cKDTree(line).query(samples.points[sel], distance_upper_bound=band)
+        near = np.isfinite(d)
+        along = np.zeros(len(line))
+        np.maximum.at(along, at[near], samples.kappa[sel[near]])
+        k = _exceeded_on(along, np.ones(len(line)), CURVE_PEAK_LENGTH)
+        if k > 0:
+            out[c] = 2.0 * math.pi / (elements * k)
+    return out

@@ -32,7 +32,7 @@ from ..resources import check_memory
 from ..cad.pairs import nearest_common_points, solve_points
 from .carrier import SLOTS, SurfaceGrid, uv_on_face
 from .cells import normal_signs, unwrap_corners
-from .curvature import CurvatureSamples, curvature_samples, thinned
+from .curvature import CURVE_BAND, curvature_samples, curve_bounds, face_bounds
 from ..tolerances import DEFAULT_TOLERANCES, Tolerances
 
 log = logging.getLogger(__name__)
@@ -181,6 +181,10 @@ MIN_FLOOR_SPACING_OVER_EDGE_TOLERANCE = 2.5
 #: Growth of the element size per unit distance from a curve finer than
 #: the faces around it.
 GRADING = 0.25
+#: A face's curvature bound is not below its size without it over this:
+#: a face curved all over is finer, but not without end (a pipe's bend
+#: of radius 0.1 its length).
+CURVATURE_DIVISIONS = 8.0
 #: Area of a vertex's share of equilateral triangles of side h: sqrt(3)/2 h^2.
 _AREA_PER_VERTEX = math.sqrt(3.0) / 2.0
 
@@ -287,14 +291,17 @@ def _size_for_count(geometry: FaceGeometry, count: float, edge_factor: float) ->
 
 
 def plan_face_sizes(geometry: FaceGeometry, base, *, edge_tolerance: float, edge_factor: float,
-                    given=None, min_vertices: int = MIN_FACE_VERTICES, thin_faces: float = 0.0, relax=None):
+                    given=None, min_vertices: int = MIN_FACE_VERTICES, thin_faces: float = 0.0, relax=None,
+                    bend=None):
     """Element size of every face: ``base`` (the default extent / 30, the
     user's size or the size a vertex count gives), made finer where the
     face would get fewer than about 80 vertices (counting the ones on its
     edges), but not below its extent / 400, and (``thin_faces``) fine
     enough that its edge spacing is at most ``thin_faces`` of its mean
-    widths (a thin face's triangles across it keep their angles); never
-    below 5 edge tolerances at its edges (2.5 on the faces ``relax``).
+    widths (a thin face's triangles across it keep their angles), and
+    at most its curvature bound ``bend`` (but not below ``base`` /
+    :data:`CURVATURE_DIVISIONS`); never below 5 edge tolerances at its
+    edges (2.5 on the faces ``relax``).
 
     Parameters
     ----------
@@ -318,6 +325,9 @@ def plan_face_sizes(geometry: FaceGeometry, base, *, edge_tolerance: float, edge
         Faces whose edge spacing may go down to 2.5 edge tolerances: a
         meshing at 5 left them below the floor (a sliver a few
         tolerances wide).
+    bend : (F,) float, optional
+        Each face's curvature bound, 2 pi / (N k_f)
+        (:func:`cadadapt.grid.curvature.face_bounds`).
 
     Returns
     -------
@@ -329,6 +339,8 @@ def plan_face_sizes(geometry: FaceGeometry, base, *, edge_tolerance: float, edge
     if min_vertices > 0:
         floor = _size_for_count(geometry, _FLOOR_MARGIN * min_vertices, edge_factor)
         h = np.minimum(h, np.maximum(floor, geometry.extent / THIN_FACE_DIVISIONS))
+    if bend is not None:
+        h = np.minimum(h, np.maximum(bend, base / CURVATURE_DIVISIONS))
     if relax is not None:
         lowest[np.asarray(relax, dtype=int)] = MIN_FLOOR_SPACING_OVER_EDGE_TOLERANCE * edge_tolerance / edge_factor
     if thin_faces > 0:
@@ -338,21 +350,17 @@ def plan_face_sizes(geometry: FaceGeometry, base, *, edge_tolerance: float, edge
     return np.maximum(h, lowest)
 
 
-def estimate_vertices(geometry: FaceGeometry, h, edge_factor: float, bend: CurvatureSamples | None = None) -> int:
+def estimate_vertices(geometry: FaceGeometry, h, edge_factor: float, bent: dict | None = None) -> int:
     """About how many vertices the sizes ``h`` (F,) give: each face's area
     over a vertex's share of triangles at its size, plus, along each of
     its curves (length l, size h_c, the finest of the curve's faces), the
     band of the edge refinement (ef h_c to h_c over 4 h_c: about 13 l /
     h_c) and the grading from h_c up to the face's h (l / (sqrt(3)/2 g)
-    (1 / h_c - 1 / h)); a face holds at most its area at the edge size;
-    plus, where the curvature samples ``bend`` ask for a size s below the
-    face's, the area each stands for at s instead of h."""
+    (1 / h_c - 1 / h)), or, at a curve ``bent`` holds at spacing s out to
+    d (curve -> (s, d)) if more, l d / (sqrt(3)/2 s^2) and the grading
+    from s; a face holds at most its area at the edge size."""
     h = np.asarray(h, dtype=float)
-    extra = 0.0
-    if bend is not None:
-        use = _relevant(bend, h, 0.0)
-        s, hf = bend.size[use], h[bend.face[use]]
-        extra = float((bend.area[use] * (1.0 / s ** 2 - 1.0 / hf ** 2)).sum() / _AREA_PER_VERTEX)
+    bent = bent or {}
     curve_h: dict[int, float] = {}
     for f, cs in enumerate(geometry.curves):
         for c in cs:
@@ -362,10 +370,15 @@ def estimate_vertices(geometry: FaceGeometry, h, edge_factor: float, bend: Curva
         face = geometry.area[f] / (_AREA_PER_VERTEX * h[f] ** 2)
         for c in cs:
             length, hc = geometry.curve_length[c], curve_h[c]
-            face += 13.0 * length / hc + length / (_AREA_PER_VERTEX * GRADING) * max(1.0 / hc - 1.0 / h[f], 0.0)
+            edge = 13.0 * length / hc + length / (_AREA_PER_VERTEX * GRADING) * max(1.0 / hc - 1.0 / h[f], 0.0)
+            if c in bent and bent[c][0] < hc:
+                s, d = bent[c]
+                edge = max(edge, length * d / (_AREA_PER_VERTEX * s * s)
+                           + length / (_AREA_PER_VERTEX * GRADING) * max(1.0 / s - 1.0 / h[f], 0.0))
+            face += edge
         finest = min((curve_h[c] for c in cs), default=h[f])
         n += min(face, geometry.area[f] / (_AREA_PER_VERTEX * (edge_factor * finest) ** 2))
-    return int(min(n + extra, 1e18))
+    return int(min(n, 1e18))
 
 
 def _corner_widths(gmsh, mapping: dict[int, int], geometry: FaceGeometry, floor: float,
@@ -419,8 +432,8 @@ def _graded(field, distance: int, size: float, big: float, start: float) -> int:
 
 
 def _set_face_fields(gmsh, mapping: dict[int, int], geometry: FaceGeometry, h, edge_factor: float,
-                     bend: CurvatureSamples | None, min_size: float, floor: float | None = None, given=(),
-                     thin=(), made: dict | None = None) -> None:
+                     min_size: float, floor: float | None = None, given=(), thin=(),
+                     bent: dict | None = None) -> None:
     """Background size field for per-face sizes ``h`` (F,): each face's
     own size inside it, and at every curve the finest size of its faces
     times ``edge_factor`` (at most 1.5 times a short curve's length: its
@@ -435,14 +448,15 @@ def _set_face_fields(gmsh, mapping: dict[int, int], geometry: FaceGeometry, h, e
     corners and the short curves of theirs alone set no bound. On each
     curve of the faces ``thin`` the spacing is at most
     :data:`THIN_LOCAL_WIDTHS` times the distance to the face's curves that
-    share no end with it (the face's local width). Where the curvature
-    samples ``bend`` ask for less than their face's size, that size out to
-    its own distance from them, growing by GRADING (gmsh's points made for
-    them are kept in ``made``, sample -> point tag, across passes)."""
+    share no end with it (the face's local width). ``bent`` (curve ->
+    spacing s, distance d) holds a curve its faces bend sharply across at
+    s out to d, growing by GRADING beyond (the curvature's curve bound,
+    :func:`cadadapt.grid.curvature.curve_bounds`)."""
     h = np.asarray(h, dtype=float)
     big = float(h.max())
     gmsh.option.setNumber("Mesh.MeshSizeMax", big)
-    # gmsh's own curvature sizing stalls (see cadadapt.grid.curvature).
+    # gmsh's own curvature sizing stalls (cadadapt.grid.curvature): the
+    # faces' and curves' curvature bounds are in ``h`` and ``bent``.
     gmsh.option.setNumber("Mesh.MeshSizeFromCurvature", 0)
     # The sizes interpolated from the boundary would spread a fine edge's
     # size over a whole coarse face; the grading below does it by distance.
@@ -529,8 +543,24 @@ def _set_face_fields(gmsh, mapping: dict[int, int], geometry: FaceGeometry, h, e
                 field.setNumber(r, "InField", e)
                 field.setNumbers(r, "CurvesList", [c])
                 parts.append(r)
-    if bend is not None and made is not None:
-        parts += _curvature_fields(gmsh, bend, h, big, min_size, made)
+    if bent:
+        # A curve its faces bend sharply across (a leading edge) at its
+        # curvature spacing s = 2 pi / (N k) out to 1.5 / k (the bend of a
+        # circular arc's first 86 degrees), then growing by GRADING;
+        # curves grouped by s as above.
+        bins: dict[int, list] = {}
+        for c, (s, _) in sorted(bent.items()):
+            if c in bounded and s < curve_h.get(c, 0.0):
+                bins.setdefault(int(math.floor(4.0 * math.log2(s))), []).append(c)
+        for _, cs in sorted(bins.items()):
+            s = max(min(bent[c][0] for c in cs), min_size)
+            d = field.add("Distance")
+            field.setNumbers(d, "CurvesList", cs)
+            # Samples along the curves a spacing apart: the distance is
+            # the curve's to within the spacing held.
+            field.setNumber(d, "Sampling", int(min(max(max(geometry.curve_length[c] for c in cs) / s, 100),
+                                                   20000)))
+            parts.append(_graded(field, d, s, big, min(bent[c][1] for c in cs)))
     for tag, f in sorted(mapping.items()):
         if h[f] < big:
             k = field.add("Constant")
@@ -544,41 +574,35 @@ def _set_face_fields(gmsh, mapping: dict[int, int], geometry: FaceGeometry, h, e
     field.setAsBackgroundMesh(m)
 
 
-#: Curvature samples grouped by size in bins of 2^(1/2) (each at its
-#: finest): a few distance fields, over-refined by at most that.
-_CURVATURE_BINS_PER_OCTAVE = 2
-
-
-def _relevant(bend: CurvatureSamples, h, min_size: float) -> np.ndarray:
-    """Samples whose size is finer than their face's ``h`` (F,), with their
-    sizes not below ``min_size`` (gmsh's smallest)."""
-    return np.flatnonzero(np.maximum(bend.size, min_size) < np.asarray(h)[bend.face])
-
-
-def _curvature_fields(gmsh, bend: CurvatureSamples, h, big: float, min_size: float, made: dict) -> list:
-    """Threshold fields of the curvature samples finer than their faces:
-    per bin of size s, s out to 2 s from a sample (thinned to one per cube
-    of 2 s), growing by GRADING; their tags. The samples become gmsh
-    points (discrete, not meshed into any face; ``made`` keeps them)."""
-    field = gmsh.model.mesh.field
-    use = _relevant(bend, h, min_size)
-    size = np.maximum(bend.size[use], min_size)
-    key = np.floor(_CURVATURE_BINS_PER_OCTAVE * np.log2(size)).astype(np.int64)
-    parts = []
-    for b in np.unique(key):
-        sel = use[key == b]
-        s = float(np.maximum(bend.size[sel], min_size).min())
-        sel = sel[thinned(bend.points[sel], 2.0 * s)]
-        tags = []
-        for i in sel.tolist():
-            if i not in made:
-                made[i] = gmsh.model.addDiscreteEntity(0)
-                gmsh.model.setCoordinates(made[i], *bend.points[i].tolist())
-            tags.append(made[i])
-        d = field.add("Distance")
-        field.setNumbers(d, "PointsList", tags)
-        parts.append(_graded(field, d, s, big, 2.0 * s))
-    return parts
+def _curvature_bounds(gmsh, cad, geometry: FaceGeometry, h, elements: int, edge_factor: float,
+                      min_size: float):
+    """The faces' and curves' curvature bounds at ``elements`` (N) per 2 pi
+    (:mod:`cadadapt.grid.curvature`), for faces sized ``h`` (F,) without
+    them: (F,) sizes (inf where flat) and curve -> (spacing s, distance
+    held 1.5 / k). A curve's spacing is not below 5 edge tolerances nor
+    its finest face's size over :data:`CURVATURE_DIVISIONS`."""
+    samples = curvature_samples(cad, h, elements)
+    bend = face_bounds(samples, cad.n_faces, elements)
+    h = np.minimum(h, np.maximum(bend, h / CURVATURE_DIVISIONS))
+    faces_of: dict[int, list] = {}
+    for f, cs in enumerate(geometry.curves):
+        for c in cs:
+            faces_of.setdefault(c, []).append(f)
+    lines = {}
+    for c, length in geometry.curve_length.items():
+        if length > min_size and c in faces_of:
+            # Points half a band apart (each stands for that length; the
+            # distance to them is the curve's to a quarter of the band).
+            band = CURVE_BAND * float(min(h[f] for f in faces_of[c]))
+            lo, hi = gmsh.model.getParametrizationBounds(1, c)
+            t = np.linspace(lo[0], hi[0], int(min(max(2.0 * length / band, 20), 20000)))
+            lines[c] = np.asarray(gmsh.model.getValue(1, c, t), dtype=float).reshape(-1, 3)
+    bent = {}
+    for c, s in curve_bounds(samples, lines, faces_of, h, elements).items():
+        hc = float(min(h[f] for f in faces_of[c]))
+        if s < hc:
+            bent[c] = (max(s, min_size, hc / CURVATURE_DIVISIONS), 1.5 * elements * s / (2.0 * math.pi))
+    return bend, bent
 
 
 def _set_sizes(gmsh, h: float, edge_factor: float, smallest: float | None = None) -> None:
@@ -610,16 +634,15 @@ def _generate(gmsh, size, edge_factor, smallest=None) -> int:
     return len(gmsh.model.mesh.getNodes()[0])
 
 
-def _generate_faces(gmsh, mapping, geometry, h, edge_factor, bend, min_size, floor=None, given=(),
-                    thin=(), made=None) -> int:
-    """Mesh all surfaces at the per-face sizes ``h`` (F,) (and the
-    curvature samples ``bend``); return the vertex count (the curvature's
-    gmsh points, one node each, left out)."""
+def _generate_faces(gmsh, mapping, geometry, h, edge_factor, min_size, floor=None, given=(),
+                    thin=(), bent=None) -> int:
+    """Mesh all surfaces at the per-face sizes ``h`` (F,) and the curves'
+    curvature spacings ``bent``; return the vertex count."""
     gmsh.model.mesh.clear()
-    _set_face_fields(gmsh, mapping, geometry, h, edge_factor, bend, min_size, floor, given, thin, made)
+    _set_face_fields(gmsh, mapping, geometry, h, edge_factor, min_size, floor, given, thin, bent)
     with stage("mesh", f"gmsh meshing {len(mapping)} faces at sizes {h.min():.4g} to {h.max():.4g}"):
         gmsh.model.mesh.generate(2)
-    return len(gmsh.model.mesh.getNodes()[0]) - len(made or ())
+    return len(gmsh.model.mesh.getNodes()[0])
 
 
 def _interior_nodes(gmsh, mapping, faces) -> int:
@@ -650,14 +673,7 @@ def _extract(gmsh, mapping: dict[int, int]):
             tri = np.searchsorted(tags, np.asarray(en, dtype=np.int64)).reshape(-1, 3)
             tris.append(np.c_[tri, np.full(len(tri), face)])
     tris = np.vstack(tris)
-    node_idx = np.concatenate(node_idx)
-    # Only the surfaces' nodes: the curvature's points (discrete, sizing
-    # only) have a node each on no surface.
-    used = np.unique(node_idx)
-    new = np.full(len(tags), -1, dtype=np.int64)
-    new[used] = np.arange(len(used))
-    return (coords[used], new[tris[:, :3]], tris[:, 3], new[node_idx], np.concatenate(node_face),
-            np.vstack(node_uv))
+    return coords, tris[:, :3], tris[:, 3], np.concatenate(node_idx), np.concatenate(node_face), np.vstack(node_uv)
 
 
 def _associate_nodes(n, node_idx, node_face, node_uv):
@@ -896,12 +912,18 @@ def mesh_surface(cad, *, size: float | None = None, vertices: int | None = None,
         Size near every CAD edge (intersections, leading/trailing edges, tip)
         as a fraction of H.
     curvature : int
-        Elements per 2 pi of curvature (spacing at most 2 pi R / N: leading
-        edges, fuselage nose), from cadadapt's own principal curvatures
-        (:mod:`cadadapt.grid.curvature`; gmsh's ``Mesh.MeshSizeFromCurvature``
-        stalled on the bundled F6); 0 (default) sizes by H and the edges
-        only. Work in progress: N > 0 still has gmsh run past 6 minutes on
-        the bundled F6.
+        N, elements per 2 pi of the faces' curvature (opt-in; 0, the
+        default, off; :data:`~cadadapt.grid.curvature.CURVATURE_ELEMENTS`
+        = 16 the value measured), from the exact surfaces (:mod:`cadadapt.grid.curvature`): each face's size is
+        at most 2 pi / (N k), k exceeded on a tenth of its area (not below
+        its size without it / :data:`CURVATURE_DIVISIONS`), and a curve its
+        faces bend sharply across (a leading edge) is spaced at most that
+        along a quarter of its length, out to 1.5 / k, then graded (not below
+        its finest face's size / 8 nor 5 edge tolerances). With ``size`` or
+        ``vertices`` the bounds bind on most faces (the coarse F6 at size 60:
+        5 times the vertices, 10 times the time): meant for the default
+        sizes. gmsh's ``Mesh.MeshSizeFromCurvature`` is never used
+        (it stalled on the bundled F6).
     face_sizes : dict of int to float, optional
         Size at the corner points of given faces (gmsh point sizes; the
         interior follows by interpolation). ``size_on`` is the stronger form.
@@ -960,14 +982,6 @@ def mesh_surface(cad, *, size: float | None = None, vertices: int | None = None,
         area = float(geometry.area.sum())
 
         default = size is None and vertices is None
-        min_size = MIN_SPACING_OVER_EDGE_TOLERANCE * cad.edge_tolerance
-        bend = None
-        if curvature:
-            # Not finer than 5 edge tolerances (closer curve nodes are one
-            # point of the CAD).
-            with stage("mesh", "sampling the faces' curvature"):
-                bend = curvature_samples(cad, geometry, int(curvature), min_size)
-        made: dict = {}
         thin = (THIN_FACE_WIDTHS if default else THIN_FACE_WIDTHS_ASKED) if cell_bounds else 0.0
 
         def thin_faces(h):
@@ -978,16 +992,29 @@ def mesh_surface(cad, *, size: float | None = None, vertices: int | None = None,
             at = h <= THIN_FACE_WIDTHS_ASKED * geometry.width / edge_factor * (1 + 1e-12)
             return [f for f in np.flatnonzero(at).tolist() if f not in overrides]
 
+        bend = None                      # (F,) the faces' curvature bounds
+        bent: dict = {}                  # curve -> (spacing, distance held)
+
         def plan(h, relax=None):
             base = np.broadcast_to(np.asarray(h, dtype=float), (cad.n_faces,))
             return plan_face_sizes(geometry, base, edge_tolerance=cad.edge_tolerance, edge_factor=edge_factor,
                                    given=overrides, min_vertices=int(min_face_vertices), thin_faces=thin,
-                                   relax=relax)
+                                   relax=relax, bend=bend)
+
+        min_size = MIN_SPACING_OVER_EDGE_TOLERANCE * cad.edge_tolerance
+        if curvature:
+            with stage("mesh", "sampling the faces' curvature"):
+                bend, bent = _curvature_bounds(gmsh, cad, geometry, plan(size or geometry.extent
+                                                                          / FACE_EXTENT_DIVISIONS),
+                                               int(curvature), edge_factor, min_size)
+            bend = np.where(np.isin(np.arange(cad.n_faces), list(overrides)), np.inf, bend)
+            log.info("mesh: curvature (%d elements per 2 pi) bounds %d faces and %d curves", int(curvature),
+                     int(np.isfinite(bend).sum()), len(bent))
 
         if default:
-            estimate = estimate_vertices(geometry, plan(geometry.extent / FACE_EXTENT_DIVISIONS), edge_factor, bend)
+            estimate = estimate_vertices(geometry, plan(geometry.extent / FACE_EXTENT_DIVISIONS), edge_factor, bent)
         elif size is not None:
-            estimate = estimate_vertices(geometry, plan(size), edge_factor, bend)
+            estimate = estimate_vertices(geometry, plan(size), edge_factor, bent)
         else:
             estimate = int(vertices)
         log.info("mesh: about %s vertices expected (%s)", f"{estimate:,}", option)
@@ -1003,8 +1030,8 @@ def mesh_surface(cad, *, size: float | None = None, vertices: int | None = None,
         if default:
             h = plan(geometry.extent / FACE_EXTENT_DIVISIONS)
             t1 = time.perf_counter()
-            n = _generate_faces(gmsh, mapping, geometry, h, edge_factor, bend,
-                                max(0.5 * edge_factor * float(h.min()), min_size), bound, overrides, made=made)
+            n = _generate_faces(gmsh, mapping, geometry, h, edge_factor,
+                                max(0.5 * edge_factor * float(h.min()), min_size), bound, overrides, bent=bent)
             passes.append({"size": float(h.max()), "vertices": n, "seconds": time.perf_counter() - t1})
             log.info("gmsh: per-face sizes %.4g to %.4g, %d vertices", h.min(), h.max(), n)
             # A face left below the floor at the 5-tolerance spacing bound (a
@@ -1015,8 +1042,8 @@ def mesh_surface(cad, *, size: float | None = None, vertices: int | None = None,
             if relax:
                 h = plan(geometry.extent / FACE_EXTENT_DIVISIONS, relax)
                 t1 = time.perf_counter()
-                n = _generate_faces(gmsh, mapping, geometry, h, edge_factor, bend,
-                                    max(0.5 * edge_factor * float(h.min()), min_size), bound, overrides, made=made)
+                n = _generate_faces(gmsh, mapping, geometry, h, edge_factor,
+                                    max(0.5 * edge_factor * float(h.min()), min_size), bound, overrides, bent=bent)
                 passes.append({"size": float(h.max()), "vertices": n, "seconds": time.perf_counter() - t1})
                 log.info("gmsh: faces %s below %d vertices at 5 edge tolerances, meshed again at 2.5: %d vertices",
                          ", ".join(map(str, sorted(relax))), min_face_vertices, n)
@@ -1038,12 +1065,12 @@ def mesh_surface(cad, *, size: float | None = None, vertices: int | None = None,
                 faces at their own size (floor, thin, --size-on)."""
                 h = plan(size)
                 own = np.flatnonzero(h != size)
-                if len(own) or cell_bounds or (bend is not None and len(_relevant(bend, h, min_size))):
+                if len(own) or cell_bounds or bent:
                     low = 0.5 * edge_factor * min(float(h.min()), smallest or math.inf)
-                    n = _generate_faces(gmsh, mapping, geometry, h, edge_factor, bend,
+                    n = _generate_faces(gmsh, mapping, geometry, h, edge_factor,
                                         max(low, min_size) if cell_bounds
                                         else max(low, min(min_size, edge_factor * float(h.min()))),
-                                        bound, overrides, thin_faces(h), made)
+                                        bound, overrides, thin_faces(h), bent)
                 else:
                     n = _generate(gmsh, size, edge_factor, smallest)
                 return n, own, h
