@@ -52,9 +52,9 @@ def mesh(cad, *, size: float | None = None, vertices: int | None = None, size_on
         Elements per 2 pi of the faces' curvature: each face's size is at
         most 2 pi R / N over its most curved tenth, and a CAD edge its faces
         bend sharply across (a leading edge) is spaced at 2 pi R / N
-        (:mod:`cadadapt.grid.curvature`); opt-in: default 0, off
-        (:data:`~cadadapt.grid.curvature.CURVATURE_ELEMENTS`, 16, is the
-        value measured, with the default sizes).
+        (:mod:`cadadapt.grid.curvature`). Default
+        :data:`~cadadapt.grid.curvature.CURVATURE_ELEMENTS` (16) with the
+        default sizes, off with ``size`` or ``vertices``; 0 turns it off.
     return_report : bool
         Also return the meshing statistics (sizes, counts, timings, worst
         distance to the CAD).

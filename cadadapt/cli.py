@@ -91,8 +91,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "(repeatable; taken as given: a face left with fewer than 50 vertices is named in a warning)")
     p.add_argument("--curvature", type=_curvature_elements, default=None, metavar="N",
                    help="elements per 2 pi of the faces' curvature: spacing at most 2 pi R / N at a leading "
-                        "edge, a nose, a sphere (default 0: off, sizes by extent and edges only; 16 measured, with the "
-                        "default sizes)")
+                        "edge, a nose, a sphere (default 16 with the default sizes, off with --size or --vertices; "
+                        "0 turns it off)")
     p.add_argument("--json", action="store_true", help="print the meshing statistics as JSON")
     _add_component_option(p)
     _add_units_option(p)

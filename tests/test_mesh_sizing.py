@@ -81,17 +81,22 @@ def facets(cad, m, faces):
 
 def test_m6_curvature_follows_the_leading_edge(cad_model, surface_mesh):
     # The wing's upper and lower faces meet at its leading edge (a CAD
-    # edge, radius about 0.01 at the tip): with the curvature bounds (16
-    # elements per 2 pi, 22.5 degrees a triangle) the triangles there turn
-    # by at most 30.0 degrees and their chords lie within 2.6e-6 L of the
-    # wing; without them (the default sizes) 40.1 degrees and 1.3e-5 L.
+    # edge, radius about 0.01 at the tip): with the default sizes, whose
+    # curvature bounds are on (16 elements per 2 pi, 22.5 degrees a
+    # triangle), the triangles there turn by at most 30.0 degrees and their
+    # chords lie within 2.6e-6 L of the wing; with the bounds off 40.1
+    # degrees and 1.3e-5 L.
     cad = cad_model(M6)
-    m = surface_mesh(cad, curvature=CURVATURE_ELEMENTS)
     wing = sorted(cad.components["body"], key=lambda f: -np.ptp(np.asarray(cad.faces[f].bbox), axis=0).sum())[:2]
+    m = surface_mesh(cad)
+    assert m.stats["curvature_elements"] == CURVATURE_ELEMENTS
     turn, sagitta = facets(cad, m, wing)
     print(f"M6 defaults, wing faces {wing}: largest turn {turn:.1f} deg, sagitta {sagitta:.2e} L")
     assert turn <= 35.0
     assert sagitta <= 5e-6
+    turn0, sagitta0 = facets(cad, surface_mesh(cad, curvature=0), wing)
+    print(f"M6 curvature off: largest turn {turn0:.1f} deg, sagitta {sagitta0:.2e} L")
+    assert turn0 > 35.0 and sagitta0 > 5e-6
 
 
 @pytest.mark.parametrize("name", [
@@ -175,9 +180,10 @@ def test_cli_curvature_equals_the_api(cad_model, tmp_path, capsys):
     grid = ca.load_grid(out)
     ref = ca.mesh(cad, curvature=CURVATURE_ELEMENTS)
     assert np.array_equal(np.asarray(grid.points), np.asarray(ref.points))
-    # The option reaches the sizing: off (the default) the grid is coarser
-    # (9,916 vertices for 11,654 measured).
-    assert ca.mesh(cad).n_points < ref.n_points
+    # The default sizes have it on; off (0) the grid is coarser (9,916
+    # vertices for 11,654 measured); a given size has it off unless asked.
+    assert np.array_equal(np.asarray(ca.mesh(cad).points), np.asarray(ref.points))
+    assert ca.mesh(cad, curvature=0).n_points < ref.n_points
     assert main(["mesh", str(cad.path), "-o", str(tmp_path / "h.vtu"), "--curvature", "-1"]) == 2
     assert "--curvature" in capsys.readouterr().err
 

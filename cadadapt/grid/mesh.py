@@ -32,7 +32,7 @@ from ..resources import check_memory
 from ..cad.pairs import nearest_common_points, solve_points
 from .carrier import SLOTS, SurfaceGrid, uv_on_face
 from .cells import normal_signs, unwrap_corners
-from .curvature import CURVE_BAND, curvature_samples, curve_bounds, face_bounds
+from .curvature import CURVATURE_ELEMENTS, CURVE_BAND, curvature_samples, curve_bounds, face_bounds
 from ..tolerances import DEFAULT_TOLERANCES, Tolerances
 
 log = logging.getLogger(__name__)
@@ -883,7 +883,7 @@ def _orient(cad, points, tris, tri_face, faces, uv):
 
 
 def mesh_surface(cad, *, size: float | None = None, vertices: int | None = None,
-                 edge_factor: float = 0.35, curvature: int = 0, max_passes: int = 4,
+                 edge_factor: float = 0.35, curvature: int | None = None, max_passes: int = 4,
                  face_sizes: dict | None = None, size_on=None, min_face_vertices: int = MIN_FACE_VERTICES,
                  cell_bounds: bool = True, tolerances: Tolerances = DEFAULT_TOLERANCES) -> SurfaceMesh:
     """Triangulate every face of ``cad`` with gmsh, association included.
@@ -911,19 +911,21 @@ def mesh_surface(cad, *, size: float | None = None, vertices: int | None = None,
     edge_factor : float
         Size near every CAD edge (intersections, leading/trailing edges, tip)
         as a fraction of H.
-    curvature : int
-        N, elements per 2 pi of the faces' curvature (opt-in; 0, the
-        default, off; :data:`~cadadapt.grid.curvature.CURVATURE_ELEMENTS`
-        = 16 the value measured), from the exact surfaces (:mod:`cadadapt.grid.curvature`): each face's size is
-        at most 2 pi / (N k), k exceeded on a tenth of its area (not below
-        its size without it / :data:`CURVATURE_DIVISIONS`), and a curve its
+    curvature : int, optional
+        N, elements per 2 pi of the faces' curvature, from the exact
+        surfaces (:mod:`cadadapt.grid.curvature`): each face's size is at
+        most 2 pi / (N k), k exceeded on a tenth of its area (not below its
+        size without it / :data:`CURVATURE_DIVISIONS`), and a curve its
         faces bend sharply across (a leading edge) is spaced at most that
-        along a quarter of its length, out to 1.5 / k, then graded (not below
-        its finest face's size / 8 nor 5 edge tolerances). With ``size`` or
-        ``vertices`` the bounds bind on most faces (the coarse F6 at size 60:
-        5 times the vertices, 10 times the time): meant for the default
-        sizes. gmsh's ``Mesh.MeshSizeFromCurvature`` is never used
-        (it stalled on the bundled F6).
+        along a quarter of its length, out to 1.5 / k, then graded (not
+        below its finest face's size / 8 nor 5 edge tolerances). Default:
+        :data:`~cadadapt.grid.curvature.CURVATURE_ELEMENTS` (16) with the
+        default sizes, 0 (off) with ``size`` or ``vertices``, where the
+        bounds would bind on most faces (the coarse F6 at size 60: 5 times
+        the vertices, 10 times the time); 0 turns it off. gmsh's
+        ``Mesh.MeshSizeFromCurvature`` is never used (it stalled on the
+        bundled F6: a curvature spike in the wing's last 0.01 mm before
+        its trailing edge put whole curves at the smallest size).
     face_sizes : dict of int to float, optional
         Size at the corner points of given faces (gmsh point sizes; the
         interior follows by interpolation). ``size_on`` is the stronger form.
@@ -1002,6 +1004,8 @@ def mesh_surface(cad, *, size: float | None = None, vertices: int | None = None,
                                    relax=relax, bend=bend)
 
         min_size = MIN_SPACING_OVER_EDGE_TOLERANCE * cad.edge_tolerance
+        if curvature is None:
+            curvature = CURVATURE_ELEMENTS if default else 0
         if curvature:
             with stage("mesh", "sampling the faces' curvature"):
                 bend, bent = _curvature_bounds(gmsh, cad, geometry, plan(size or geometry.extent
@@ -1166,7 +1170,8 @@ def mesh_surface(cad, *, size: float | None = None, vertices: int | None = None,
                         "gives them (kept as given); a finer size there, or the default sizes, avoid them",
                         len(bad), SLIVER_DEG, float(angle[bad].min()), ", ".join(map(str, names)))
     stats = {
-        "size": size, "face_sizes": [float(x) for x in h], "estimated_vertices": estimate,
+        "size": size, "curvature_elements": int(curvature), "face_sizes": [float(x) for x in h],
+        "estimated_vertices": estimate,
         "vertices_per_face": per_face.tolist(), "faces_below_min_vertices": few.tolist(), "passes": passes, "n_vertices": len(points), "n_triangles": len(tris),
         "n_edge_vertices": int((grid.association.n_faces == 2).sum()),
         "n_corner_vertices": int((grid.association.n_faces == 3).sum()),
