@@ -691,7 +691,16 @@ def component_distances(cad, points, tree: SeedTree, components, member, band, *
         on its component, never hide that it is off: a component the slots
         do not name, or name with a point too far, is measured afresh.
     accept : (N, C) float, optional
-        Default: every valid witness is taken.
+        Where a witness is at most this, it stands without the fresh
+        measure, which could lower the distance by up to as much. Default
+        0: only a witness that puts the point exactly on S(u, v) stands
+        alone. An association's (u, v) need not be the vertex's foot point
+        (where two faces meet at a shallow angle, their common point that
+        :func:`~cadadapt.adaptation.setup.settle_edges` gives an edge vertex
+        may lie along the edge from it: 7.7e-6 L at the ONERA M6's wing tip,
+        whose foot point is 3e-11 L away), so taking every witness would
+        state the input's distance as that far off; the check then counts
+        a measure that high as the input's own and allows as much.
 
     Returns
     -------
@@ -716,7 +725,7 @@ def component_distances(cad, points, tree: SeedTree, components, member, band, *
             continue
         w_d, w_face, w_uv = _witness(cad, points, idx, comp_faces, witness, band)
         if witness is not None:
-            ok = np.isfinite(w_d) & (w_d <= (np.inf if accept is None else accept[idx, k]))
+            ok = np.isfinite(w_d) & (w_d <= (0.0 if accept is None else accept[idx, k]))
             dist[idx[ok], k], nearest[idx[ok], k], foot[idx[ok], k] = w_d[ok], w_face[ok], w_uv[ok]
             idx, w_d, w_face, w_uv = idx[~ok], w_d[~ok], w_face[~ok], w_uv[~ok]
             if not len(idx):

@@ -305,7 +305,10 @@ class Setup:
     input_cad_distance : (N, C) float
         That fresh distance of each vertex to each of its components on the
         undeformed CAD (NaN where not a member): the input's own accuracy,
-        which the validity check discounts.
+        which the validity check discounts. A projection; the association's
+        (u, v) only lower it, and stand alone only where they put the vertex
+        exactly on its face (an edge vertex's (u, v) are its faces' common
+        point, which may lie along the edge from it).
     input_foot : ((N, C) int, (N, C, 2) float)
         The nearest face of each component and the foot point on it, from
         that measure: the check's seeds on the deformed CAD (fewer

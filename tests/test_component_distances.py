@@ -1,0 +1,201 @@
+"""The validity check's own measure of a vertex's distance to its component
+(:func:`cadadapt.adaptation.associate.component_distances`, through
+:class:`cadadapt.adaptation.setup.Setup` and
+:func:`cadadapt.adaptation.check.cad_distances`) on real files with
+collapsed or nearly collapsed edges: the ONERA M6's wing tip (boundary
+curves of 2e-6 L), the hemisphere-cylinder's poles.
+
+What the set-up measures is the input's own deviation, which the check
+discounts and bounds the adapted grid by: measured too high, it would let
+an adapted grid that far off pass as valid. The ONERA M6 meshed as the
+notebook meshes it has edge vertices at the wing tip whose (u, v), once
+solved to their faces' common point, lie 2.3e-3 (7.7e-6 L) along the edge
+from the vertex, which is 3e-11 L from both faces: that distance stood as
+the vertex's own (issue 17).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from cadadapt.adaptation.associate import component_distances
+from cadadapt.adaptation.check import cad_distances
+from cadadapt.adaptation.setup import Setup, trim_band
+from cadadapt.adaptation.slots import evaluate_slot
+
+#: The ONERA M6 as the notebook's ``mesh_model(cad, 5000)`` meshes it: the far
+#: field at L / 20, the wing at its own size (gmsh's cell bounds on).
+M6 = "onera-m6-sharp-te.stp"
+M6_MESH = {"size": 15.0, "face_sizes": {i: 0.05 for i in range(2, 12)}, "cell_bounds": True}
+HEMISPHERE = "hemisph-cyl.stp"
+HEMISPHERE_MESH = {"vertices": 3000, "cell_bounds": True}
+CASES = [pytest.param(M6, M6_MESH, id="onera-m6"), pytest.param(HEMISPHERE, HEMISPHERE_MESH, id="hemisph-cyl")]
+
+
+@pytest.fixture(scope="module")
+def case(cad_model, surface_mesh):
+    """``case(name, mesh)``: (cad, the mesher's grid, its Setup), once per module."""
+    built = {}
+
+    def get(name, mesh):
+        if name not in built:
+            cad = cad_model(name)
+            grid = surface_mesh(cad, **mesh).grid
+            built[name] = cad, grid, Setup.build(cad, grid)
+        return built[name]
+
+    return get
+
+
+def _own_distance(cad, grid) -> np.ndarray:
+    """(N, 3) |P - S(u, v)| of each vertex on each face of the mesher's own
+    association (inf in empty slots): what the grid itself shows of its
+    distance to each face."""
+    a = grid.association
+    own = np.full(a.faces.shape, np.inf)
+    for slot in range(a.faces.shape[1]):
+        idx = np.flatnonzero(a.faces[:, slot] >= 0)
+        own[idx, slot] = np.linalg.norm(evaluate_slot(cad, a.faces, a.uv, slot, idx) - grid.points[idx], axis=1)
+    return own
+
+
+def _near_collapsed_edges(cad, points, length=1e-5, count=200) -> np.ndarray:
+    """Indices of the ``count`` points nearest a face's boundary curve (an
+    iso-line at a bound of its (u, v) range) shorter than ``length`` L,
+    nearest first."""
+    t = np.linspace(0.0, 1.0, 201)
+    ends = []
+    for f in cad.faces:
+        u0, u1, v0, v1 = f.uv_bounds
+        for uv in (np.c_[np.full_like(t, u0), v0 + t * (v1 - v0)], np.c_[np.full_like(t, u1), v0 + t * (v1 - v0)],
+                   np.c_[u0 + t * (u1 - u0), np.full_like(t, v0)], np.c_[u0 + t * (u1 - u0), np.full_like(t, v1)]):
+            x = f.evaluate(uv)
+            if np.linalg.norm(np.diff(x, axis=0), axis=1).sum() < length * cad.size:
+                ends.append(x[100])
+    assert ends, "the file has no collapsed edge: the test would test nothing"
+    d = np.linalg.norm(points[:, None, :] - np.asarray(ends)[None, :, :], axis=2).min(axis=1)
+    return np.argsort(d, kind="stable")[:count]
+
+
+def _occt_distance(cad, points, faces) -> np.ndarray:
+    """(n,) OCCT's distance (``BRepExtrema_DistShapeShape``) of each point
+    to the nearest of the trimmed ``faces``: the reference, independent of
+    cadadapt's projection and trimming test."""
+    from OCP.BRepBuilderAPI import BRepBuilderAPI_MakeVertex
+    from OCP.BRepExtrema import BRepExtrema_DistShapeShape
+    from OCP.gp import gp_Pnt
+
+    out = np.full(len(points), np.inf)
+    for k, p in enumerate(points):
+        vertex = BRepBuilderAPI_MakeVertex(gp_Pnt(*map(float, p))).Vertex()
+        for f in faces:
+            ext = BRepExtrema_DistShapeShape(vertex, cad.faces[f]._occ_face)
+            assert ext.IsDone()
+            out[k] = min(out[k], ext.Value())
+    return out
+
+
+@pytest.mark.parametrize("name, mesh", CASES)
+def test_every_vertex_is_measured_within_its_own_distance(case, name, mesh):
+    # The input's deviation the check discounts is no more than what the
+    # mesher's own (u, v) show (a point of a trimmed face of the component
+    # that far from the vertex), and the fresh measure alone (no (u, v) at
+    # all) finds as much: at the collapsed edges too.
+    cad, grid, setup = case(name, mesh)
+    L = cad.size
+    own = _own_distance(cad, grid)
+    a = grid.association
+    col = {c: k for k, c in enumerate(setup.components)}
+    fresh, _, _ = component_distances(cad, grid.points, setup.seed_tree, setup.component_faces, setup.member,
+                                      trim_band(cad, setup.tolerances))
+    for slot in range(a.faces.shape[1]):
+        idx = np.flatnonzero(a.faces[:, slot] >= 0)
+        k = np.array([col[setup.face_component[f]] for f in a.faces[idx, slot]])
+        bound = own[idx, slot] + 1e-10 * L
+        assert setup.member[idx, k].all()
+        measured = setup.input_cad_distance[idx, k]
+        worst = int(np.argmax(measured - bound))
+        assert measured[worst] <= bound[worst], (
+            f"vertex {idx[worst]} on faces {a.faces[idx[worst]]}: measured {measured[worst] / L:.2e} L, "
+            f"its own (u, v) {own[idx[worst], slot] / L:.2e} L")
+        assert np.all(fresh[idx, k] <= bound), name
+    # The input's deviation is the mesher's, at most 1e-9 L on these files.
+    assert np.nanmax(setup.input_cad_distance) <= 1e-9 * L
+
+
+def _moved_off(case, name, mesh, d_over_L):
+    """Vertices beside the collapsed edges (on edges and corners first, whose
+    (u, v) are their faces' common point), moved off by d along their first
+    face's normal: (setup, vertices, their component, measured distance and
+    face, OCCT's distance to the component's trimmed faces)."""
+    cad, grid, setup = case(name, mesh)
+    a = setup.grid.association
+    near = _near_collapsed_edges(cad, grid.points, count=400)
+    rng = np.random.default_rng(17)
+    near = np.r_[near[a.n_faces[near] >= 2][:30], rng.permutation(near[a.n_faces[near] < 2])[:30]]
+    normals = np.zeros((len(near), 3))
+    for f in np.unique(a.faces[near, 0]):
+        sel = np.flatnonzero(a.faces[near, 0] == f)
+        _, su, sv = cad.faces[f].evaluate(a.uv[near[sel], 0], 1)
+        # Where the parametrisation collapses (a pole: Su or Sv vanishing)
+        # Su x Sv is round-off: no normal to move along.
+        nu, nv = np.linalg.norm(su, axis=1), np.linalg.norm(sv, axis=1)
+        ok = np.minimum(nu, nv) > 1e-6 * np.maximum(nu, nv)
+        normals[sel[ok]] = cad.faces[f].normal(a.uv[near[sel[ok]], 0])
+    keep = normals.any(axis=1)
+    near, normals = near[keep], normals[keep]
+    assert len(near) >= 20 and (a.n_faces[near] >= 2).sum() >= 5 and (a.n_faces[near] == 1).sum() >= 5
+    moved = grid.points.copy()
+    moved[near] += d_over_L * cad.size * normals
+    dist, face = cad_distances(setup, cad, moved, a.uv)
+    k = np.nanargmax(np.where(setup.member[near], dist[near], -np.inf), axis=1)
+    reference = np.array([_occt_distance(cad, moved[[i]], setup.component_faces[c])[0] for i, c in zip(near, k)])
+    return setup, near, k, dist[near, k], face[near, k], reference
+
+
+@pytest.mark.parametrize("d_over_L", [1e-8, 1e-6])
+@pytest.mark.parametrize("name, mesh", CASES)
+def test_a_vertex_moved_off_beside_a_collapsed_edge_is_measured_off(case, name, mesh, d_over_L):
+    # The check is not blind at the collapsed edges: vertices inside a face
+    # there, moved off by d, are measured as far off as OCCT has them, and
+    # that far beyond the input; no vertex (on an edge or a corner either)
+    # is measured farther than OCCT has it, nor its excess over the input
+    # below zero (it was -7.7e-6 L at the M6's tip edge: the input's measure
+    # was the distance to its faces' common point).
+    setup, near, k, measured, nearest, reference = _moved_off(case, name, mesh, d_over_L)
+    L = setup.cad.size
+    d = d_over_L * L
+    inside = setup.grid.association.n_faces[near] == 1
+    excess = measured - setup.input_cad_distance[near, k]
+    assert np.all(reference >= 0.1 * d)
+    worst = int(np.argmin(np.where(inside, excess / reference, np.inf)))
+    assert excess[worst] >= 0.9 * reference[worst], (
+        f"vertex {near[worst]} moved {d_over_L:.0e} L off: measured {measured[worst] / L:.2e} L, "
+        f"{excess[worst] / L:.2e} L beyond the input's {setup.input_cad_distance[near[worst], k[worst]] / L:.2e} L "
+        f"(OCCT: {reference[worst] / L:.2e} L)")
+    # To the file's gaps: where its faces meet only to their tolerance (at
+    # the M6's tip corner 6e-10 L apart), the face beside may be that much
+    # nearer than OCCT's exact distance.
+    assert np.abs(measured - reference)[inside].max() <= 1e-9 * L + 1e-6 * d
+    # On an edge OCCT measures to the edge's own curve too, which the file
+    # puts within its tolerance of the faces.
+    faces = setup.grid.association.faces[near]
+    seam = np.zeros(len(near))
+    for a in range(3):
+        for b in range(a + 1, 3):
+            both = (faces[:, a] >= 0) & (faces[:, b] >= 0)
+            seam[both] = np.maximum(seam[both], setup.cad.pair_tolerance(faces[both, a], faces[both, b]))
+    assert np.all(measured <= reference + 1e-9 * L + 2.0 * seam)
+    assert np.all(excess >= -1e-10 * L)
+
+
+@pytest.mark.xfail(strict=True, reason="open: the measure's trimming band (trim_band, 2e-5 L) counts a foot on a "
+                   "face's untrimmed surface up to 2e-5 L beyond its boundary, so a vertex moved off a sharp edge "
+                   "along the other face's normal is measured on that extension: 2e-17 L for 1e-8 L at "
+                   "hemisph-cyl's 90-degree edge of faces 1 and 2, 0.45 d beside the M6's tip face 10")
+@pytest.mark.parametrize("name, mesh", CASES)
+def test_a_vertex_moved_off_a_sharp_edge_is_measured_off(case, name, mesh):
+    setup, near, k, measured, nearest, reference = _moved_off(case, name, mesh, 1e-8)
+    excess = measured - setup.input_cad_distance[near, k]
+    assert np.all(excess >= 0.9 * reference)
