@@ -140,16 +140,14 @@ def executed_onera(tmp_path_factory):
                 N_VERTICES=5000)
 
 
-def _assert_adapted(s, plain_rbf_off_cad: bool = True, input_accuracy: bool = False):
+def _assert_adapted(s, plain_rbf_off_cad: bool = True):
     for method in ("nurbs", "rbf"):
         assert s["valid"][method], method
-        # ``input_accuracy``: or no farther than the check measured the input
-        # (on the ONERA M6 the check measures a vertex at the wing tip's
-        # degenerate corner 2.3e-3 from its component, 7.7e-6 L, where its own
-        # faces are 1e-8 away: an open defect of that measurement, named on
-        # issue 17; the adapted vertex did not move).
-        limit = max(1e-9, (1 + 1e-9) * s["input_cad_deviation_over_L"][method]) if input_accuracy else 1e-9
-        assert s["cad_deviation_over_L"][method] <= limit, method
+        # On the CAD to 1e-9 L, and so was the input as the check measured it
+        # (on the ONERA M6, 6.9e-10 L: gmsh's vertices between the wing's
+        # faces at the tip, which the file leaves apart by up to 1.4e-9 L).
+        assert s["input_cad_deviation_over_L"][method] <= 1e-9, method
+        assert s["cad_deviation_over_L"][method] <= 1e-9, method
         assert s["n_inverted"][method] == 0, method
         assert s["n_covered"][method] == 0, method
     # The bump really moved the surface, and at the junction.
@@ -187,7 +185,7 @@ def test_notebook_runs_on_the_onera_m6(executed_onera):
     assert s["bump"]["component"] == "body"
     assert s["bump"]["fixed_faces"] == s["components"]["symmetry"]
     assert 0.5 < s["bump"]["chord"] < 1.5          # the M6's root chord, not the sphere
-    _assert_adapted(s, plain_rbf_off_cad=False, input_accuracy=True)
+    _assert_adapted(s, plain_rbf_off_cad=False)
     _assert_sized(s["sizing"], "body", 100.0)      # the wing, not the sphere, gets the vertices
     for name in s["pictures"]:
         from cadadapt.viz import is_blank
