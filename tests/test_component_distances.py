@@ -49,14 +49,24 @@ def case(cad_model, surface_mesh):
 
 
 def _own_distance(cad, grid) -> np.ndarray:
-    """(N, 3) |P - S(u, v)| of each vertex on each face of the mesher's own
-    association (inf in empty slots): what the grid itself shows of its
-    distance to each face."""
+    """(N, 3) what the grid itself shows of each vertex's distance to each
+    face of the mesher's own association (inf in empty slots): |P - S(u, v)|
+    where the trimmed face holds (u, v) (OCCT's classifier); where it does
+    not (an edge vertex's (u, v) a hair beyond the face's edge), S(u, v) is
+    no point of the face: OCCT's distance to the trimmed face stands, plus
+    the face's edge tolerance (OCCT measures to the edges' 3-D curves,
+    which the file puts within it of the face's surface at its pcurves:
+    1.4e-10 L to OCCT, 4.3e-10 L to the surface, at the M6's trailing-edge
+    tip, its edge tolerance 6e-8 L)."""
     a = grid.association
     own = np.full(a.faces.shape, np.inf)
     for slot in range(a.faces.shape[1]):
         idx = np.flatnonzero(a.faces[:, slot] >= 0)
         own[idx, slot] = np.linalg.norm(evaluate_slot(cad, a.faces, a.uv, slot, idx) - grid.points[idx], axis=1)
+        for f in np.unique(a.faces[idx, slot]):
+            sel = idx[a.faces[idx, slot] == f]
+            out = sel[~cad.faces[f].contains(a.uv[sel, slot], tol=0.0, exact=True)]
+            own[out, slot] = _occt_distance(cad, grid.points[out], [f]) + cad.pair_tolerance(f, f)
     return own
 
 
@@ -120,8 +130,18 @@ def test_every_vertex_is_measured_within_its_own_distance(case, name, mesh):
             f"vertex {idx[worst]} on faces {a.faces[idx[worst]]}: measured {measured[worst] / L:.2e} L, "
             f"its own (u, v) {own[idx[worst], slot] / L:.2e} L")
         assert np.all(fresh[idx, k] <= bound), name
-    # The input's deviation is the mesher's, at most 1e-9 L on these files.
-    assert np.nanmax(setup.input_cad_distance) <= 1e-9 * L
+    # The input's deviation is the mesher's, at most 1e-9 L on these files
+    # inside the faces; on their edges as much more as the file leaves its
+    # faces apart there (its edge's tolerance: an edge vertex on both
+    # untrimmed surfaces is 2.3e-8 L off the trimmed symmetry plane of
+    # hemisph-cyl, whose edge tolerance is 3.7e-8 L; OCCT has it so too).
+    inside = a.n_faces == 1
+    assert np.nanmax(setup.input_cad_distance[inside]) <= 1e-9 * L
+    allowed = 1e-9 * L + cad.pair_tolerance(a.faces[:, 0], a.faces[:, 0])
+    for slot in range(1, a.faces.shape[1]):
+        has = a.faces[:, slot] >= 0
+        allowed[has] = np.maximum(allowed[has], 1e-9 * L + cad.pair_tolerance(a.faces[has, 0], a.faces[has, slot]))
+    assert np.all(np.nan_to_num(setup.input_cad_distance[~inside], nan=0.0) <= allowed[~inside, None])
 
 
 def _moved_off(case, name, mesh, d_over_L):
@@ -190,10 +210,6 @@ def test_a_vertex_moved_off_beside_a_collapsed_edge_is_measured_off(case, name, 
     assert np.all(excess >= -1e-10 * L)
 
 
-@pytest.mark.xfail(strict=True, reason="open: the measure's trimming band (trim_band, 2e-5 L) counts a foot on a "
-                   "face's untrimmed surface up to 2e-5 L beyond its boundary, so a vertex moved off a sharp edge "
-                   "along the other face's normal is measured on that extension: 2e-17 L for 1e-8 L at "
-                   "hemisph-cyl's 90-degree edge of faces 1 and 2, 0.45 d beside the M6's tip face 10")
 @pytest.mark.parametrize("name, mesh", CASES)
 def test_a_vertex_moved_off_a_sharp_edge_is_measured_off(case, name, mesh):
     setup, near, k, measured, nearest, reference = _moved_off(case, name, mesh, 1e-8)

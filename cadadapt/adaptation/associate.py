@@ -650,7 +650,7 @@ def _join_faces(cad, points, result, others, accuracy, tolerances) -> dict:
 
 
 def component_distances(cad, points, tree: SeedTree, components, member, band, *, seeds=None, witness=None,
-                        accept=None, tolerances: Tolerances = DEFAULT_TOLERANCES):
+                        accept=None, trimmed=None, tolerances: Tolerances = DEFAULT_TOLERANCES):
     """Fresh distance of each point to each of its components: the nearest
     trimmed face of the component, found without any (u, v) the point carries.
 
@@ -661,6 +661,15 @@ def component_distances(cad, points, tree: SeedTree, components, member, band, *
     the undecided counting as inside); the smallest distance wins. This is
     the measure the validity check trusts: a vertex that an association left
     on one side of a junction is still measured against the other.
+
+    The band decides which faces a point may be on, not how far it is from
+    them: on a face whose trimming stands (``trimmed``), a foot outside the
+    trimming (exactly: OCCT's classifier near the loops) is no point of the
+    face, and the distance is to the face's boundary instead
+    (:meth:`~cadadapt.cad.model.Face.trimmed_distance`): a vertex moved off a
+    sharp edge along the other face's normal has its foot on the first
+    face's extension, as near as the move is small (2e-17 L for a move of
+    1e-8 L at a 90-degree edge), and is that far off the face's edge.
 
     Parameters
     ----------
@@ -719,11 +728,15 @@ def component_distances(cad, points, tree: SeedTree, components, member, band, *
     nearest = np.full((n, c), -1, dtype=np.int64)
     foot = np.full((n, c, 2), np.nan)
     band = np.asarray(band, dtype=float)
+    trimmed = np.ones(cad.n_faces, dtype=bool) if trimmed is None else np.asarray(trimmed, dtype=bool)
+    # Near a loop, the boundary's distance stands without OCCT's classifier
+    # where it exceeds the foot's by no more than this.
+    slack = 0.1 * tolerances.absolute("on_cad", L)
     for k, comp_faces in enumerate(components):
         idx = np.flatnonzero(member[:, k])
         if not len(idx):
             continue
-        w_d, w_face, w_uv = _witness(cad, points, idx, comp_faces, witness, band)
+        w_d, w_face, w_uv = _witness(cad, points, idx, comp_faces, witness, band, trimmed, slack)
         if witness is not None:
             ok = np.isfinite(w_d) & (w_d <= (0.0 if accept is None else accept[idx, k]))
             dist[idx[ok], k], nearest[idx[ok], k], foot[idx[ok], k] = w_d[ok], w_face[ok], w_uv[ok]
@@ -755,6 +768,9 @@ def component_distances(cad, points, tree: SeedTree, components, member, band, *
                                                max_iter=tolerances.newton_max_iter, tol_dist=1e-15 * L,
                                                retry_within=band[f])
                 inside = face.contains(fuv[sel], tol=band[f], metric=_metric(face, fuv[sel]), exact=False)
+                if trimmed[f] and inside.any():
+                    fd[inside] = face.trimmed_distance(points[idx[pid[sel[inside]]]], fuv[sel[inside]], fd[inside],
+                                                       slack)
                 d[sel] = np.where(inside, fd, np.inf)
             done[which] = True
 
@@ -775,10 +791,12 @@ def component_distances(cad, points, tree: SeedTree, components, member, band, *
     return dist, nearest, foot
 
 
-def _witness(cad, points, idx, comp_faces, witness, band):
+def _witness(cad, points, idx, comp_faces, witness, band, trimmed, slack):
     """Per point of ``idx``: the smallest |P - S(u, v)| over its witness
     slots on faces of the component whose (u, v) the trimmed face holds
-    (inf where none), with that face and (u, v)."""
+    to ``band`` (inf where none), with that face and (u, v); on the
+    ``trimmed`` faces, where the trimming does not hold (u, v) exactly, the
+    distance to the face's boundary instead."""
     n = len(idx)
     w_d = np.full(n, np.inf)
     w_face = np.full(n, -1, dtype=np.int64)
@@ -797,7 +815,10 @@ def _witness(cad, points, idx, comp_faces, witness, band):
             x, su, sv = face.evaluate(u, 1)
             d = np.linalg.norm(x - points[idx[sel]], axis=1)
             metric = np.c_[np.linalg.norm(su, axis=1), np.linalg.norm(sv, axis=1)]
-            d = np.where(face.contains(u, tol=band[f], metric=metric, exact=False), d, np.inf)
+            inside = face.contains(u, tol=band[f], metric=metric, exact=False)
+            if trimmed[f] and inside.any():
+                d[inside] = face.trimmed_distance(points[idx[sel[inside]]], u[inside], d[inside], slack)
+            d = np.where(inside, d, np.inf)
             better = d < w_d[sel]
             w_d[sel[better]], w_face[sel[better]], w_uv[sel[better]] = d[better], f, u[better]
     return w_d, w_face, w_uv

@@ -423,7 +423,8 @@ def cad_distances(setup, dcad, points, uv=None, faces=None):
     the intersection: on deformed faces and on the faces that share an edge
     with a deformed face of another component, the band grows by the
     largest pole move; for the junction's own vertices (on the new
-    intersection) those faces' trimming does not count.
+    intersection) those faces' trimming does not count. On every other face
+    a foot beyond the trimming is measured to the face's boundary.
 
     Parameters
     ----------
@@ -458,6 +459,9 @@ def cad_distances(setup, dcad, points, uv=None, faces=None):
                 if x in deformed and setup.face_component[x] != setup.face_component[y]:
                     stale.add(y)
         band[list(stale)] += move
+    # Elsewhere the trimming stands: a foot beyond it is measured to the
+    # face's boundary, not on the surface's extension.
+    trimmed = ~np.isin(np.arange(dcad.n_faces), list(stale))
     tree = setup.seed_tree.deformed(dcad)
     # The adapted (u, v) are witnesses only: a point of a trimmed deformed
     # face within the input's distance (plus half the limit) of the vertex
@@ -470,7 +474,7 @@ def cad_distances(setup, dcad, points, uv=None, faces=None):
     member[junction] = False
     dist, face, _ = component_distances(dcad, points, tree, setup.component_faces, member, band,
                                         seeds=setup.input_foot, witness=witness, accept=accept,
-                                        tolerances=setup.tolerances)
+                                        trimmed=trimmed, tolerances=setup.tolerances)
     if junction.any():
         # The junction's vertices lie on the new intersection, which the
         # deformation moved off the trimming curves of the faces beside it
@@ -482,7 +486,7 @@ def cad_distances(setup, dcad, points, uv=None, faces=None):
         only[junction] = setup.member[junction]
         dj, fj, _ = component_distances(dcad, points, tree, setup.component_faces, only, jband,
                                         seeds=setup.input_foot, witness=witness, accept=accept,
-                                        tolerances=setup.tolerances)
+                                        trimmed=trimmed, tolerances=setup.tolerances)
         dist[junction], face[junction] = dj[junction], fj[junction]
     return dist, face
 

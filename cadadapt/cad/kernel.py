@@ -38,6 +38,8 @@ from OCP.GProp import GProp_GProps
 from OCP.BRepTools import BRepTools, BRepTools_WireExplorer
 from OCP.BRepTopAdaptor import BRepTopAdaptor_FClass2d
 from OCP.Geom import Geom_BSplineSurface, Geom_RectangularTrimmedSurface
+from OCP.Geom2d import Geom2d_TrimmedCurve
+from OCP.Geom2dConvert import Geom2dConvert
 from OCP.GeomAbs import GeomAbs_SurfaceType
 from OCP.GeomAPI import GeomAPI_IntSS, GeomAPI_ProjectPointOnSurf
 from OCP.IGESControl import IGESControl_Controller
@@ -54,7 +56,7 @@ from OCP.TopoDS import TopoDS, TopoDS_Face
 from OCP.TopTools import TopTools_IndexedMapOfShape
 
 __all__ = ["SURFACE_TYPE_NAMES", "silence_messages", "map_faces", "is_reversed", "NurbsData",
-           "face_nurbs", "face_loops", "face_area", "classify_exact", "bounding_box", "nurbs_shape", "write_brep",
+           "face_nurbs", "face_loops", "face_pcurves", "face_area", "classify_exact", "bounding_box", "nurbs_shape", "write_brep",
            "is_valid", "bspline_surface", "surface_intersection", "OcctReadFailed", "load_fails",
            "describe_fails", "length_unit", "occt_evaluate", "occt_project", "project_on_surface"]
 
@@ -231,6 +233,37 @@ def face_loops(face, samples_per_edge: int) -> tuple[list[np.ndarray], float]:
             loops.append(np.vstack([xy[:-1] for xy in _chained(pts)]))
         wexp.Next()
     return loops, sag
+
+
+def face_pcurves(face) -> list[tuple[np.ndarray, int, np.ndarray, np.ndarray | None]]:
+    """The face's trimming edges as exact 2-D B-spline curves in (u, v):
+    each edge's pcurve over the edge's range, converted by
+    ``Geom2dConvert`` (a seam edge once per side).
+
+    Returns
+    -------
+    list of (knots (k,) float, degree int, poles (n, 2) float, weights (n,) float or None)
+        Full (clamped) knot vectors.
+    """
+    out = []
+    exp = TopExp_Explorer(face, TopAbs_EDGE)
+    while exp.More():
+        edge = TopoDS.Edge_s(exp.Current())
+        exp.Next()
+        if BRep_Tool.CurveOnSurface_s(edge, face, 0.0, 0.0) is None:
+            continue
+        adaptor = BRepAdaptor_Curve2d(edge, face)
+        first, last = adaptor.FirstParameter(), adaptor.LastParameter()
+        bs = Geom2dConvert.CurveToBSplineCurve_s(Geom2d_TrimmedCurve(adaptor.Curve(), first, last))
+        if bs.IsPeriodic():
+            bs.SetNotPeriodic()
+        knots, mults = bs.Knots(), bs.Multiplicities()
+        full = np.repeat([knots.Value(i) for i in range(1, knots.Length() + 1)],
+                         [mults.Value(i) for i in range(1, mults.Length() + 1)])
+        poles = np.array([[bs.Pole(i).X(), bs.Pole(i).Y()] for i in range(1, bs.NbPoles() + 1)])
+        weights = np.array([bs.Weight(i) for i in range(1, bs.NbPoles() + 1)]) if bs.IsRational() else None
+        out.append((full, int(bs.Degree()), poles, weights))
+    return out
 
 
 def _chained(polylines: list) -> list:

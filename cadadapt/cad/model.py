@@ -85,6 +85,9 @@ class Face:
     _occ_face: object = field(default=None, repr=False)
     _spline: SplineSurface | None = field(default=None, repr=False)
     _loops: tuple | None = field(default=None, repr=False)
+    # The trimming edges' pcurves, in (u, v): they stand when with_poles moves
+    # the surface, as the loops do.
+    _boundary: "_Boundary | None" = field(default=None, repr=False)
     # True once with_poles has moved the poles: _occ_face still carries the
     # surface as read (its trimming and orientation stand, its geometry not).
     _moved: bool = field(default=False, repr=False)
@@ -275,6 +278,164 @@ class Face:
                 sel = idx[level == lv]
                 result[sel] = kernel.classify_exact(self._occ_face, uv[sel], float(2.0 ** lv))
         return result
+
+    def _boundary_curves(self) -> "_Boundary":
+        if self._boundary is None:
+            self._boundary = _Boundary.of(kernel.face_pcurves(self._occ_face), self.tolerances.trim_samples)
+        return self._boundary
+
+    def boundary_distance(self, points, iterations: int = 8) -> tuple[np.ndarray, np.ndarray]:
+        """Distance of each point to the nearest point of the face's boundary
+        (its trimming edges, on the face's current surface).
+
+        Each edge is the surface at its pcurve, ``S(c(t))``: from the two
+        samples of each edge nearest the point, a Gauss-Newton in t
+        (clamped between the sample's neighbours) minimises ``|S(c(t)) - P|``.
+        Every value is the distance to a point of the trimmed face (on its
+        boundary), so the result never under-states the point's distance to
+        the face's boundary, nor to the trimmed face.
+
+        Parameters
+        ----------
+        points : (M, 3) float
+        iterations : int
+
+        Returns
+        -------
+        distance : (M,) float
+            inf where the face has no trimming edge.
+        uv : (M, 2) float
+            The boundary point's (u, v) (NaN where none).
+        """
+        from scipy.spatial import cKDTree
+
+        points = as_points(points)
+        m = len(points)
+        b = self._boundary_curves()
+        best = np.full(m, np.inf)
+        best_uv = np.full((m, 2), np.nan)
+        if not len(b.t) or not m:
+            return best, best_uv
+        x = self.evaluate(b.uv)
+        for c, curve in enumerate(b.curves):
+            # The nearest samples of each edge, not of the whole boundary: a
+            # degenerated edge (a pole) puts all its samples at one point.
+            own = np.flatnonzero(b.curve == c)
+            k = min(2, len(own))
+            _, near = cKDTree(x[own]).query(points, k)
+            s = own[near.reshape(m, k).ravel()]
+            rows = np.repeat(np.arange(m), k)
+            tc, lo, hi, p = b.t[s], b.lo[s], b.hi[s], points[rows]
+            for it in range(iterations + 1):
+                cuv, cdu, _ = curve.evaluate(np.c_[tc, np.zeros_like(tc)], 1)
+                xs, su, sv = self.evaluate(cuv[:, :2], 1)
+                r = xs - p
+                d = np.linalg.norm(r, axis=1)
+                better = np.flatnonzero(d < best[rows])
+                # Two seeds of one point: the nearer is written last and wins.
+                better = better[np.argsort(-d[better], kind="stable")]
+                best[rows[better]] = d[better]
+                best_uv[rows[better]] = cuv[better, :2]
+                if it == iterations:
+                    break
+                tangent = su * cdu[:, :1] + sv * cdu[:, 1:2]
+                tt = np.einsum("ij,ij->i", tangent, tangent)
+                step = -np.einsum("ij,ij->i", r, tangent) / np.maximum(tt, 1e-300)
+                tc = np.clip(tc + np.where(tt > 0, step, 0.0), lo, hi)
+        return best, best_uv
+
+    def trimmed_distance(self, points, uv, distance, slack: float = 0.0) -> np.ndarray:
+        """Distance of each point to the trimmed face, given a point ``S(u, v)``
+        of the untrimmed surface ``distance`` from it (its foot point, or
+        any (u, v) that stands for it).
+
+        Where the trimming holds (u, v) (the even-odd rule on the loops'
+        polygons, exact where within their chord error: OCCT's classifier)
+        ``distance`` stands; where not, ``S(u, v)`` is no point of the face
+        and the distance to the face's boundary (:meth:`boundary_distance`)
+        is taken. Near the loop that distance is taken without the exact
+        classifier where it exceeds ``distance`` by at most ``slack``
+        (either is then right to ``slack``).
+
+        Parameters
+        ----------
+        points : (M, 3) float
+        uv : (M, 2) float
+        distance : (M,) float
+            ``|P - S(u, v)|``.
+        slack : float
+            Model units.
+
+        Returns
+        -------
+        (M,) float
+            Never below the distance to a point of the trimmed face.
+        """
+        uv = self.wrap(uv)
+        distance = np.asarray(distance, dtype=float)
+        out = distance.copy()
+        loops, sag = self._trim_loops()
+        if loops is None or not len(uv):
+            return out
+        umin, umax, vmin, vmax = self.uv_bounds
+        clear = (uv[:, 0] >= umin) & (uv[:, 0] <= umax) & (uv[:, 1] >= vmin) & (uv[:, 1] <= vmax)
+        cand = np.flatnonzero(clear)
+        near = np.zeros(len(uv), dtype=bool)
+        if len(cand):
+            _, su, sv = self.evaluate(uv[cand], 1)
+            scale = np.maximum(np.c_[np.linalg.norm(su, axis=1), np.linalg.norm(sv, axis=1)], 1e-300)
+            sag_len = 2.0 * sag * scale.max(axis=1)
+            odd, dist = _even_odd(uv[cand], loops, scale, band=2.0 * sag_len)
+            near[cand] = dist <= sag_len
+            clear[cand] = odd & ~near[cand]
+        rest = np.flatnonzero(~clear)
+        if not len(rest):
+            return out
+        out[rest], _ = self.boundary_distance(points[rest])
+        # Within the polygon's chord error of a loop and farther from the
+        # boundary than from S(u, v): inside or not decides, exactly.
+        ask = rest[near[rest] & (out[rest] > distance[rest] + slack)]
+        if len(ask):
+            _, su, sv = self.evaluate(uv[ask], 1)
+            metric = np.c_[np.linalg.norm(su, axis=1), np.linalg.norm(sv, axis=1)]
+            inside = self.contains(uv[ask], tol=0.0, metric=metric, exact=True)
+            out[ask[inside]] = distance[ask[inside]]
+        return out
+
+
+@dataclass(eq=False)
+class _Boundary:
+    """A face's trimming edges as 2-D curves (each a :class:`SplineSurface`
+    of degree 0 in its second parameter, its points (u, v, 0)), and samples
+    along them: each sample's parameter, curve and the parameters of its
+    neighbours (the bracket a Newton step from it stays in)."""
+
+    curves: list
+    t: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+    curve: np.ndarray
+    uv: np.ndarray
+
+    @classmethod
+    def of(cls, pcurves, samples: int) -> "_Boundary":
+        curves, t, lo, hi, which, uv = [], [], [], [], [], []
+        for c, (knots, degree, poles, weights) in enumerate(pcurves):
+            sp = SplineSurface(knots, np.array([0.0, 1.0]), (degree, 0), np.c_[poles, np.zeros(len(poles))][:, None, :],
+                               None if weights is None else weights[:, None])
+            t0, t1 = float(knots[degree]), float(knots[-degree - 1])
+            n = max(samples, 4 * len(poles))
+            ts = np.linspace(t0, t1, n + 1)
+            curves.append(sp)
+            t.append(ts)
+            lo.append(np.r_[ts[0], ts[:-1]])
+            hi.append(np.r_[ts[1:], ts[-1]])
+            which.append(np.full(n + 1, c))
+            uv.append(sp.evaluate(np.c_[ts, np.zeros_like(ts)])[:, :2])
+        if not curves:
+            return cls([], np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0, dtype=int), np.zeros((0, 2)))
+        return cls(curves, np.concatenate(t), np.concatenate(lo), np.concatenate(hi), np.concatenate(which),
+                   np.vstack(uv))
 
 
 @dataclass(eq=False)
