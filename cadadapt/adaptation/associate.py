@@ -767,10 +767,11 @@ def component_distances(cad, points, tree: SeedTree, components, member, band, *
                 fuv[sel], fd = project_to_face(face, points[idx[pid[sel]]], cuv[sel],
                                                max_iter=tolerances.newton_max_iter, tol_dist=1e-15 * L,
                                                retry_within=band[f])
-                inside = face.contains(fuv[sel], tol=band[f], metric=_metric(face, fuv[sel]), exact=False)
+                metric = _metric(face, fuv[sel])
+                inside = face.contains(fuv[sel], tol=band[f], metric=metric, exact=False)
                 if trimmed[f] and inside.any():
                     fd[inside] = face.trimmed_distance(points[idx[pid[sel[inside]]]], fuv[sel[inside]], fd[inside],
-                                                       slack)
+                                                       slack, metric[inside])
                 d[sel] = np.where(inside, fd, np.inf)
             done[which] = True
 
@@ -817,7 +818,8 @@ def _witness(cad, points, idx, comp_faces, witness, band, trimmed, slack):
             metric = np.c_[np.linalg.norm(su, axis=1), np.linalg.norm(sv, axis=1)]
             inside = face.contains(u, tol=band[f], metric=metric, exact=False)
             if trimmed[f] and inside.any():
-                d[inside] = face.trimmed_distance(points[idx[sel[inside]]], u[inside], d[inside], slack)
+                d[inside] = face.trimmed_distance(points[idx[sel[inside]]], u[inside], d[inside], slack,
+                                                  metric[inside])
             d = np.where(inside, d, np.inf)
             better = d < w_d[sel]
             w_d[sel[better]], w_face[sel[better]], w_uv[sel[better]] = d[better], f, u[better]

@@ -19,8 +19,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["evaluate_surface", "find_span", "inverse_knot_differences", "project_points", "TrimIndex",
-           "point_in_loops"]
+__all__ = ["evaluate_surface", "find_span", "inverse_knot_differences", "project_points",
+           "project_to_curve_on_surface", "TrimIndex", "point_in_loops"]
 
 #: Number of (a, b) derivatives of the tuple (S, Su, Sv, Suu, Suv, Svv) per order.
 N_OUT = (1, 3, 6)
@@ -355,6 +355,79 @@ def project_points(tu, tv, inv_u, inv_v, p, q, coef, rational, start, period, po
         su_o[k, 0], su_o[k, 1], su_o[k, 2] = a0, a1, a2
         sv_o[k, 0], sv_o[k, 1], sv_o[k, 2] = b0, b1, b2
     return uv, err, su_o, sv_o
+
+
+@njit(cache=True, nogil=True)
+def project_to_curve_on_surface(tc, tcv, inv_c, inv_cv, pc, qc, coef_c, rational_c, tu, tv, inv_u, inv_v, p, q,
+                                coef, rational, start, period, points, t0, lo, hi, max_iter, tol_t):
+    """Nearest points of a curve on a surface, ``S(c(t))`` with ``c`` a 2-D
+    curve in (u, v) (a degree-0-in-v "surface" whose points are (u, v, 0)),
+    point by point: Gauss-Newton steps in t, ``dt = -(r . T) / |T|^2`` with
+    ``T = Su c_u' + Sv c_v'``, clamped into [lo, hi] (each point's own); a step
+    that makes the distance grow is halved (at most 30 times). Stops when a
+    step is below ``tol_t`` or after ``max_iter`` steps. A direction of
+    ``period`` > 0 of the surface is evaluated wrapped into
+    [start, start + period).
+
+    Returns
+    -------
+    t : (m,) float
+    dist : (m,) float
+        |S(c(t)) - P|: the distance to a point of the curve on the surface.
+    uv : (m, 2) float
+        c(t).
+    """
+    m = points.shape[0]
+    t_out = np.empty(m)
+    dist = np.empty(m)
+    uv_out = np.empty((m, 2))
+    ws = _workspace(p, q)
+    wc = _workspace(pc, qc)
+    buf = np.empty((1, 2))
+    cbuf = np.zeros((1, 2))
+    res = np.empty((3, 1, 3))
+    cres = np.empty((3, 1, 3))
+    for k in range(m):
+        t = min(max(t0[k], lo[k]), hi[k])
+        e = np.inf
+        g = 0.0
+        tt = 0.0
+        step = 0.0
+        best_t, best_u, best_v = t, np.nan, np.nan
+        it = 0
+        while it <= max_iter:
+            cbuf[0, 0] = t
+            _evaluate_range(tc, tcv, inv_c, inv_cv, pc, qc, coef_c, rational_c, cbuf, 1, 0, 1, cres, wc)
+            u, v = cres[0, 0, 0], cres[0, 0, 1]
+            _set_wrapped(buf, u, v, start, period)
+            _evaluate_range(tu, tv, inv_u, inv_v, p, q, coef, rational, buf, 1, 0, 1, res, ws)
+            r0, r1, r2 = res[0, 0, 0] - points[k, 0], res[0, 0, 1] - points[k, 1], res[0, 0, 2] - points[k, 2]
+            en = r0 * r0 + r1 * r1 + r2 * r2
+            if en > e:
+                # Farther: back to the best point, half the step.
+                step *= 0.5
+                if abs(step) <= tol_t:
+                    break
+                t = min(max(best_t + step, lo[k]), hi[k])
+                it += 1
+                continue
+            e, best_t, best_u, best_v = en, t, u, v
+            d0 = res[1, 0, 0] * cres[1, 0, 0] + res[2, 0, 0] * cres[1, 0, 1]
+            d1 = res[1, 0, 1] * cres[1, 0, 0] + res[2, 0, 1] * cres[1, 0, 1]
+            d2 = res[1, 0, 2] * cres[1, 0, 0] + res[2, 0, 2] * cres[1, 0, 1]
+            tt = d0 * d0 + d1 * d1 + d2 * d2
+            if tt <= 0.0 or it == max_iter:
+                break
+            g = r0 * d0 + r1 * d1 + r2 * d2
+            new = min(max(t - g / tt, lo[k]), hi[k])
+            step = new - t
+            if abs(step) <= tol_t:
+                break
+            t = new
+            it += 1
+        t_out[k], dist[k] = best_t, np.sqrt(e)
+        uv_out[k, 0], uv_out[k, 1] = best_u, best_v
+    return t_out, dist, uv_out
 
 
 # ---------------------------------------------------------------- point in face

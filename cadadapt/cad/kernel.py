@@ -55,10 +55,10 @@ from OCP.GeomAdaptor import GeomAdaptor_Surface
 from OCP.TopoDS import TopoDS, TopoDS_Face
 from OCP.TopTools import TopTools_IndexedMapOfShape
 
-__all__ = ["SURFACE_TYPE_NAMES", "silence_messages", "map_faces", "is_reversed", "NurbsData",
-           "face_nurbs", "face_loops", "face_pcurves", "face_area", "classify_exact", "bounding_box", "nurbs_shape", "write_brep",
-           "is_valid", "bspline_surface", "surface_intersection", "OcctReadFailed", "load_fails",
-           "describe_fails", "length_unit", "occt_evaluate", "occt_project", "project_on_surface"]
+__all__ = ["SURFACE_TYPE_NAMES", "silence_messages", "map_faces", "is_reversed", "NurbsData", "face_nurbs",
+           "face_loops", "face_pcurves", "face_area", "face_classifier", "classify_exact", "bounding_box",
+           "nurbs_shape", "write_brep", "is_valid", "bspline_surface", "surface_intersection", "OcctReadFailed",
+           "load_fails", "describe_fails", "length_unit", "occt_evaluate", "occt_project", "project_on_surface"]
 
 _SILENCED = False
 
@@ -304,9 +304,16 @@ def _segment_distance(p, a, b):
     return np.linalg.norm(p - (a + s[:, None] * ab), axis=1)
 
 
-def classify_exact(face, uv: np.ndarray, tol: float) -> np.ndarray:
-    """OCCT's 2D classifier for a few (u, v) points: True when IN or ON."""
-    cls = BRepTopAdaptor_FClass2d(face, tol)
+def face_classifier(face, tol: float):
+    """OCCT's 2D classifier of ``face`` with (u, v) tolerance ``tol``, for
+    :func:`classify_exact` (its construction costs ~0.3 ms: build it once)."""
+    return BRepTopAdaptor_FClass2d(face, tol)
+
+
+def classify_exact(face, uv: np.ndarray, tol: float, classifier=None) -> np.ndarray:
+    """OCCT's 2D classifier for a few (u, v) points: True when IN or ON
+    (``classifier`` from :func:`face_classifier` with the same ``tol``)."""
+    cls = BRepTopAdaptor_FClass2d(face, tol) if classifier is None else classifier
     out = np.empty(len(uv), dtype=bool)
     for k, (u, v) in enumerate(uv):
         state = cls.Perform(gp_Pnt2d(float(u), float(v)))

@@ -22,7 +22,7 @@ from . import kernel, topology
 from ..coerce import as_points, as_uv
 from ..errors import ComponentError
 from ..tolerances import DEFAULT_TOLERANCES, Tolerances
-from ._kernels import TrimIndex
+from ._kernels import TrimIndex, project_to_curve_on_surface
 from .evaluate import SplineSurface, full_knots, wrap_periodic
 
 log = logging.getLogger(__name__)
@@ -88,6 +88,11 @@ class Face:
     # The trimming edges' pcurves, in (u, v): they stand when with_poles moves
     # the surface, as the loops do.
     _boundary: "_Boundary | None" = field(default=None, repr=False)
+    # Their samples on this surface: per edge, a KD-tree and the largest
+    # step between samples (with_poles drops them: the surface moved).
+    _boundary_trees: list | None = field(default=None, repr=False)
+    # OCCT's classifiers of the trimming, per (u, v) tolerance level.
+    _classifiers: dict = field(default_factory=dict, repr=False)
     # True once with_poles has moved the poles: _occ_face still carries the
     # surface as read (its trimming and orientation stand, its geometry not).
     _moved: bool = field(default=False, repr=False)
@@ -156,7 +161,7 @@ class Face:
             raise ValueError(f"face {self.index}: poles must have shape {self.poles.shape}, got {poles.shape}")
         move = float(np.linalg.norm(poles - self.poles, axis=-1).max(initial=0.0))
         new = replace(self, poles=poles, bbox=self.bbox + np.array([[-move], [move]]),
-                      _spline=self.spline.with_poles(poles), _moved=True)
+                      _spline=self.spline.with_poles(poles), _moved=True, _boundary_trees=None)
         return new
 
     def project_occt(self, points) -> tuple[np.ndarray, np.ndarray]:
@@ -276,7 +281,9 @@ class Face:
             level = np.floor(np.log2(tol_uv))
             for lv in np.unique(level):
                 sel = idx[level == lv]
-                result[sel] = kernel.classify_exact(self._occ_face, uv[sel], float(2.0 ** lv))
+                if lv not in self._classifiers:
+                    self._classifiers[lv] = kernel.face_classifier(self._occ_face, float(2.0 ** lv))
+                result[sel] = kernel.classify_exact(self._occ_face, uv[sel], float(2.0 ** lv), self._classifiers[lv])
         return result
 
     def _boundary_curves(self) -> "_Boundary":
@@ -284,13 +291,14 @@ class Face:
             self._boundary = _Boundary.of(kernel.face_pcurves(self._occ_face), self.tolerances.trim_samples)
         return self._boundary
 
-    def boundary_distance(self, points, iterations: int = 8) -> tuple[np.ndarray, np.ndarray]:
+    def boundary_distance(self, points, iterations: int = 30) -> tuple[np.ndarray, np.ndarray]:
         """Distance of each point to the nearest point of the face's boundary
         (its trimming edges, on the face's current surface).
 
-        Each edge is the surface at its pcurve, ``S(c(t))``: from the two
-        samples of each edge nearest the point, a Gauss-Newton in t
-        (clamped between the sample's neighbours) minimises ``|S(c(t)) - P|``.
+        Each edge is the surface at its pcurve, ``S(c(t))``: from the sample
+        of each edge nearest the point, a Gauss-Newton in t (clamped between
+        the sample's neighbours; :func:`~cadadapt.cad._kernels.project_to_curve_on_surface`)
+        minimises ``|S(c(t)) - P|``.
         Every value is the distance to a point of the trimmed face (on its
         boundary), so the result never under-states the point's distance to
         the face's boundary, nor to the trimmed face.
@@ -307,8 +315,6 @@ class Face:
         uv : (M, 2) float
             The boundary point's (u, v) (NaN where none).
         """
-        from scipy.spatial import cKDTree
-
         points = as_points(points)
         m = len(points)
         b = self._boundary_curves()
@@ -316,6 +322,39 @@ class Face:
         best_uv = np.full((m, 2), np.nan)
         if not len(b.t) or not m:
             return best, best_uv
+        if self._boundary_trees is None:
+            from scipy.spatial import cKDTree
+
+            x = self.evaluate(b.uv)
+            self._boundary_trees = []
+            for c in range(len(b.curves)):
+                own = np.flatnonzero(b.curve == c)
+                step = float(np.linalg.norm(np.diff(x[own], axis=0), axis=1).max(initial=0.0))
+                self._boundary_trees.append((own, cKDTree(x[own]), step))
+        near = [tree.query(points) for _, tree, _ in self._boundary_trees]
+        # An edge whose nearest sample is farther than another edge's by more
+        # than its own sample step holds no nearer point (skipping one could
+        # only over-state the distance, never under-state it).
+        first = np.stack([d for d, _ in near], axis=1)
+        reach = first.min(axis=1)
+        spline = self.spline
+        u0, _, v0, _ = spline.domain()
+        period = np.array([x if x else 0.0 for x in spline.period])
+        for c, (curve, (own, _, step), (_, j)) in enumerate(zip(b.curves, self._boundary_trees, near)):
+            pts = np.flatnonzero(first[:, c] - step <= reach)
+            if not len(pts):
+                continue
+            s = own[j[pts]]
+            # From the nearest sample, between its neighbours (the nearest
+            # point of the edge lies there where the samples resolve it).
+            t_range = float(curve.knots_u[-1] - curve.knots_u[0])
+            _, d, uv = project_to_curve_on_surface(*curve.kernel_args(), *spline.kernel_args(), np.array([u0, v0]),
+                                                   period, points[pts], b.t[s], b.lo[s], b.hi[s], iterations,
+                                                   1e-15 * max(t_range, 1e-300))
+            better = d < best[pts]
+            best[pts[better]] = d[better]
+            best_uv[pts[better]] = uv[better]
+        return best, best_uv
         x = self.evaluate(b.uv)
         for c, curve in enumerate(b.curves):
             # The nearest samples of each edge, not of the whole boundary: a
@@ -344,7 +383,7 @@ class Face:
                 tc = np.clip(tc + np.where(tt > 0, step, 0.0), lo, hi)
         return best, best_uv
 
-    def trimmed_distance(self, points, uv, distance, slack: float = 0.0) -> np.ndarray:
+    def trimmed_distance(self, points, uv, distance, slack: float = 0.0, metric=None) -> np.ndarray:
         """Distance of each point to the trimmed face, given a point ``S(u, v)``
         of the untrimmed surface ``distance`` from it (its foot point, or
         any (u, v) that stands for it).
@@ -365,6 +404,8 @@ class Face:
             ``|P - S(u, v)|``.
         slack : float
             Model units.
+        metric : (M, 2) float, optional
+            |Su|, |Sv| at ``uv`` (evaluated here without them).
 
         Returns
         -------
@@ -381,9 +422,12 @@ class Face:
         clear = (uv[:, 0] >= umin) & (uv[:, 0] <= umax) & (uv[:, 1] >= vmin) & (uv[:, 1] <= vmax)
         cand = np.flatnonzero(clear)
         near = np.zeros(len(uv), dtype=bool)
+        if metric is None:
+            _, su, sv = self.evaluate(uv, 1)
+            metric = np.c_[np.linalg.norm(su, axis=1), np.linalg.norm(sv, axis=1)]
+        metric = np.asarray(metric, dtype=float)
         if len(cand):
-            _, su, sv = self.evaluate(uv[cand], 1)
-            scale = np.maximum(np.c_[np.linalg.norm(su, axis=1), np.linalg.norm(sv, axis=1)], 1e-300)
+            scale = np.maximum(metric[cand], 1e-300)
             sag_len = 2.0 * sag * scale.max(axis=1)
             odd, dist = _even_odd(uv[cand], loops, scale, band=2.0 * sag_len)
             near[cand] = dist <= sag_len
@@ -396,9 +440,7 @@ class Face:
         # boundary than from S(u, v): inside or not decides, exactly.
         ask = rest[near[rest] & (out[rest] > distance[rest] + slack)]
         if len(ask):
-            _, su, sv = self.evaluate(uv[ask], 1)
-            metric = np.c_[np.linalg.norm(su, axis=1), np.linalg.norm(sv, axis=1)]
-            inside = self.contains(uv[ask], tol=0.0, metric=metric, exact=True)
+            inside = self.contains(uv[ask], tol=0.0, metric=metric[ask], exact=True)
             out[ask[inside]] = distance[ask[inside]]
         return out
 
