@@ -212,6 +212,18 @@ def test_a_vertex_moved_off_beside_a_collapsed_edge_is_measured_off(case, name, 
 
 @pytest.mark.parametrize("name, mesh", CASES)
 def test_a_vertex_moved_off_a_sharp_edge_is_measured_off(case, name, mesh):
+    # Edge and corner vertices too, moved along their first face's normal:
+    # their foot on the other face falls on its surface's extension, inside
+    # the trim band (2e-5 L); the measure is to that face's boundary, not
+    # to the extension (2e-17 L for 1e-8 L at hemisph-cyl's 90-degree edge).
+    # Where the file leaves a gap at the edge, OCCT measures to the edge's
+    # 3-D curve, up to its tolerance farther than the moved vertex is from
+    # the surfaces (1.8e-8 L for a move of 1e-8 L at hemisph-cyl's symmetry
+    # edge, tolerance 3.7e-8 L): the measure is at least 0.9 of the nearer.
     setup, near, k, measured, nearest, reference = _moved_off(case, name, mesh, 1e-8)
     excess = measured - setup.input_cad_distance[near, k]
-    assert np.all(excess >= 0.9 * reference)
+    floor = 0.9 * np.minimum(reference, 1e-8 * setup.cad.size)
+    worst = int(np.argmin(excess - floor))
+    assert excess[worst] >= floor[worst], (
+        f"vertex {near[worst]} on faces {setup.grid.association.faces[near[worst]]}: measured "
+        f"{measured[worst] / setup.cad.size:.2e} L, OCCT {reference[worst] / setup.cad.size:.2e} L")
