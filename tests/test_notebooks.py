@@ -28,6 +28,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import cadadapt as ca
+
 from conftest import SHARED_CAD
 
 REPO = Path(__file__).resolve().parents[1]
@@ -140,14 +142,18 @@ def executed_onera(tmp_path_factory):
                 N_VERTICES=5000)
 
 
-def _assert_adapted(s, plain_rbf_off_cad: bool = True):
+def _assert_adapted(s, cad_file, plain_rbf_off_cad: bool = True):
+    cad = ca.load_cad(cad_file)
     for method in ("nurbs", "rbf"):
         assert s["valid"][method], method
-        # On the CAD to 1e-9 L, and so was the input as the check measured it
-        # (on the ONERA M6, 6.9e-10 L: gmsh's vertices between the wing's
-        # faces at the tip, which the file leaves apart by up to 1.4e-9 L).
-        assert s["input_cad_deviation_over_L"][method] <= 1e-9, method
-        assert s["cad_deviation_over_L"][method] <= 1e-9, method
+        # The input as the check measured it, to the trimmed faces, is on
+        # the CAD to 1e-9 L or the file's own edge tolerance (the ONERA M6:
+        # 1.6e-9 L at a far-field/symmetry-plane edge vertex, whose faces
+        # the file leaves that far apart; tolerance 2.6e-9 L there, 6.1e-8 L
+        # its largest), and the adapted grid to 1e-9 L or the input's own.
+        assert s["input_cad_deviation_over_L"][method] <= max(1e-9, cad.edge_tolerance / cad.size), method
+        assert s["cad_deviation_over_L"][method] <= max(1e-9, (1 + 1e-9) * s["input_cad_deviation_over_L"][method]), \
+            method
         assert s["n_inverted"][method] == 0, method
         assert s["n_covered"][method] == 0, method
     # The bump really moved the surface, and at the junction.
@@ -170,7 +176,9 @@ def test_notebook_runs_and_adapts(executed):
     # The wing's upper root patch, chosen from the model (the paper's face).
     assert s["bump"]["face"] == 0 and s["bump"]["component"] == "wing"
     assert set(s["bump"]["fixed_faces"]) <= set(s["components"]["fuselage"])
-    _assert_adapted(s)
+    from cadadapt.demo import bundled_model
+
+    _assert_adapted(s, bundled_model(coarse=True))
     _assert_sized(s["sizing"], "wing", 3.0)
     assert json.loads((out / "summary.json").read_text()) == s
 
@@ -185,7 +193,7 @@ def test_notebook_runs_on_the_onera_m6(executed_onera):
     assert s["bump"]["component"] == "body"
     assert s["bump"]["fixed_faces"] == s["components"]["symmetry"]
     assert 0.5 < s["bump"]["chord"] < 1.5          # the M6's root chord, not the sphere
-    _assert_adapted(s, plain_rbf_off_cad=False)
+    _assert_adapted(s, _shared("onera-m6-sharp-te.stp"), plain_rbf_off_cad=False)
     _assert_sized(s["sizing"], "body", 100.0)      # the wing, not the sphere, gets the vertices
     for name in s["pictures"]:
         from cadadapt.viz import is_blank
