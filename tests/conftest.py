@@ -121,6 +121,17 @@ def pytest_configure(config):
             os.environ.setdefault(name, value)
 
 
+def pytest_collection_modifyitems(config, items):
+    # The workers take a file each as they free up (--dist loadfile), in
+    # this order: the files with the most slow tests first, so the long
+    # ones do not start last while the other worker idles. A file's tests
+    # keep their order.
+    slow: dict = {}
+    for item in items:
+        slow[item.path] = slow.get(item.path, 0) + (item.get_closest_marker("slow") is not None)
+    items.sort(key=lambda item: -slow[item.path])
+
+
 @pytest.fixture(scope="session")
 def cad_model():
     """``cad_model(name_or_path, components=None, units=None)``: the loaded

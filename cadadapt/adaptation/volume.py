@@ -406,6 +406,22 @@ def _boundary_mask(n_nodes: int, cells: dict) -> tuple[np.ndarray, int]:
     return mask, int(n_nonmanifold)
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _sorted4(a, b, c, d):
+    """(a, b, c, d) in ascending order (a five-exchange sorting network)."""
+    if a > b:
+        a, b = b, a
+    if c > d:
+        c, d = d, c
+    if a > c:
+        a, c = c, a
+    if b > d:
+        b, d = d, b
+    if b > c:
+        b, c = c, b
+    return a, b, c, d
+
+
 @njit(cache=True, nogil=True)
 def _single_faces(tets, extra, n_nodes):
     """The keys (a << 42 | b << 21 | c, a < b < c) of the faces that occur
@@ -423,17 +439,9 @@ def _single_faces(tets, extra, n_nodes):
     m = tets.shape[0]
     count = np.zeros(n_nodes + 1, dtype=np.int64)
     for i in range(m):
-        a, b, c, d = tets[i, 0], tets[i, 1], tets[i, 2], tets[i, 3]
-        if a > b:
-            a, b = b, a
-        if c > d:
-            c, d = d, c
-        if a > c:
-            a, c = c, a
-        if b > d:
-            b, d = d, b
+        a, b, c, d = _sorted4(tets[i, 0], tets[i, 1], tets[i, 2], tets[i, 3])
         count[a + 1] += 3                     # abc, abd, acd
-        count[min(b, c) + 1] += 1             # bcd
+        count[b + 1] += 1                     # bcd
     for k in extra:
         count[(k >> 42) + 1] += 1
     for i in range(n_nodes):
@@ -441,17 +449,7 @@ def _single_faces(tets, extra, n_nodes):
     pos = count[:-1].copy()
     rest = np.empty(count[n_nodes], dtype=np.int64)
     for i in range(m):
-        a, b, c, d = tets[i, 0], tets[i, 1], tets[i, 2], tets[i, 3]
-        if a > b:
-            a, b = b, a
-        if c > d:
-            c, d = d, c
-        if a > c:
-            a, c = c, a
-        if b > d:
-            b, d = d, b
-        if b > c:
-            b, c = c, b
+        a, b, c, d = _sorted4(tets[i, 0], tets[i, 1], tets[i, 2], tets[i, 3])
         j = pos[a]
         rest[j] = (b << 21) | c
         rest[j + 1] = (b << 21) | d
