@@ -773,12 +773,8 @@ def component_distances(cad, points, tree: SeedTree, components, member, band, *
                 fuv[sel], fd = project_to_face(face, points[idx[pid[sel]]], cuv[sel],
                                                max_iter=tolerances.newton_max_iter, tol_dist=1e-15 * L,
                                                retry_within=band[f])
-                metric = _metric(face, fuv[sel])
-                inside = face.contains(fuv[sel], tol=band[f], metric=metric, exact=False)
-                if trimmed[f] and inside.any():
-                    fd[inside] = face.trimmed_distance(points[idx[pid[sel[inside]]]], fuv[sel[inside]], fd[inside],
-                                                       slack, metric[inside])
-                d[sel] = np.where(inside, fd, np.inf)
+                d[sel] = _on_face(face, points[idx[pid[sel]]], fuv[sel], fd, _metric(face, fuv[sel]), band[f],
+                                  trimmed[f], slack)
             done[which] = True
 
         measure(head)
@@ -796,6 +792,18 @@ def component_distances(cad, points, tree: SeedTree, components, member, band, *
         nearest[idx[pid[first]], k] = cf[first]
         foot[idx[pid[first]], k] = fuv[first]
     return dist, nearest, foot
+
+
+def _on_face(face, points, uv, d, metric, band: float, trimmed: bool, slack: float) -> np.ndarray:
+    """Distances ``d`` = |P - S(u, v)| of ``points`` whose (u, v) the face
+    holds to ``band`` (inf for the others); on a face whose trimming stands
+    (``trimmed``), a (u, v) beyond its exact trimming measured to the face's
+    boundary instead (:meth:`~cadadapt.cad.model.Face.trimmed_distance`)."""
+    inside = face.contains(uv, tol=band, metric=metric, exact=False)
+    d = np.array(d, dtype=float)
+    if trimmed and inside.any():
+        d[inside] = face.trimmed_distance(points[inside], uv[inside], d[inside], slack, metric[inside])
+    return np.where(inside, d, np.inf)
 
 
 def _witness(cad, points, idx, comp_faces, witness, band, trimmed, slack):
@@ -822,11 +830,7 @@ def _witness(cad, points, idx, comp_faces, witness, band, trimmed, slack):
             x, su, sv = face.evaluate(u, 1) if len(witness) < 3 else witness[2][:, idx[sel], slot]
             d = np.linalg.norm(x - points[idx[sel]], axis=1)
             metric = np.c_[np.linalg.norm(su, axis=1), np.linalg.norm(sv, axis=1)]
-            inside = face.contains(u, tol=band[f], metric=metric, exact=False)
-            if trimmed[f] and inside.any():
-                d[inside] = face.trimmed_distance(points[idx[sel[inside]]], u[inside], d[inside], slack,
-                                                  metric[inside])
-            d = np.where(inside, d, np.inf)
+            d = _on_face(face, points[idx[sel]], u, d, metric, band[f], trimmed[f], slack)
             better = d < w_d[sel]
             w_d[sel[better]], w_face[sel[better]], w_uv[sel[better]] = d[better], f, u[better]
     return w_d, w_face, w_uv

@@ -355,33 +355,6 @@ class Face:
             best[pts[better]] = d[better]
             best_uv[pts[better]] = uv[better]
         return best, best_uv
-        x = self.evaluate(b.uv)
-        for c, curve in enumerate(b.curves):
-            # The nearest samples of each edge, not of the whole boundary: a
-            # degenerated edge (a pole) puts all its samples at one point.
-            own = np.flatnonzero(b.curve == c)
-            k = min(2, len(own))
-            _, near = cKDTree(x[own]).query(points, k)
-            s = own[near.reshape(m, k).ravel()]
-            rows = np.repeat(np.arange(m), k)
-            tc, lo, hi, p = b.t[s], b.lo[s], b.hi[s], points[rows]
-            for it in range(iterations + 1):
-                cuv, cdu, _ = curve.evaluate(np.c_[tc, np.zeros_like(tc)], 1)
-                xs, su, sv = self.evaluate(cuv[:, :2], 1)
-                r = xs - p
-                d = np.linalg.norm(r, axis=1)
-                better = np.flatnonzero(d < best[rows])
-                # Two seeds of one point: the nearer is written last and wins.
-                better = better[np.argsort(-d[better], kind="stable")]
-                best[rows[better]] = d[better]
-                best_uv[rows[better]] = cuv[better, :2]
-                if it == iterations:
-                    break
-                tangent = su * cdu[:, :1] + sv * cdu[:, 1:2]
-                tt = np.einsum("ij,ij->i", tangent, tangent)
-                step = -np.einsum("ij,ij->i", r, tangent) / np.maximum(tt, 1e-300)
-                tc = np.clip(tc + np.where(tt > 0, step, 0.0), lo, hi)
-        return best, best_uv
 
     def trimmed_distance(self, points, uv, distance, slack: float = 0.0, metric=None) -> np.ndarray:
         """Distance of each point to the trimmed face, given a point ``S(u, v)``
