@@ -653,7 +653,7 @@ def _join_faces(cad, points, result, others, accuracy, tolerances) -> dict:
 
 
 def component_distances(cad, points, tree: SeedTree, components, member, band, *, seeds=None, witness=None,
-                        accept=None, trimmed=None, tolerances: Tolerances = DEFAULT_TOLERANCES):
+                        accept=None, trimmed=None, beyond=None, tolerances: Tolerances = DEFAULT_TOLERANCES):
     """Fresh distance of each point to each of its components: the nearest
     trimmed face of the component, found without any (u, v) the point carries.
 
@@ -716,6 +716,15 @@ def component_distances(cad, points, tree: SeedTree, components, member, band, *
         whose foot point is 3e-11 L away), so taking every witness would
         state the input's distance as that far off; the check then counts
         a measure that high as the input's own and allows as much.
+    trimmed : (F,) bool, optional
+        The faces whose trimming stands (default all); on the others a foot
+        within ``band`` of the trimming counts where it falls.
+    beyond : (N,) float, optional
+        How far from each point a component is of no interest: faces whose
+        samples show them farther than this (beyond their covering radius,
+        and band where their trimming does not stand) are not projected onto, so a component that far off comes
+        out inf, or at some distance above ``beyond`` (which of its faces is
+        then nearest is not known). Default: every distance exact.
 
     Returns
     -------
@@ -750,6 +759,14 @@ def component_distances(cad, points, tree: SeedTree, components, member, band, *
             if not len(idx):
                 continue
         pid, cf, cuv, dsample = tree.candidates(points[idx], margin=band, faces=comp_faces, return_distance=True)
+        if beyond is not None:
+            # The same bound as for the faces below that cannot be nearer:
+            # a face's points are within twice the covering radius of its
+            # nearest sample.
+            # On a face whose trimming stands, a foot beyond it is measured
+            # to the boundary, never nearer than the face: no band then.
+            near = dsample - 2.0 * tree.radius[cf] <= beyond[idx[pid]] + np.where(trimmed[cf], slack, band[cf])
+            pid, cf, cuv, dsample = pid[near], cf[near], cuv[near], dsample[near]
         # First the most likely face of each point (the earlier call's, else
         # the one with the nearest sample); then only the faces that can be
         # nearer: the surface is within twice the samples' covering radius
@@ -773,6 +790,12 @@ def component_distances(cad, points, tree: SeedTree, components, member, band, *
                 fuv[sel], fd = project_to_face(face, points[idx[pid[sel]]], cuv[sel],
                                                max_iter=tolerances.newton_max_iter, tol_dist=1e-15 * L,
                                                retry_within=band[f])
+                if beyond is not None:
+                    # A foot this far off the surface is as far off the
+                    # trimmed face: its trimming need not be asked.
+                    far = fd > beyond[idx[pid[sel]]] + band[f]
+                    d[sel[far]] = np.inf
+                    sel, fd = sel[~far], fd[~far]
                 d[sel] = _on_face(face, points[idx[pid[sel]]], fuv[sel], fd, _metric(face, fuv[sel]), band[f],
                                   trimmed[f], slack)
             done[which] = True

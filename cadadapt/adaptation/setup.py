@@ -256,22 +256,42 @@ def _components_of_vertices(cad, grid, tree, components, component_faces, face_c
 
     n, c = grid.n_vertices, len(components)
     L = cad.size
-    every = np.ones((n, c), dtype=bool)
     assoc = grid.association
-    witness = (assoc.faces, assoc.uv) if derivatives is None else (assoc.faces, assoc.uv, derivatives)
-    d0, face0, uv0 = component_distances(cad, grid.points, tree, component_faces, every,
-                                         trim_band(cad, tolerances), witness=witness, tolerances=tolerances)
-    nearest = np.min(np.where(np.isfinite(d0), d0, np.inf), axis=1)
-    accuracy = grid_accuracy(grid.points, nearest, tolerances.absolute("association", L))
-    # On a component: as close to it as to the nearest one, to the vertex's
-    # own accuracy (the file's edge tolerance, the grid's precision).
-    member = np.isfinite(d0) & (d0 <= nearest[:, None] + 2.0 * cad.edge_tolerance + 2.0 * accuracy[:, None]
-                                + 1e-9 * L)
-    faces = grid.association.faces
+    faces = assoc.faces
     # Each face's component column, as integers: a dictionary look-up per
     # vertex cost more than the rest of this.
     comp_index = {name: k for k, name in enumerate(components)}
     face_col = np.array([comp_index[name] for name in face_component], dtype=np.int64)
+    named = np.zeros((n, c), dtype=bool)
+    for slot in range(faces.shape[1]):
+        has = np.flatnonzero(faces[:, slot] >= 0)
+        named[has, face_col[faces[has, slot]]] = True
+    witness = (assoc.faces, assoc.uv) if derivatives is None else (assoc.faces, assoc.uv, derivatives)
+    band = trim_band(cad, tolerances)
+    cap = tolerances.absolute("association", L)
+    # A witness within a hundredth of the on-CAD tolerance stands alone (the
+    # projection could lower it by no more: rounding, for most vertices).
+    accept = np.full((n, c), 1e-2 * tolerances.absolute("on_cad", L))
+    d0, face0, uv0 = component_distances(cad, grid.points, tree, component_faces, named, band, witness=witness,
+                                         accept=accept, tolerances=tolerances)
+    # The components the association names bound each vertex's nearest
+    # distance from above; another one is a member only within the slack
+    # below of that bound, so it is measured only where it may come that
+    # near (at the junction), not for every vertex of the wing against the
+    # whole fuselage. The accuracy of the bound is at least that of the
+    # nearest distance (it grows with the distances it is given).
+    bound = np.min(np.where(named & np.isfinite(d0), d0, np.inf), axis=1)
+    upper = grid_accuracy(grid.points, bound, cap) if np.isfinite(bound).all() else np.full(n, cap)
+    beyond = bound + 2.0 * cad.edge_tolerance + 2.0 * upper + 1e-9 * L
+    d1, face1, uv1 = component_distances(cad, grid.points, tree, component_faces, ~named, band, beyond=beyond,
+                                         tolerances=tolerances)
+    d0, face0, uv0 = np.where(named, d0, d1), np.where(named, face0, face1), np.where(named[..., None], uv0, uv1)
+    nearest = np.min(np.where(np.isfinite(d0), d0, np.inf), axis=1)
+    accuracy = grid_accuracy(grid.points, nearest, cap)
+    # On a component: as close to it as to the nearest one, to the vertex's
+    # own accuracy (the file's edge tolerance, the grid's precision).
+    member = np.isfinite(d0) & (d0 <= nearest[:, None] + 2.0 * cad.edge_tolerance + 2.0 * accuracy[:, None]
+                                + 1e-9 * L)
     for slot in range(faces.shape[1]):
         has = np.flatnonzero(faces[:, slot] >= 0)
         cols = face_col[faces[has, slot]]
@@ -331,12 +351,15 @@ class Setup:
         undeformed CAD (NaN where not a member): the input's own accuracy,
         which the validity check discounts. A projection; the association's
         (u, v) only lower it, and stand alone only where they put the vertex
-        exactly on its face (an edge vertex's (u, v) are its faces' common
-        point, which may lie along the edge from it).
+        within a hundredth of the on-CAD tolerance of its face (1e-12 L: an
+        edge vertex's (u, v) are its faces' common point, which may lie
+        along the edge from it).
     input_foot : ((N, C) int, (N, C, 2) float)
         The nearest face of each component and the foot point on it, from
         that measure: the check's seeds on the deformed CAD (fewer
         iterations than from the samples; never the association's (u, v)).
+        Only the components a vertex is on are measured to the end: for the
+        others the face may be -1 or not the nearest.
     offset : (N, 3) float
         Each vertex minus the point its (u, v) give on the undeformed CAD
         (:func:`~cadadapt.adaptation.slots.positions`): zero for a grid
