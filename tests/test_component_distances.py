@@ -227,3 +227,80 @@ def test_a_vertex_moved_off_a_sharp_edge_is_measured_off(case, name, mesh):
     assert excess[worst] >= floor[worst], (
         f"vertex {near[worst]} on faces {setup.grid.association.faces[near[worst]]}: measured "
         f"{measured[worst] / setup.cad.size:.2e} L, OCCT {reference[worst] / setup.cad.size:.2e} L")
+
+
+@pytest.mark.parametrize("name, mesh", CASES + [pytest.param("f6_wingbody_coarse.step", None, id="f6")])
+def test_the_set_up_measures_other_components_only_where_they_may_be_members(case, nurbs_adapter, cad_model,
+                                                                             name, mesh):
+    # The set-up measures a component the association does not name only
+    # where its samples may come within the membership slack of the vertex
+    # (beyond=): membership and every member's distance as when every
+    # component is measured for every vertex (the plain form), the
+    # distances at most the witness's acceptance (1e-12 L) above it.
+    if mesh is None:
+        cad = cad_model(name)
+        setup = nurbs_adapter(cad).setup
+        grid = setup.grid
+    else:
+        cad, grid, setup = case(name, mesh)
+    L = cad.size
+    a = grid.association
+    every = np.ones(setup.member.shape, dtype=bool)
+    plain, _, _ = component_distances(cad, grid.points, setup.seed_tree, setup.component_faces, every,
+                                      trim_band(cad, setup.tolerances), witness=(a.faces, a.uv),
+                                      tolerances=setup.tolerances)
+    nearest = np.min(np.where(np.isfinite(plain), plain, np.inf), axis=1)
+    m = setup.member
+    assert m.sum(axis=1).max() >= 2, "no vertex on two components: the test would test nothing"
+    if mesh is None:
+        # At the wing-body's junction the fuselage is measured from wing
+        # vertices that are not on it: pairs the set-up skips.
+        assert (~m & np.isfinite(plain)).sum() > 100, "no component measured off its vertices: nothing to skip"
+    diff = setup.input_cad_distance[m] - plain[m]
+    assert np.all(diff >= 0.0) and np.all(diff <= 1e-12 * L)
+    assert np.all(np.isnan(setup.input_cad_distance[~m]))
+    # The members are the plain form's, to the slack of membership.
+    slack = 2.0 * cad.edge_tolerance + 2.0 * setup.tolerances.absolute("association", L) + 1e-9 * L
+    assert np.all(plain[m] <= nearest[np.nonzero(m)[0]] + slack)
+    named = np.zeros_like(m)
+    comp = {c: k for k, c in enumerate(setup.components)}
+    for slot in range(a.faces.shape[1]):
+        has = np.flatnonzero(a.faces[:, slot] >= 0)
+        named[has, [comp[setup.face_component[f]] for f in a.faces[has, slot]]] = True
+    tight = np.isfinite(plain) & (plain <= nearest[:, None] + 1e-9 * L)
+    assert np.all(m[tight]) and np.all(m[named])
+
+
+def test_unchanged_vertices_keep_the_input_distance_a_fresh_measure_cannot_exceed(cad_model, nurbs_adapter):
+    # The check keeps the input's distance for a vertex the adaptation left
+    # bit for bit as it was, on faces the deformation left as read: the
+    # premise is that a fresh measure there is never above the input's.
+    # Measured afresh without any witness (no (u, v) at all), on the bundled
+    # wing-body under the paper's bump (the wing's upper root face moves).
+    from cadadapt.demo import paper_bump
+
+    cad = cad_model("f6_wingbody_coarse.step")
+    ad = nurbs_adapter(cad)
+    setup = ad.setup
+    L = cad.size
+    res = ad.adapt(paper_bump(cad)[0])
+    assert res.report.valid
+    pts, a = res.surface.points, res.surface.association
+    g0 = setup.grid
+    kept = np.array([res.cad.faces[f] is cad.faces[f] for f in range(cad.n_faces)] + [True])
+    same = ((pts == g0.points).all(axis=1) & (a.faces == g0.association.faces).all(axis=1)
+            & ((a.uv == g0.association.uv) | np.isnan(a.uv) & np.isnan(g0.association.uv)).all(axis=(1, 2))
+            & kept[a.faces].all(axis=1))
+    same[setup.junction.vertices] = False
+    assert 0.3 * len(pts) < same.sum() < len(pts)
+    dist, _ = cad_distances(setup, res.cad, pts, a.uv, faces=a.faces)
+    fresh, _ = cad_distances(setup, res.cad, pts)
+    m = setup.member & same[:, None]
+    kept_foot = same & np.all(~setup.member | kept[setup.input_foot[0]], axis=1)
+    m &= kept_foot[:, None]
+    assert m.sum() > 0.3 * len(pts)
+    assert np.array_equal(dist[m], setup.input_cad_distance[m])
+    assert np.all(fresh[m] <= dist[m] + 1e-12 * L)
+    # The rest is measured: the moved vertices are not all at the input's distance.
+    moved = setup.member & ~same[:, None]
+    assert not np.array_equal(dist[moved], setup.input_cad_distance[moved])

@@ -369,18 +369,12 @@ def folded_faces(cad, dcad, per_span: int = 8, min_per_dir: int = 64) -> list:
     """
     out = []
     for f in dcad.deformed_faces:
-        face0, face1 = cad.faces[f], dcad.faces[f]
-        u0, u1, v0, v1 = face0.uv_bounds
-        nu = max(min_per_dir, per_span * (len(face0.knots_u) - 1))
-        nv = max(min_per_dir, per_span * (len(face0.knots_v) - 1))
-        uu, vv = np.meshgrid(np.linspace(u0, u1, nu), np.linspace(v0, v1, nv), indexing="ij")
-        uv = np.c_[uu.ravel(), vv.ravel()]
-        uv = uv[face0.contains(uv, exact=False)]
+        # The undeformed face's samples and normals, made once per face.
+        uv, n0 = cad.faces[f].grid_samples(per_span, min_per_dir)
         if not len(uv):
             continue
-        _, su0, sv0 = face0.evaluate(uv, 1)
-        _, su1, sv1 = face1.evaluate(uv, 1)
-        n0, n1 = np.cross(su0, sv0), np.cross(su1, sv1)
+        _, su1, sv1 = dcad.faces[f].evaluate(uv, 1)
+        n1 = np.cross(su1, sv1)
         scale = np.linalg.norm(n0, axis=1)
         # Where the undeformed surface is regular (not at a collapsed pole).
         regular = scale > 1e-9 * scale.max(initial=0.0)
@@ -391,6 +385,32 @@ def folded_faces(cad, dcad, per_span: int = 8, min_per_dir: int = 64) -> list:
     return out
 
 
+def _unchanged(setup, dcad, faces, uv):
+    """Which vertices the adaptation left as they were in the input, and
+    which faces the deformation left as read.
+
+    Returns
+    -------
+    same : (N,) bool
+        Every face slot and (u, v) bit for bit the association's.
+    kept : (F + 1,) bool
+        ``dcad``'s face is the undeformed one itself; the last entry (face
+        -1, none) True.
+    """
+    assoc = setup.grid.association
+    # Slot by slot: reductions over the short axes of an (N, K, 2) array
+    # cost several times more.
+    same = np.ones(len(faces), dtype=bool)
+    for slot in range(faces.shape[1]):
+        same &= faces[:, slot] == assoc.faces[:, slot]
+        for c in range(2):
+            a, b = uv[:, slot, c], assoc.uv[:, slot, c]
+            same &= (a == b) | (np.isnan(a) & np.isnan(b))
+    kept = np.array([len(dcad.faces) == setup.cad.n_faces and dcad.faces[f] is setup.cad.faces[f]
+                     for f in range(setup.cad.n_faces)] + [True])
+    return same, kept
+
+
 def _known_normals(setup, dcad, faces, uv):
     """The set-up's CAD normals of the triangles whose CAD normal the
     deformation cannot have changed (``known`` of
@@ -399,18 +419,8 @@ def _known_normals(setup, dcad, faces, uv):
     the undeformed one itself (or none). The same inputs give the same
     normal; the triangles' own normals are still computed from the adapted
     points."""
-    assoc = setup.grid.association
-    # Slot by slot and corner by corner: reductions over the short axes of
-    # (N, K, 2) and (T, 3) arrays cost several times more.
-    same = np.ones(len(faces), dtype=bool)
-    for slot in range(faces.shape[1]):
-        same &= faces[:, slot] == assoc.faces[:, slot]
-        for c in range(2):
-            a, b = uv[:, slot, c], assoc.uv[:, slot, c]
-            same &= (a == b) | (np.isnan(a) & np.isnan(b))
+    same, kept = _unchanged(setup, dcad, faces, uv)
     normals, face_of = setup.triangle_normals
-    kept = np.array([len(dcad.faces) == setup.cad.n_faces and dcad.faces[f] is setup.cad.faces[f]
-                     for f in range(setup.cad.n_faces)] + [True])
     tri = setup.grid.triangles
     mask = same[tri[:, 0]] & same[tri[:, 1]] & same[tri[:, 2]] & kept[face_of]   # face -1 (none): the final True
     return mask, normals, face_of
@@ -430,7 +440,11 @@ def cad_distances(setup, dcad, points, uv=None, faces=None):
     with a deformed face of another component, the band grows by the
     largest pole move; for the junction's own vertices (on the new
     intersection) those faces' trimming does not count. On every other face
-    a foot beyond the trimming is measured to the face's boundary.
+    a foot beyond the trimming is measured to the face's boundary. A vertex
+    the adaptation left bit for bit where it was, on faces and with nearest
+    faces the deformation did not touch, keeps the input's distance, which
+    bounds the fresh one from above (about three quarters of the 56k F6's
+    vertices under the paper's bump).
 
     Parameters
     ----------
@@ -478,9 +492,32 @@ def cad_distances(setup, dcad, points, uv=None, faces=None):
     junction = np.zeros(len(points), dtype=bool)
     junction[setup.junction.vertices] = True
     member[junction] = False
+    # A vertex the adaptation left where it was (its point, face slots and
+    # (u, v) bit for bit the input's), whose faces and whose nearest face of
+    # each of its components the deformation left as read, is no farther
+    # from its components than in the input: that face and foot point are
+    # still there, and the trimming counts them as before (or, where it is
+    # stale, more loosely). It keeps the input's distance (an upper bound:
+    # excess 0) instead of a measure that could only come out lower.
+    unchanged = np.zeros(len(points), dtype=bool)
+    if uv is not None:
+        slots = setup.grid.association.faces if faces is None else faces
+        same, kept = _unchanged(setup, dcad, slots, uv)
+        p0 = setup.grid.points
+        same &= (points[:, 0] == p0[:, 0]) & (points[:, 1] == p0[:, 1]) & (points[:, 2] == p0[:, 2])
+        for slot in range(slots.shape[1]):
+            same &= kept[slots[:, slot]]
+        foot = setup.input_foot[0]
+        for k in range(foot.shape[1]):
+            # A member no face of which held the foot point: measured.
+            same &= ~setup.member[:, k] | ((foot[:, k] >= 0) & kept[foot[:, k]])
+        unchanged = same & ~junction
+        member[unchanged] = False
     dist, face, _ = component_distances(dcad, points, tree, setup.component_faces, member, band,
                                         seeds=setup.input_foot, witness=witness, accept=accept,
                                         trimmed=trimmed, tolerances=setup.tolerances)
+    dist[unchanged] = setup.input_cad_distance[unchanged]
+    face[unchanged] = np.where(setup.member[unchanged], setup.input_foot[0][unchanged], -1)
     if junction.any():
         # The junction's vertices lie on the new intersection, which the
         # deformation moved off the trimming curves of the faces beside it

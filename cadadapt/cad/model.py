@@ -96,6 +96,8 @@ class Face:
     # True once with_poles has moved the poles: _occ_face still carries the
     # surface as read (its trimming and orientation stand, its geometry not).
     _moved: bool = field(default=False, repr=False)
+    # grid_samples' (key, uv, Su x Sv) (with_poles drops it: the surface moved).
+    _grid_samples: tuple | None = field(default=None, repr=False)
 
     # ------------------------------------------------------------ geometry
     @property
@@ -145,6 +147,29 @@ class Face:
         """
         return self.spline.evaluate(as_uv(uv), order)
 
+    def grid_samples(self, per_span: int, min_per_dir: int) -> tuple[np.ndarray, np.ndarray]:
+        """A fine (u, v) grid over the trimmed face and the surface's
+        Su x Sv there (not normalised, not oriented), kept for later calls:
+        ``per_span`` points per knot span, at least ``min_per_dir`` per
+        direction, those outside the trimming left out (polygon test).
+
+        Returns
+        -------
+        uv : (M, 2) float
+        normal : (M, 3) float
+        """
+        key = (per_span, min_per_dir)
+        if self._grid_samples is None or self._grid_samples[0] != key:
+            u0, u1, v0, v1 = self.uv_bounds
+            nu = max(min_per_dir, per_span * (len(self.knots_u) - 1))
+            nv = max(min_per_dir, per_span * (len(self.knots_v) - 1))
+            uu, vv = np.meshgrid(np.linspace(u0, u1, nu), np.linspace(v0, v1, nv), indexing="ij")
+            uv = np.c_[uu.ravel(), vv.ravel()]
+            uv = uv[self.contains(uv, exact=False)]
+            _, su, sv = self.evaluate(uv, 1)
+            self._grid_samples = (key, uv, np.cross(su, sv))
+        return self._grid_samples[1], self._grid_samples[2]
+
     def normal(self, uv) -> np.ndarray:
         """(M, 3) unit normals, oriented as the face (outward on a solid)."""
         _, su, sv = self.evaluate(uv, 1)
@@ -161,7 +186,8 @@ class Face:
             raise ValueError(f"face {self.index}: poles must have shape {self.poles.shape}, got {poles.shape}")
         move = float(np.linalg.norm(poles - self.poles, axis=-1).max(initial=0.0))
         new = replace(self, poles=poles, bbox=self.bbox + np.array([[-move], [move]]),
-                      _spline=self.spline.with_poles(poles), _moved=True, _boundary_trees=None)
+                      _spline=self.spline.with_poles(poles), _moved=True, _boundary_trees=None,
+                      _grid_samples=None)
         return new
 
     def project_occt(self, points) -> tuple[np.ndarray, np.ndarray]:
