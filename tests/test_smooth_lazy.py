@@ -1,12 +1,14 @@
 """The springs' factorisation made on first use (issue 19): a face no
-deformation moves needs none, and a solve equals the sparse system's."""
+deformation moves needs none, and a solve equals the sparse system's; its
+nested dissection order solves what SuperLU's own order solved."""
 
 from __future__ import annotations
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.sparse.linalg import spsolve
+from scipy.sparse.linalg import splu, spsolve
 
+from cadadapt.adaptation._smooth_kernels import dissection_order
 from cadadapt.adaptation.smooth import FaceSmoother
 
 
@@ -48,3 +50,68 @@ def test_no_free_vertex_has_no_system():
     vertices, uv, free, edges = _grid(4)
     sm = FaceSmoother.build(0, vertices, uv, np.zeros_like(free), edges)
     assert sm._lu is None and sm.solve(np.ones((len(uv), 2))).shape == (0, 2)
+
+
+def _mmd(matrix):
+    """The factorisation the springs had before the nested dissection order."""
+    return splu(matrix.tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True})
+
+
+def test_dissection_factorisation_solves_a_real_face_as_minimum_degree(cad_model, nurbs_adapter):
+    """On the coarse F6's wing-root fuselage face (3-D springs of eq. 8 in
+    its (u, v)): the ordered factorisation's forward and transposed solves
+    equal SuperLU's minimum degree ones to 1e-12 relative."""
+    cad = cad_model("f6_wingbody_coarse.step")
+    sm = nurbs_adapter(cad, 6000).smoothing.smoothers[8]
+    n = sm._matrix.shape[0]
+    assert n > 500
+    rhs = np.random.default_rng(7).standard_normal((n, 3))
+    ref = _mmd(sm._matrix)
+    for trans in ("N", "T"):
+        got, want = sm._lu.solve(rhs, trans=trans), ref.solve(rhs, trans=trans)
+        assert np.abs(got - want).max() <= 1e-12 * np.abs(want).max()
+        assert np.abs(sm._lu.solve(rhs[:, 0], trans=trans) - want[:, 0]).max() <= 1e-12 * np.abs(want).max()
+    assert not np.array_equal(sm._lu.order, np.arange(n))
+
+
+def test_dissection_order_is_a_deterministic_permutation_blind_to_parameter_scale():
+    """The order is a permutation, the same on every call, the same when one
+    parameter is stretched 1000x (the cuts count grid spacings, not
+    parameter units), and its factorisation has no more fill than minimum
+    degree's plus 25 %."""
+    vertices, uv, free, edges = _grid(60)
+    sm = FaceSmoother.build(0, vertices, uv, free, edges)
+    m = sm._matrix
+    order = dissection_order(m.indptr, m.indices, sm._coords, 16)
+    assert np.array_equal(np.sort(order), np.arange(m.shape[0]))
+    assert np.array_equal(order, dissection_order(m.indptr, m.indices, sm._coords.copy(), 16))
+    stretched = sm._coords * np.array([1e3, 1.0])
+    assert np.array_equal(order, dissection_order(m.indptr, m.indices, stretched, 16))
+    lu, ref = sm._lu.lu, _mmd(m)
+    assert lu.L.nnz + lu.U.nnz <= 1.25 * (ref.L.nnz + ref.U.nnz)
+    assert np.array_equal(sm._lu.order, order)
+
+
+def test_an_island_of_free_vertices_is_pinned():
+    """Free vertices with no path to a Dirichlet one (an island of the grid
+    on the face) do not move; the rest solves as without them."""
+    vertices, uv, free, edges = _grid(14)
+    n = len(uv)
+    ids = np.arange(n).reshape(14, 14)
+    island = np.zeros(n, dtype=bool)
+    island[ids[5:8, 5:8].ravel()] = True
+    e = edges - 5
+    e = e[island[e[:, 0]] == island[e[:, 1]]]            # cut the island's edges to the rest
+    sm = FaceSmoother.build(0, vertices, uv, free, e + 5)
+    delta = np.random.default_rng(5).standard_normal(((~free).sum(), 2))
+    got = sm.solve(delta)
+    f = np.flatnonzero(free)
+    assert np.abs(got[island[f]]).max() <= 1e-9 * np.abs(got).max()
+    rest = free & ~island
+    a, b = e[:, 0], e[:, 1]
+    phi = 1.0 / np.sum((uv[a] - uv[b]) ** 2, axis=1)
+    W = sp.coo_matrix((np.r_[phi, phi], (np.r_[a, b], np.r_[b, a])), shape=(n, n)).tocsr()
+    Lap = (sp.diags(np.asarray(W.sum(axis=1)).ravel()) - W).tocsr()
+    r, d = np.flatnonzero(rest), np.flatnonzero(~free)
+    ref = spsolve(Lap[r][:, r].tocsc(), -(Lap[r][:, d] @ delta))
+    assert np.abs(got[rest[f]] - ref).max() <= 1e-9 * np.abs(ref).max()

@@ -13,8 +13,16 @@ on the undeformed grid, so its factorisation is kept for repeated
 deformations (:class:`FaceSmoother`), made the first time a deformation
 moves one of the face's Dirichlet vertices: the factorisation is the one
 part of the set-up that grows faster than the grid (as n^1.5 on a 2-D
-grid), and a face the deformation leaves still needs none. Working in (u, v) keeps every vertex
-exactly on the CAD: positions are S(u, v) of the smoothed parameters.
+grid), and a face the deformation leaves still needs none. It is made in a
+nested dissection order of the face's vertices
+(:func:`cadadapt.adaptation._smooth_kernels.dissection_order`), which halved
+its time on the 220k-vertex F6 grid against SuperLU's minimum degree order
+and brought its growth for 4x the vertices from ~10x to ~5x; an iterative
+solve (conjugate gradients with a two-level aggregation preconditioner) grew
+linearly but cost 3x the factorisation on the 56k grid and 10x the
+factorisation's solves on every further deformation. Working in (u, v) keeps
+every vertex exactly on the CAD: positions are S(u, v) of the smoothed
+parameters.
 """
 
 from __future__ import annotations
@@ -27,8 +35,38 @@ from scipy.sparse.linalg import splu
 
 from ..cad.pairs import beyond, surface_range
 from ..grid.carrier import set_uv_on_face, uv_on_face
+from ._smooth_kernels import dissection_order
 
 __all__ = ["FaceSmoother", "Smoothing"]
+
+#: Parts of the nested dissection of at most this many vertices keep the
+#: grid's order (16: the least factorisation time and fill on the F6 faces
+#: of 3k-43k free vertices, against 8 and 32).
+_DISSECTION_LEAF = 16
+
+
+@dataclass(frozen=True, eq=False)
+class _OrderedLU:
+    """The SuperLU factorisation of P^T A P, solving A x = b (or A^T x = b):
+    SuperLU takes no given column order, so the matrix is permuted before.
+
+    Attributes
+    ----------
+    lu : scipy.sparse.linalg.SuperLU
+        Of ``A[order][:, order]``.
+    order : (n,) int
+    """
+
+    lu: object
+    order: np.ndarray
+
+    def solve(self, rhs: np.ndarray, trans: str = "N") -> np.ndarray:
+        """x (n,) or (n, k) with A x = rhs (``trans="T"``: A^T x = rhs), as
+        :meth:`scipy.sparse.linalg.SuperLU.solve`."""
+        y = self.lu.solve(np.ascontiguousarray(np.asarray(rhs, dtype=float)[self.order]), trans=trans)
+        x = np.empty_like(y)
+        x[self.order] = y
+        return x
 
 
 @dataclass
@@ -50,19 +88,22 @@ class FaceSmoother:
     free: np.ndarray
     _matrix: object = None
     _coupling: object = None
-    _factor: object = None
+    _coords: np.ndarray | None = None
+    _factor: _OrderedLU | None = None
 
     @property
-    def _lu(self):
-        """The SuperLU factorisation of the free vertices' system L_ff
-        (eq. 8; None without free vertices), made on first use: what
-        :meth:`solve` and the derivatives' (transposed) solves use."""
+    def _lu(self) -> _OrderedLU | None:
+        """The factorisation of the free vertices' system L_ff (eq. 8; None
+        without free vertices), made on first use: what :meth:`solve` and the
+        derivatives' (transposed) solves use."""
         if self._factor is None and self._matrix is not None:
-            # Symmetric positive definite: a symmetric fill-reducing order
-            # (minimum degree on A + A^T) and no row pivoting; some 30 % less
-            # fill than the default column order, and a faster factorisation.
-            self._factor = splu(self._matrix, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
-                                options={"SymmetricMode": True})
+            m = self._matrix
+            order = dissection_order(m.indptr, m.indices, self._coords, _DISSECTION_LEAF)
+            # Symmetric positive definite: the given symmetric order as it is
+            # (NATURAL on the permuted matrix) and no row pivoting.
+            lu = splu(m[order][:, order].tocsc(), permc_spec="NATURAL", diag_pivot_thresh=0.0,
+                      options={"SymmetricMode": True})
+            self._factor = _OrderedLU(lu, order)
         return self._factor
 
     @classmethod
@@ -76,7 +117,8 @@ class FaceSmoother:
         vertices : (n,) int
             Grid indices of the face's vertices.
         uv0 : (n, 2) float
-            Their undeformed (u, v) on this face.
+            Their undeformed (u, v) on this face (or (n, 3) points, over
+            glued faces); the factorisation's order cuts along them too.
         free : (n,) bool
         edges : (E, 2) int
             Grid edges between vertices of this face (grid indices).
@@ -118,6 +160,8 @@ class FaceSmoother:
             obj._matrix = sp.csc_matrix((np.r_[-w[ff], diag + pin], (np.r_[at[rows[ff]], k], np.r_[at[cols[ff]], k])),
                                         shape=(len(f), len(f)))
             obj._coupling = sp.csr_matrix((-w[fd], (at[rows[fd]], at[cols[fd]])), shape=(len(f), len(d)))
+            # The coordinates the factorisation's order cuts along.
+            obj._coords = np.ascontiguousarray(uv0[f], dtype=float)
         return obj
 
     def solve(self, delta_fixed: np.ndarray) -> np.ndarray:
