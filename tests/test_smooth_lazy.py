@@ -9,7 +9,7 @@ import scipy.sparse as sp
 from scipy.sparse.linalg import splu, spsolve
 
 from cadadapt.adaptation._smooth_kernels import dissection_order
-from cadadapt.adaptation.smooth import FaceSmoother
+from cadadapt.adaptation.smooth import _DISSECTION_FROM, FaceSmoother, _dissected, _OrderedLU
 
 
 def _grid(n=12, seed=3):
@@ -58,20 +58,34 @@ def _mmd(matrix):
 
 
 def test_dissection_factorisation_solves_a_real_face_as_minimum_degree(cad_model, nurbs_adapter):
-    """On the coarse F6's wing-root fuselage face (3-D springs of eq. 8 in
-    its (u, v)): the ordered factorisation's forward and transposed solves
-    equal SuperLU's minimum degree ones to 1e-12 relative."""
+    """On the coarse F6's wing-root fuselage face (the springs of eq. 8 in
+    its (u, v)): the nested dissection factorisation's forward and
+    transposed solves equal SuperLU's minimum degree ones to 1e-12 relative."""
     cad = cad_model("f6_wingbody_coarse.step")
     sm = nurbs_adapter(cad, 6000).smoothing.smoothers[8]
     n = sm._matrix.shape[0]
     assert n > 500
     rhs = np.random.default_rng(7).standard_normal((n, 3))
-    ref = _mmd(sm._matrix)
+    got, ref = _dissected(sm._matrix, sm._coords), _mmd(sm._matrix)
+    assert not np.array_equal(got.order, np.arange(n))
     for trans in ("N", "T"):
-        got, want = sm._lu.solve(rhs, trans=trans), ref.solve(rhs, trans=trans)
-        assert np.abs(got - want).max() <= 1e-12 * np.abs(want).max()
-        assert np.abs(sm._lu.solve(rhs[:, 0], trans=trans) - want[:, 0]).max() <= 1e-12 * np.abs(want).max()
-    assert not np.array_equal(sm._lu.order, np.arange(n))
+        want = ref.solve(rhs, trans=trans)
+        assert np.abs(got.solve(rhs, trans=trans) - want).max() <= 1e-12 * np.abs(want).max()
+        assert np.abs(got.solve(rhs[:, 0], trans=trans) - want[:, 0]).max() <= 1e-12 * np.abs(want).max()
+
+
+def test_a_large_face_is_factorised_in_dissection_order():
+    """From _DISSECTION_FROM free vertices on, the face's factorisation is
+    the ordered one, and its solve is the sparse system's (eq. 8)."""
+    n_side = int(np.ceil(np.sqrt(_DISSECTION_FROM))) + 3
+    vertices, uv, free, edges = _grid(n_side)
+    assert free.sum() >= _DISSECTION_FROM
+    sm = FaceSmoother.build(0, vertices, uv, free, edges)
+    delta = np.random.default_rng(6).standard_normal(((~free).sum(), 2))
+    got = sm.solve(delta)
+    assert isinstance(sm._lu, _OrderedLU)
+    want = np.column_stack([_mmd(sm._matrix).solve(-(sm._coupling @ delta[:, j])) for j in range(2)])
+    assert np.abs(got - want).max() <= 1e-12 * np.abs(want).max()
 
 
 def test_dissection_order_is_a_deterministic_permutation_blind_to_parameter_scale():
@@ -87,9 +101,9 @@ def test_dissection_order_is_a_deterministic_permutation_blind_to_parameter_scal
     assert np.array_equal(order, dissection_order(m.indptr, m.indices, sm._coords.copy(), 16))
     stretched = sm._coords * np.array([1e3, 1.0])
     assert np.array_equal(order, dissection_order(m.indptr, m.indices, stretched, 16))
-    lu, ref = sm._lu.lu, _mmd(m)
-    assert lu.L.nnz + lu.U.nnz <= 1.25 * (ref.L.nnz + ref.U.nnz)
-    assert np.array_equal(sm._lu.order, order)
+    ordered, ref = _dissected(m, sm._coords), _mmd(m)
+    assert ordered.lu.L.nnz + ordered.lu.U.nnz <= 1.25 * (ref.L.nnz + ref.U.nnz)
+    assert np.array_equal(ordered.order, order)
 
 
 def test_an_island_of_free_vertices_is_pinned():

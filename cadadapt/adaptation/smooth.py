@@ -13,16 +13,19 @@ on the undeformed grid, so its factorisation is kept for repeated
 deformations (:class:`FaceSmoother`), made the first time a deformation
 moves one of the face's Dirichlet vertices: the factorisation is the one
 part of the set-up that grows faster than the grid (as n^1.5 on a 2-D
-grid), and a face the deformation leaves still needs none. It is made in a
-nested dissection order of the face's vertices
-(:func:`cadadapt.adaptation._smooth_kernels.dissection_order`), which halved
-its time on the 220k-vertex F6 grid against SuperLU's minimum degree order
-and brought its growth for 4x the vertices from ~10x to ~5x; an iterative
-solve (conjugate gradients with a two-level aggregation preconditioner) grew
-linearly but cost 3x the factorisation on the 56k grid and 10x the
-factorisation's solves on every further deformation. Working in (u, v) keeps
-every vertex exactly on the CAD: positions are S(u, v) of the smoothed
-parameters.
+grid), and a face the deformation leaves still needs none. A large face's
+(:data:`_DISSECTION_FROM` free vertices and more) is factorised in a nested
+dissection order (:func:`cadadapt.adaptation._smooth_kernels.dissection_order`):
+on the 220k-vertex F6 grid's largest face (42.6k free vertices) 0.62x the
+time of SuperLU's minimum degree order, and the first adaptation's
+factorisations grew 4.1-6.3x instead of 7.5-12.8x from the 56k grid
+(``benchmarks/bench_springs.py``, shared cores). An iterative
+solve was measured too (conjugate gradients, a two-level smoothed
+aggregation preconditioner with Gauss-Seidel smoothing, to 1e-12 relative
+residual): 15-21 iterations at 2k-43k unknowns, but 3x the factorisation's
+time at 10k and each further deformation 20x the factorisation's solves.
+Working in (u, v) keeps every vertex exactly on the CAD: positions are
+S(u, v) of the smoothed parameters.
 """
 
 from __future__ import annotations
@@ -43,6 +46,36 @@ __all__ = ["FaceSmoother", "Smoothing"]
 #: grid's order (16: the least factorisation time and fill on the F6 faces
 #: of 3k-43k free vertices, against 8 and 32).
 _DISSECTION_LEAF = 16
+
+#: Systems of at least this many free vertices are factorised in the nested
+#: dissection order, smaller ones in SuperLU's minimum degree order. On the
+#: F6 faces the dissection's factorisation was 1.5x minimum degree's at 2.9k
+#: free vertices, even at 10k and 0.62x at 43k; its solves (every further
+#: deformation) 1.2-2x, so it is used only where its factorisation gains.
+_DISSECTION_FROM = 20_000
+
+
+def _factorise(matrix, coords: np.ndarray):
+    """The factorisation of a face's L_ff (symmetric positive definite,
+    CSC): minimum degree order below :data:`_DISSECTION_FROM` free
+    vertices, nested dissection from there (:class:`_OrderedLU`). Either
+    has ``solve(rhs, trans="N")``; both solve the same system (to round-off)."""
+    if matrix.shape[0] < _DISSECTION_FROM:
+        # A symmetric fill-reducing order (minimum degree on A + A^T) and no
+        # row pivoting; some 30 % less fill than the default column order.
+        return splu(matrix, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True})
+    return _dissected(matrix, coords)
+
+
+def _dissected(matrix, coords: np.ndarray) -> "_OrderedLU":
+    """The factorisation in the nested dissection order of the vertices'
+    coordinates (:func:`cadadapt.adaptation._smooth_kernels.dissection_order`)."""
+    order = dissection_order(matrix.indptr, matrix.indices, coords, _DISSECTION_LEAF)
+    # The given symmetric order as it is (NATURAL on the permuted matrix),
+    # no row pivoting (positive definite).
+    lu = splu(matrix[order][:, order].tocsc(), permc_spec="NATURAL", diag_pivot_thresh=0.0,
+              options={"SymmetricMode": True})
+    return _OrderedLU(lu, order)
 
 
 @dataclass(frozen=True, eq=False)
@@ -89,21 +122,15 @@ class FaceSmoother:
     _matrix: object = None
     _coupling: object = None
     _coords: np.ndarray | None = None
-    _factor: _OrderedLU | None = None
+    _factor: object = None
 
     @property
-    def _lu(self) -> _OrderedLU | None:
+    def _lu(self):
         """The factorisation of the free vertices' system L_ff (eq. 8; None
-        without free vertices), made on first use: what :meth:`solve` and the
-        derivatives' (transposed) solves use."""
+        without free vertices; :func:`_factorise`), made on first use: what
+        :meth:`solve` and the derivatives' (transposed) solves use."""
         if self._factor is None and self._matrix is not None:
-            m = self._matrix
-            order = dissection_order(m.indptr, m.indices, self._coords, _DISSECTION_LEAF)
-            # Symmetric positive definite: the given symmetric order as it is
-            # (NATURAL on the permuted matrix) and no row pivoting.
-            lu = splu(m[order][:, order].tocsc(), permc_spec="NATURAL", diag_pivot_thresh=0.0,
-                      options={"SymmetricMode": True})
-            self._factor = _OrderedLU(lu, order)
+            self._factor = _factorise(self._matrix, self._coords)
         return self._factor
 
     @classmethod
