@@ -110,3 +110,71 @@ def test_nearly_coplanar_centres_fall_back_to_lu(cloud):
         SaddleNullSpace(flat, "linear", None)
     assert isinstance(_factor_saddle(flat, "linear", None), SaddleLU)
     assert isinstance(_factor_saddle(x, "linear", None), SaddleNullSpace)
+
+
+def _wendland_reference(x, centres, support):
+    """phi(|x_i - c_j|) by the KD-tree's pairs within the support (what the
+    local level's matrix was assembled from before the compiled pass)."""
+    import scipy.sparse
+    from scipy.spatial import cKDTree
+
+    from cadadapt.adaptation.rbf import wendland_c2
+
+    d = cKDTree(x).sparse_distance_matrix(cKDTree(centres), support, output_type="coo_matrix")
+    keep = d.data < support
+    return scipy.sparse.csr_matrix((wendland_c2(d.data[keep] / support), (d.row[keep], d.col[keep])),
+                                   shape=(len(x), len(centres)))
+
+
+def test_compiled_wendland_matrix_equals_the_kd_tree_pairs():
+    from cadadapt.adaptation._rbf_kernels import wendland_csr
+
+    rng = np.random.default_rng(11)
+    # A surface-like cloud (dense strip and sparse rest), coincident points,
+    # points far outside the centres' box and exactly on a cube's boundary.
+    c = np.r_[rng.uniform(0, 1, (3000, 3)) * [600, 300, 1], rng.uniform(0, 1, (2000, 3)) * [600, 20, 1]]
+    c[:5] = c[5:10]
+    x = np.r_[c, rng.uniform(-1, 2, (2000, 3)) * [600, 300, 1], [[1e6, 0, 0], [-1e6, -1e6, 5.0]]]
+    for support in (4.0, 37.0, 150.0):
+        indptr, indices, data = wendland_csr(x, c, support)
+        assert np.all(np.diff(indptr) >= 0) and indptr[-1] == len(indices)
+        rows = np.repeat(np.arange(len(x)), np.diff(indptr))
+        # Sorted within each row, every pair once.
+        assert np.all((np.diff(indices) > 0) | (np.diff(rows) > 0))
+        got = scipy_csr(indptr, indices, data, (len(x), len(c)))
+        ref = _wendland_reference(x, c, support)
+        assert got.nnz == ref.nnz
+        assert abs(got - ref).max() <= 1e-15
+        # Of the centres themselves: exactly symmetric, unit diagonal.
+        K = scipy_csr(*wendland_csr(c, c, support), (len(c), len(c)))
+        assert abs(K - K.T).max() == 0.0 and np.all(K.diagonal() == 1.0)
+
+
+def scipy_csr(indptr, indices, data, shape):
+    import scipy.sparse
+
+    return scipy.sparse.csr_matrix((data, indices, indptr), shape=shape)
+
+
+def test_local_level_refuses_coincident_centres(cloud):
+    from cadadapt.adaptation.rbf import fit_local
+
+    rng, x = cloud
+    x = x.copy()
+    x[7] = x[100]
+    with pytest.raises(ValueError, match="coincide"):
+        fit_local(x, rng.normal(size=(len(x), 3)), 200.0)
+
+
+def test_two_level_error_is_the_error_at_the_candidates(cloud):
+    """reduce's max_error is what the returned interpolant misses at the
+    candidates, evaluated afresh."""
+    from cadadapt.adaptation.rbf import RBFOptions, reduce
+
+    rng, x = cloud
+    h = np.c_[np.sin(x[:, 0] / 90.0), np.where(x[:, 2] > 0, 2.0, 0.0), x[:, 1] / 300]
+    sel, interp, err = reduce(x, h, RBFOptions(max_centres=40))
+    assert interp.local is not None and interp.greedy_error > 1e-2 * np.abs(h).max()
+    miss = float(np.linalg.norm(interp(x) - h, axis=1).max())
+    assert err <= 1e-9 * np.abs(h).max()
+    assert abs(miss - err) <= 1e-9 * np.abs(h).max()

@@ -22,7 +22,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 from numba import njit
 
-__all__ = ["KERNEL_CODES", "evaluate_sum", "kernel_matrix"]
+__all__ = ["KERNEL_CODES", "evaluate_sum", "kernel_matrix", "wendland_csr"]
 
 #: The kernels of :data:`cadadapt.adaptation.rbf.KERNELS` the compiled sum knows.
 KERNEL_CODES = {"linear": 0, "thin_plate": 1, "gaussian": 2, "wendland_c2": 3}
@@ -175,3 +175,132 @@ def kernel_matrix(x, centres, kernel: str, support: float | None) -> np.ndarray:
     inv = 1.0 / support if support else 0.0
     _run(_matrix_rows, len(x), len(x) * len(centres), x, centres, KERNEL_CODES[kernel], inv, out)
     return out
+
+
+# ------------------------------------------------------------ local level
+# The sparse Wendland matrix phi(|x_i - c_j|) of the local level (zero beyond
+# the support) was cKDTree.sparse_distance_matrix, then the kernel function on
+# its distances, then COO -> CSC with a sort of every row: four passes over
+# the entries and 1.5 s for the three matrices of a first adaptation of the
+# 219k F6 grid. Here the centres are binned in cubes of (just over) the
+# support's side; each row scans the 27 cubes around its point twice (count,
+# then fill) and writes its entries sorted by column, the kernel on the fly.
+
+
+@njit(cache=True, nogil=True)
+def _cells(p, lo, inv_h, dims):
+    """Linear cube index of each point ((m,) int64)."""
+    out = np.empty(len(p), dtype=np.int64)
+    for i in range(len(p)):
+        key = 0
+        for a in range(3):
+            key = key * dims[a] + int(np.floor((p[i, a] - lo[a]) * inv_h))
+        out[i] = key
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _wendland_rows(x, c, orig, keys, starts, lo, inv_h, dims, support, fill, start, stop, indptr, indices, data):
+    """Rows [start, stop): their entry counts into ``indptr[i + 1]`` (``fill``
+    False), or their entries, columns sorted, from ``indptr[i]`` (``fill`` True).
+
+    ``c`` are the centres sorted by cube and ``orig`` their indices, ``keys``
+    the occupied cubes (sorted), ``starts`` (one more than ``keys``) where
+    each cube's centres begin in ``c``.
+    """
+    s2 = support * support
+    inv = 1.0 / support
+    nk = len(keys)
+    ci = np.empty(3, dtype=np.int64)
+    for i in range(start, stop):
+        k = indptr[i] if fill else 0
+        k0 = k
+        inside = True
+        for a in range(3):
+            ci[a] = int(np.floor((x[i, a] - lo[a]) * inv_h))
+            # The centres' cubes are 1 .. dims - 2 (an empty layer around
+            # them): a point beyond the layer has no centre within the support.
+            if ci[a] < 0 or ci[a] >= dims[a]:
+                inside = False
+        if inside:
+            for da in range(-1, 2):
+                for db in range(-1, 2):
+                    # The neighbour cubes of one row (dc = -1, 0, 1) are
+                    # consecutive keys: one search for the three.
+                    base = ((ci[0] + da) * dims[1] + ci[1] + db) * dims[2] + ci[2]
+                    q = np.searchsorted(keys, base - 1)
+                    while q < nk and keys[q] <= base + 1:
+                        for j in range(starts[q], starts[q + 1]):
+                            dx = x[i, 0] - c[j, 0]
+                            dy = x[i, 1] - c[j, 1]
+                            dz = x[i, 2] - c[j, 2]
+                            d2 = dx * dx + dy * dy + dz * dz
+                            if d2 < s2:
+                                if fill:
+                                    indices[k] = orig[j]
+                                    t = np.sqrt(d2) * inv
+                                    s = 1.0 - t
+                                    data[k] = s * s * s * s * (4.0 * t + 1.0)
+                                k += 1
+                        q += 1
+            if fill and k > k0 + 1:
+                o = np.argsort(indices[k0:k])
+                indices[k0:k] = indices[k0:k][o]
+                data[k0:k] = data[k0:k][o]
+        if not fill:
+            indptr[i + 1] = k
+
+
+def _rows_parallel(fn, m, args, outs) -> None:
+    """``fn(*args, start, stop, *outs)`` over rows [0, m) on the threads."""
+    nt = _threads() if m >= 20_000 else 1
+    if nt == 1:
+        fn(*args, 0, m, *outs)
+        return
+    bounds = np.linspace(0, m, nt + 1).astype(np.int64)
+    with ThreadPoolExecutor(nt) as pool:
+        jobs = [pool.submit(fn, *args, int(a), int(b), *outs) for a, b in zip(bounds[:-1], bounds[1:])]
+        for j in jobs:
+            j.result()
+
+
+def wendland_csr(x, centres, support: float):
+    """The Wendland C2 matrix phi(|x_i - c_j|) (zero at and beyond
+    ``support``; exactly symmetric when ``x`` is ``centres``) as CSR arrays.
+
+    Parameters
+    ----------
+    x : (m, 3) float
+    centres : (n, 3) float
+    support : float
+
+    Returns
+    -------
+    indptr (m + 1,) int64, indices (nnz,) int32, data (nnz,) float
+        Columns sorted within each row.
+    """
+    x = np.ascontiguousarray(x, dtype=np.float64)
+    centres = np.ascontiguousarray(centres, dtype=np.float64)
+    m, n = len(x), len(centres)
+    indptr = np.zeros(m + 1, dtype=np.int64)
+    if not n or not m:
+        return indptr, np.zeros(0, dtype=np.int32), np.zeros(0)
+    # Cubes a hair wider than the support: a pair closer than the support
+    # is in neighbouring cubes whatever the rounding of its cube indices.
+    h = float(support) * (1.0 + 1e-9)
+    inv_h = 1.0 / h
+    lo = centres.min(axis=0) - h
+    dims = np.floor((centres.max(axis=0) - lo) * inv_h).astype(np.int64) + 2
+    if float(np.prod(dims.astype(float))) >= 2.0 ** 62:
+        raise ValueError("the local RBF level's support is too small for the extent of its centres")
+    cell = _cells(centres, lo, inv_h, dims)
+    order = np.argsort(cell, kind="stable").astype(np.int32)
+    keys, starts = np.unique(cell[order], return_index=True)
+    starts = np.r_[starts, n].astype(np.int64)
+    args = (x, centres[order], order, keys, starts, lo, inv_h, dims, float(support))
+    _rows_parallel(_wendland_rows, m, args + (False,), (indptr, np.zeros(0, np.int32), np.zeros(0)))
+    np.cumsum(indptr, out=indptr)
+    indices = np.empty(indptr[-1], dtype=np.int32 if indptr[-1] < 2 ** 31 else np.int64)
+    data = np.empty(indptr[-1])
+    _rows_parallel(_wendland_rows, m, args + (True,), (indptr, indices, data))
+    return indptr, indices, data

@@ -31,7 +31,7 @@ their settings as one :class:`RBFOptions`.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import logging
 
@@ -43,7 +43,7 @@ from scipy.spatial import cKDTree
 from threadpoolctl import threadpool_limits
 
 from ..coerce import as_points
-from ._rbf_kernels import evaluate_sum, kernel_matrix
+from ._rbf_kernels import evaluate_sum, kernel_matrix, wendland_csr
 
 log = logging.getLogger(__name__)
 
@@ -250,12 +250,21 @@ def _evaluation_matrix(x, centres, kernel, support):
     return A
 
 
-def _wendland_matrix(x, tree, support, fmt="csr"):
-    """The sparse Wendland C2 matrix phi(|x_j - c_i|) of points ``x`` against
-    the centres of ``tree`` (zero beyond ``support``)."""
-    pairs = cKDTree(x).sparse_distance_matrix(tree, support, output_type="coo_matrix")
-    return scipy.sparse.coo_matrix((_wendland_c2(pairs.data, support), (pairs.row, pairs.col)),
-                                   shape=(len(x), tree.n)).asformat(fmt)
+def _wendland_matrix(x, centres, support):
+    """The sparse Wendland C2 matrix phi(|x_j - c_i|) (m, n) CSR of points
+    ``x`` (m, 3) against ``centres`` (n, 3), zero beyond ``support``
+    (one compiled pass, :func:`~cadadapt.adaptation._rbf_kernels.wendland_csr`)."""
+    indptr, indices, data = wendland_csr(x, centres, support)
+    return scipy.sparse.csr_matrix((data, indices, indptr), shape=(len(x), len(centres)))
+
+
+def _local_matrix(centres, support):
+    """The local level's matrix phi(|c_j - c_i|) (n, n) of ``centres`` as
+    CSC, for its factorisation: exactly symmetric (the distances are the
+    same bits both ways), so the CSR arrays are also its CSC ones."""
+    indptr, indices, data = wendland_csr(centres, centres, support)
+    n = len(centres)
+    return scipy.sparse.csc_matrix((data, indices, indptr), shape=(n, n))
 
 
 def _factor_local(K):
@@ -621,17 +630,13 @@ class LocalInterpolant:
     centres: np.ndarray
     weights: np.ndarray
     support: float
-    tree: cKDTree = field(init=False, repr=False)
-
-    def __post_init__(self):
-        self.tree = cKDTree(self.centres)
 
     def __call__(self, x, chunk: int = 200_000) -> np.ndarray:
         """Values at (m, 3) points; zero farther than ``support`` from every centre."""
         x = as_points(x, "x")
         out = np.zeros((len(x), self.weights.shape[1]))
         for s in range(0, len(x), chunk):
-            out[s:s + chunk] = _wendland_matrix(x[s:s + chunk], self.tree, self.support) @ self.weights
+            out[s:s + chunk] = _wendland_matrix(x[s:s + chunk], self.centres, self.support) @ self.weights
         return out
 
 
@@ -672,8 +677,7 @@ def fit_local(centres, values, support: float) -> LocalInterpolant:
     """
     centres = as_points(centres, "centres")
     values = np.asarray(values, dtype=float).reshape(len(centres), -1)
-    K = _wendland_matrix(centres, cKDTree(centres), support, "csc")
-    factor = _factor_local(K)
+    factor = _factor_local(_local_matrix(centres, support))
     return LocalInterpolant(centres, factor.solve(values), float(support))
 
 
@@ -727,19 +731,22 @@ def _reduce(points, values, options: RBFOptions):
     if options.correct and err > 1e-12 * scale:
         support = _local_support(points, options)
         # fit_local, with its matrix and factor kept.
-        K = _wendland_matrix(points, cKDTree(points), support, "csc")
+        K = _local_matrix(points, support)
         factor = _factor_local(K)
-        interp = TwoLevel(coarse, LocalInterpolant(points, factor.solve(residual), float(support)), err)
+        wl = factor.solve(residual)
+        interp = TwoLevel(coarse, LocalInterpolant(points, wl, float(support)), err)
         factors = Factors(saddle, K, factor)
-        # interp(points) - values, the greedy level's part not evaluated again.
-        err = float(np.linalg.norm(interp.local(points) - residual, axis=1).max())
+        # interp(points) - values, the greedy level's part not evaluated
+        # again, the local level's by its matrix at the candidates (what
+        # interp.local(points) assembles, the same compiled pass, bit for bit).
+        err = float(np.linalg.norm(K @ wl - residual, axis=1).max())
         log.debug("RBF: %d greedy centres (error %.2e), local level on %d candidates (support %.3g)",
                   len(sel), interp.greedy_error, len(points), support)
     return sel, interp, err, factors
 
 
 def _local_support(points, options: RBFOptions) -> float:
-    d, _ = cKDTree(points).query(points, k=2)
+    d, _ = cKDTree(points).query(points, k=2, workers=-1)
     return options.correction_spacings * float(np.median(d[:, 1]))
 
 
@@ -784,13 +791,12 @@ class LinearPlan:
         self._local = None
         if options.correct:
             support = _local_support(points, options)
-            tree = cKDTree(points)
             if factors is not None and factors.local is not None:
                 self._K, self._local = factors.K, factors.local
             else:
-                self._K = _wendland_matrix(points, tree, support, "csc")
+                self._K = _local_matrix(points, support)
                 self._local = _factor_local(self._K)
-            self._B = _wendland_matrix(targets, tree, support)
+            self._B = _wendland_matrix(targets, points, support)
 
     def __call__(self, values):
         """Values at the targets for displacements ``values`` (N, k) at the
