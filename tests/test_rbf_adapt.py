@@ -192,3 +192,20 @@ def test_report_gives_the_fixed_components_deviation_either_way(rbf_f6):
         assert cd["fixed_max"] == max(d for c, d in cd["per_component"].items() if c != "wing")
         assert cd["moved_max"] == cd["per_component"]["wing"]
         assert (cd["fixed_max"] <= 1e-9 * cad.size) is reproject
+
+
+@pytest.mark.parametrize("fixed", [True, False])
+def test_remembered_queries_give_the_problem_a_fresh_adapter_finds(f6, fixed):
+    """The adapter looks its geometric queries (who is near the junction,
+    the seams, the interpolated vertices) up when asked the same again: the
+    interpolation problem of each deformation, after others, is the one an
+    adapter without that memory finds."""
+    cad, m = f6
+    options = RBFOptions(fixed_radius=0.08 * cad.size) if fixed else RBFOptions()
+    ad = RBFAdapter(cad, m.grid, options=options)
+    for amplitude in (6.0, 10.0, 6.0, -4.0):
+        p = ad.problem(bump(cad, amplitude=amplitude))
+        ref = ad.fresh().problem(bump(cad, amplitude=amplitude))
+        assert ref.radius == p.radius and ref.slide == p.slide
+        assert np.array_equal(p.candidates, ref.candidates) and np.array_equal(p.targets, ref.targets)
+        assert np.array_equal(p.known, ref.known)

@@ -101,6 +101,44 @@ class _Plan:
     plan: LinearPlan | None = None
 
 
+@dataclass
+class _Near:
+    """The geometric queries of the last :meth:`RBFAdapter._problem` on the
+    undeformed grid, each with what it was asked for: with a fixed radius
+    an optimisation loop asks the same again every step (0.06 s of a 0.35 s
+    adaptation of the 56k F6 grid, 0.4 s at 219k), so they are looked up.
+
+    Attributes
+    ----------
+    moving : (n,) int
+        The moving junction's vertices.
+    radius : float
+    d_moving : (N,) float
+        Every vertex's distance to the nearest of ``moving`` (inf beyond ``radius``).
+    slid : (k,) int or None
+        The slid seam vertices of :meth:`RBFAdapter._seam_band`.
+    reach : (k,) float or None
+        Their reach.
+    near_slid : (N,) bool or None
+        The eligible vertices within ``reach`` of them (eligible: ``eligible``).
+    eligible : (N,) bool or None
+    free : (N,) bool or None
+        The interpolated vertices.
+    candidates : (m,) int or None
+        The known vertices within ``radius`` of one of ``free``.
+    """
+
+    moving: np.ndarray
+    radius: float
+    d_moving: np.ndarray
+    slid: np.ndarray | None = None
+    reach: np.ndarray | None = None
+    eligible: np.ndarray | None = None
+    near_slid: np.ndarray | None = None
+    free: np.ndarray | None = None
+    candidates: np.ndarray | None = None
+
+
 def spec_key(deformations) -> tuple:
     """A hashable, exact copy of a deformation spec (kind, faces, component
     and every parameter, arrays by their bytes): two specs have the same key
@@ -184,6 +222,7 @@ class RBFAdapter:
     method = "rbf"
     volume_state: tuple | None = None
     adapted: Adapted | None = None
+    _near: _Near | None = None
 
     def __init__(self, cad, grid, *, tolerances: Tolerances = DEFAULT_TOLERANCES,
                  options: RBFOptions = RBFOptions()):
@@ -192,6 +231,7 @@ class RBFAdapter:
         self.options = options
         self._plan: _Plan | None = None
         self.adapted = None
+        self._near = None
 
     @classmethod
     def from_arrays(cls, cad, points, cells, cad_face, cad_uv, cad_face2=None, cad_uv2=None, cad_face3=None,
@@ -216,6 +256,7 @@ class RBFAdapter:
         independent cases needs)."""
         new = RBFAdapter.__new__(RBFAdapter)
         new.setup, new.options, new._plan, new.volume_state, new.adapted = self.setup, self.options, None, None, None
+        new._near = None
         return new
 
     def adapt(self, deformations=None, *, deformed_cad=None, check: bool = True, reproject: bool = True,
@@ -422,7 +463,7 @@ class RBFAdapter:
         s = self.setup
         faces = s.grid.association.faces
         seams = intersection.close_seams(s, dcad, uv)
-        carried = positions(dcad, faces, uv)[moving] + s.offsets(dcad, moving)
+        carried = positions(dcad, faces[moving], uv[moving]) + s.offsets(dcad, moving)
         deformed = np.asarray(dcad.deformed_faces, dtype=int)
         if reproject:
             inter_info = intersection.solve(s, dcad, uv, moving)
@@ -466,7 +507,11 @@ class RBFAdapter:
             radius = self.options.fixed_radius or max(10.0 * dmax, 0.25 * extent)
             # Every vertex queried (all of them, a radius of many cells: the
             # query grows faster than the grid), on both cores.
-            d_I, _ = cKDTree(points0[I]).query(points0, distance_upper_bound=radius, workers=-1)
+            near = self._near
+            if near is None or near.radius != radius or not np.array_equal(near.moving, I):
+                d_I, _ = cKDTree(points0[I]).query(points0, distance_upper_bound=radius, workers=-1)
+                near = self._near = _Near(np.array(I), radius, d_I)
+            d_I = near.d_moving
             free |= single & ~on_moved & (d_I < radius)
             if reproject:
                 slide = float(np.linalg.norm(exact[I] - carried, axis=1).max())
@@ -485,9 +530,14 @@ class RBFAdapter:
             # Only the interpolated vertices are evaluated, so only centres
             # around them matter: the known vertices within the radius of one.
             # (The free vertices themselves are no candidates: not queried.)
-            rest = np.flatnonzero(~free)
-            d_free, _ = cKDTree(points0[free]).query(points0[rest], distance_upper_bound=radius, workers=-1)
-            cand = rest[d_free < radius]
+            near = self._near
+            if near.free is not None and np.array_equal(near.free, free):
+                cand = near.candidates
+            else:
+                rest = np.flatnonzero(~free)
+                d_free, _ = cKDTree(points0[free]).query(points0[rest], distance_upper_bound=radius, workers=-1)
+                cand = rest[d_free < radius]
+                near.free, near.candidates = free, cand
         return RBFProblem(cand, np.flatnonzero(free), known, radius, slide)
 
     def _seam_band(self, dcad, exact, eligible) -> np.ndarray:
@@ -537,12 +587,18 @@ class RBFAdapter:
             return out
         reach = (np.full(int(slid.sum()), 0.25 * self.options.fixed_radius) if self.options.fixed_radius
                  else 4.0 * slide[slid])
+        known = self._near
+        if (known is not None and known.slid is not None and np.array_equal(known.slid, multi[slid])
+                and np.array_equal(known.reach, reach) and np.array_equal(known.eligible, eligible)):
+            return known.near_slid.copy()
         points0 = s.grid.points
         near = cKDTree(points0[cand]).query_ball_point(points0[multi[slid]], reach, return_sorted=False)
         # One list per slid vertex (a few hundred, ~1000 long each): joined
         # list by list, not element by element (0.2-0.4 s at 56k).
         hit = np.concatenate([np.asarray(ks, dtype=np.int64) for ks in near]) if len(near) else []
         out[cand[hit]] = True
+        if known is not None:
+            known.slid, known.reach, known.eligible, known.near_slid = multi[slid], reach, eligible, out.copy()
         return out
 
     def _interpolate(self, problem: RBFProblem, model_size: float, info: dict) -> np.ndarray:
