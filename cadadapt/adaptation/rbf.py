@@ -21,8 +21,9 @@ centres (:class:`SaddleNullSpace`); what it leaves (where the motion
 changes over a few grid spacings, e.g. across a thin trailing edge) is
 taken by a second, local level: a Wendland C2 interpolant of the residual
 with a support of a few spacings, a sparse system solved exactly
-(:func:`reduce`). The two levels together are exact at every candidate and
-cost O(N) beyond the greedy level.
+(:func:`reduce`). The two levels together are exact at every candidate;
+beyond the greedy level they cost a compiled assembly, O(N), and a sparse
+LU (:func:`_factor_local`; its cost grows faster than N where the spacing is uneven).
 
 The RBF adaptation method built on it is :mod:`cadadapt.rbf_adapt`; the
 volume propagation (both methods) is :mod:`cadadapt.volume`. Both take
@@ -270,8 +271,21 @@ def _local_matrix(centres, support):
 def _factor_local(K):
     """Sparse LU of a local level's matrix (positive definite for distinct
     centres: symmetric ordering, diagonal pivots, a Cholesky in effect; on
-    the 56k F6 bump's 17.5k candidates 0.31 s and 1.8M factor entries,
-    against 0.43 s and 2.6M with SuperLU's default COLAMD and partial pivoting)."""
+    the 56k F6 bump's 17.8k candidates 0.12-0.31 s and 1.9M factor entries,
+    against 0.19-0.43 s and 2.8M with SuperLU's default COLAMD and partial
+    pivoting).
+
+    Its cost grows faster than the candidates: on the 219k F6 grid's 69.5k
+    candidates 1.4-3.2 s (10-12x for 3.9x), the factor 20M entries. That
+    grid's spacing is bimodal (wing 0.45-0.8 mm, fuselage 1.75-1.9 mm), the
+    median between the modes, so the support (2.5 medians) holds 90-210
+    wing neighbours against 40-65 at 56k. Measured and not taken: the
+    conjugate gradients with a Jacobi preconditioner need 430 (56k) to 770
+    (219k, 1e-13) iterations per column -- about the LU's work in compiled
+    code and slower in scipy's; SuperLU's incomplete LU as preconditioner
+    (4-11 iterations) costs as much as the full LU; COLAMD, MMD on A^T A,
+    reverse Cuthill-McKee and a geometric nested dissection all fill more
+    (1.5x, 1.5x, 2.6x, 1.4x the entries at 219k)."""
     try:
         return scipy.sparse.linalg.splu(K, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
                                         options={"SymmetricMode": True})

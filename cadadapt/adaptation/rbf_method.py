@@ -105,8 +105,8 @@ class _Plan:
 class _Near:
     """The geometric queries of the last :meth:`RBFAdapter._problem` on the
     undeformed grid, each with what it was asked for: with a fixed radius
-    an optimisation loop asks the same again every step (0.06 s of a 0.35 s
-    adaptation of the 56k F6 grid, 0.4 s at 219k), so they are looked up.
+    an optimisation loop asks the same again every step (0.05 s of a 0.3 s
+    adaptation of the 56k F6 grid, 0.3-0.45 s at 219k), so they are looked up.
 
     Attributes
     ----------
