@@ -21,8 +21,9 @@ centres (:class:`SaddleNullSpace`); what it leaves (where the motion
 changes over a few grid spacings, e.g. across a thin trailing edge) is
 taken by a second, local level: a Wendland C2 interpolant of the residual
 with a support of a few spacings, a sparse system solved exactly
-(:func:`reduce`). The two levels together are exact at every candidate and
-cost O(N) beyond the greedy level.
+(:func:`reduce`). The two levels together are exact at every candidate;
+beyond the greedy level they cost a compiled assembly, O(N), and a sparse
+LU (:func:`_factor_local`; its cost grows faster than N where the spacing is uneven).
 
 The RBF adaptation method built on it is :mod:`cadadapt.rbf_adapt`; the
 volume propagation (both methods) is :mod:`cadadapt.volume`. Both take
@@ -31,7 +32,7 @@ their settings as one :class:`RBFOptions`.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import logging
 
@@ -43,7 +44,7 @@ from scipy.spatial import cKDTree
 from threadpoolctl import threadpool_limits
 
 from ..coerce import as_points
-from ._rbf_kernels import evaluate_sum, kernel_matrix
+from ._rbf_kernels import evaluate_sum, kernel_matrix, wendland_csr
 
 log = logging.getLogger(__name__)
 
@@ -250,19 +251,41 @@ def _evaluation_matrix(x, centres, kernel, support):
     return A
 
 
-def _wendland_matrix(x, tree, support, fmt="csr"):
-    """The sparse Wendland C2 matrix phi(|x_j - c_i|) of points ``x`` against
-    the centres of ``tree`` (zero beyond ``support``)."""
-    pairs = cKDTree(x).sparse_distance_matrix(tree, support, output_type="coo_matrix")
-    return scipy.sparse.coo_matrix((_wendland_c2(pairs.data, support), (pairs.row, pairs.col)),
-                                   shape=(len(x), tree.n)).asformat(fmt)
+def _wendland_matrix(x, centres, support):
+    """The sparse Wendland C2 matrix phi(|x_j - c_i|) (m, n) CSR of points
+    ``x`` (m, 3) against ``centres`` (n, 3), zero beyond ``support``
+    (one compiled pass, :func:`~cadadapt.adaptation._rbf_kernels.wendland_csr`)."""
+    indptr, indices, data = wendland_csr(x, centres, support)
+    return scipy.sparse.csr_matrix((data, indices, indptr), shape=(len(x), len(centres)))
+
+
+def _local_matrix(centres, support):
+    """The local level's matrix phi(|c_j - c_i|) (n, n) of ``centres`` as
+    CSC, for its factorisation: exactly symmetric (the distances are the
+    same bits both ways), so the CSR arrays are also its CSC ones."""
+    indptr, indices, data = wendland_csr(centres, centres, support)
+    n = len(centres)
+    return scipy.sparse.csc_matrix((data, indices, indptr), shape=(n, n))
 
 
 def _factor_local(K):
     """Sparse LU of a local level's matrix (positive definite for distinct
     centres: symmetric ordering, diagonal pivots, a Cholesky in effect; on
-    the 56k F6 bump's 17.5k candidates 0.31 s and 1.8M factor entries,
-    against 0.43 s and 2.6M with SuperLU's default COLAMD and partial pivoting)."""
+    the 56k F6 bump's 17.8k candidates 0.12-0.31 s and 1.9M factor entries,
+    against 0.19-0.43 s and 2.8M with SuperLU's default COLAMD and partial
+    pivoting).
+
+    Its cost grows faster than the candidates: on the 219k F6 grid's 69.5k
+    candidates 1.4-3.2 s (10-12x for 3.9x), the factor 20M entries. That
+    grid's spacing is bimodal (wing 0.45-0.8 mm, fuselage 1.75-1.9 mm), the
+    median between the modes, so the support (2.5 medians) holds 90-210
+    wing neighbours against 40-65 at 56k. Measured and not taken: the
+    conjugate gradients with a Jacobi preconditioner need 430 (56k) to 770
+    (219k, 1e-13) iterations per column -- about the LU's work in compiled
+    code and slower in scipy's; SuperLU's incomplete LU as preconditioner
+    (4-11 iterations) costs as much as the full LU; COLAMD, MMD on A^T A,
+    reverse Cuthill-McKee and a geometric nested dissection all fill more
+    (1.5x, 1.5x, 2.6x, 1.4x the entries at 219k)."""
     try:
         return scipy.sparse.linalg.splu(K, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
                                         options={"SymmetricMode": True})
@@ -621,17 +644,13 @@ class LocalInterpolant:
     centres: np.ndarray
     weights: np.ndarray
     support: float
-    tree: cKDTree = field(init=False, repr=False)
-
-    def __post_init__(self):
-        self.tree = cKDTree(self.centres)
 
     def __call__(self, x, chunk: int = 200_000) -> np.ndarray:
         """Values at (m, 3) points; zero farther than ``support`` from every centre."""
         x = as_points(x, "x")
         out = np.zeros((len(x), self.weights.shape[1]))
         for s in range(0, len(x), chunk):
-            out[s:s + chunk] = _wendland_matrix(x[s:s + chunk], self.tree, self.support) @ self.weights
+            out[s:s + chunk] = _wendland_matrix(x[s:s + chunk], self.centres, self.support) @ self.weights
         return out
 
 
@@ -672,8 +691,7 @@ def fit_local(centres, values, support: float) -> LocalInterpolant:
     """
     centres = as_points(centres, "centres")
     values = np.asarray(values, dtype=float).reshape(len(centres), -1)
-    K = _wendland_matrix(centres, cKDTree(centres), support, "csc")
-    factor = _factor_local(K)
+    factor = _factor_local(_local_matrix(centres, support))
     return LocalInterpolant(centres, factor.solve(values), float(support))
 
 
@@ -727,19 +745,22 @@ def _reduce(points, values, options: RBFOptions):
     if options.correct and err > 1e-12 * scale:
         support = _local_support(points, options)
         # fit_local, with its matrix and factor kept.
-        K = _wendland_matrix(points, cKDTree(points), support, "csc")
+        K = _local_matrix(points, support)
         factor = _factor_local(K)
-        interp = TwoLevel(coarse, LocalInterpolant(points, factor.solve(residual), float(support)), err)
+        wl = factor.solve(residual)
+        interp = TwoLevel(coarse, LocalInterpolant(points, wl, float(support)), err)
         factors = Factors(saddle, K, factor)
-        # interp(points) - values, the greedy level's part not evaluated again.
-        err = float(np.linalg.norm(interp.local(points) - residual, axis=1).max())
+        # interp(points) - values, the greedy level's part not evaluated
+        # again, the local level's by its matrix at the candidates (what
+        # interp.local(points) assembles, the same compiled pass, bit for bit).
+        err = float(np.linalg.norm(K @ wl - residual, axis=1).max())
         log.debug("RBF: %d greedy centres (error %.2e), local level on %d candidates (support %.3g)",
                   len(sel), interp.greedy_error, len(points), support)
     return sel, interp, err, factors
 
 
 def _local_support(points, options: RBFOptions) -> float:
-    d, _ = cKDTree(points).query(points, k=2)
+    d, _ = cKDTree(points).query(points, k=2, workers=-1)
     return options.correction_spacings * float(np.median(d[:, 1]))
 
 
@@ -784,13 +805,12 @@ class LinearPlan:
         self._local = None
         if options.correct:
             support = _local_support(points, options)
-            tree = cKDTree(points)
             if factors is not None and factors.local is not None:
                 self._K, self._local = factors.K, factors.local
             else:
-                self._K = _wendland_matrix(points, tree, support, "csc")
+                self._K = _local_matrix(points, support)
                 self._local = _factor_local(self._K)
-            self._B = _wendland_matrix(targets, tree, support)
+            self._B = _wendland_matrix(targets, points, support)
 
     def __call__(self, values):
         """Values at the targets for displacements ``values`` (N, k) at the
