@@ -136,3 +136,33 @@ def test_seed_tree_is_reusable(case):
     b = invert_points(cad, m.grid.points, seed_tree=tree)
     np.testing.assert_array_equal(a.cad_face, b.cad_face)
     np.testing.assert_array_equal(a.cad_uv, b.cad_uv)
+
+
+def test_seed_tree_of_a_model_is_built_once_and_equals_a_fresh_build(case):
+    # SeedTree.of keeps the tree with the model: the same object for every
+    # later call, the samples of a fresh build, and another model (a
+    # deformed one) its own.
+    import gc
+
+    cad, _ = case(str(STEP_MODELS / "f6_wingbody_coarse.step"), 4000)
+    tree = SeedTree.of(cad)
+    assert SeedTree.of(cad) is tree
+    fresh = SeedTree.build(cad)
+    assert np.array_equal(tree.radius, fresh.radius) and np.array_equal(tree.boxes, fresh.boxes)
+    assert all(np.array_equal(a, b) for a, b in zip(tree.uv, fresh.uv))
+    from cadadapt.adaptation.deform import deform_cad
+    from cadadapt.demo import paper_bump
+
+    dcad = deform_cad(cad, paper_bump(cad)[0])
+    other = SeedTree.of(dcad)
+    assert other is not tree and not np.array_equal(other.boxes, tree.boxes)
+    n = len(_seed_trees())
+    del dcad, other
+    gc.collect()
+    assert len(_seed_trees()) == n - 1
+
+
+def _seed_trees():
+    from cadadapt.adaptation import associate
+
+    return associate._SEED_TREES

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import logging
 import time
+import weakref
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -125,6 +126,10 @@ def _face_samples(face, grid_uv, n_u, keep):
     return cKDTree(xyz.reshape(-1, 3)[keep]), 0.5 * float(np.hypot(step_u, step_v))
 
 
+#: SeedTree.of's trees, per CAD model (weakly: gone with the model).
+_SEED_TREES: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+
+
 @dataclass
 class SeedTree:
     """KD-trees over samples of every face (built once per CAD, reusable).
@@ -169,6 +174,17 @@ class SeedTree:
             uvs.append(grid_uv[keep])
             rasters.append((grid_uv, n_u, keep))
         return cls(trees, uvs, np.stack([f.bbox for f in cad.faces]), np.asarray(radius), rasters)
+
+    @classmethod
+    def of(cls, cad) -> "SeedTree":
+        """:meth:`build` with the default sampling, once per model: kept
+        with ``cad`` for as long as it lives (a model as read never changes;
+        a deformed one is another model), so the association and every
+        set-up on one CAD share it."""
+        tree = _SEED_TREES.get(cad)
+        if tree is None:
+            tree = _SEED_TREES[cad] = cls.build(cad)
+        return tree
 
     def deformed(self, dcad) -> "SeedTree":
         """The samples of ``dcad``, the CAD these were built on with some
@@ -357,7 +373,7 @@ def invert_points(cad, points, *, tolerances: Tolerances = DEFAULT_TOLERANCES, s
     floor = 1e-9 * L
     own_tol = cad.pair_tolerance(np.arange(cad.n_faces), np.arange(cad.n_faces))
     tol_face = np.maximum(tol, 2.0 * own_tol)                      # (F,) how far a point may be from a face
-    tree = seed_tree or SeedTree.build(cad)
+    tree = seed_tree or SeedTree.of(cad)
     t_seed = time.perf_counter()
     pid, cf, cuv = tree.candidates(points, margin=max(float(tol_face.max()), floor))
     if seeds == "polyhedron":

@@ -169,7 +169,7 @@ def units_hint(cad, points, tolerances: Tolerances = DEFAULT_TOLERANCES, seed_tr
         p = points[idx] * s
         if not len(p) or not _plausible(cad, p):
             continue
-        tree = tree or SeedTree.build(cad)
+        tree = tree or SeedTree.of(cad)
         level = quiet.level
         quiet.setLevel(logging.ERROR)       # the sample's misses are not the user's business
         try:

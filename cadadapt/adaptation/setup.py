@@ -434,7 +434,7 @@ class Setup:
             a.setflags(write=False)
         quality = carrier.quality()
         input_distance = distances(cad, assoc.faces, assoc.uv, carrier.points, at=at[0])
-        tree = SeedTree.build(cad)
+        tree = SeedTree.of(cad)
         components = tuple(dict.fromkeys(face_component.tolist()))
         component_faces = tuple(np.flatnonzero(face_component == c) for c in components)
         member, input_cad, input_foot = _components_of_vertices(cad, carrier, tree, components, component_faces,
