@@ -1,13 +1,14 @@
 """Benchmark and acceptance figures of the NURBS adaptation on the 56k grid.
 
-    python benchmarks/bench_adapt.py [--vertices 56000]
+    python benchmarks/bench_adapt.py [--vertices 56000] [--repeat 5]
 
 Meshes the F6-like model (association known), then times the set-up
 (issue 19: <= 0.4 s at 56k; the process's second, the first, which loads
 the compiled kernels, printed beside it), the first adaptation (which
 factorises the springs of the faces it moves, :class:`FaceSmoother`), one adaptation (deform + intersection +
 smoothing, checks excluded: issue <= 2 s, goal 1 s), its validity check
-(issue 19: <= 0.1 s; the report's own ``timings_s.check``, best of 3) and
+(issue 19: <= 0.1 s; the report's own ``timings_s.check``), each the least
+of ``--repeat`` runs (a fresh Adapter each), and
 10 successive bump amplitudes through one Adapter (issue <= 5 s, goal 3 s),
 against the baseline of a fresh set-up per deformation, measured in the
 same run; the set-up and the check are also given as multiples of one
@@ -37,6 +38,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cad", type=Path, default=REPO / "step_models" / "f6_wingbody.step")
     ap.add_argument("--vertices", type=int, default=56000)
+    ap.add_argument("--repeat", type=int, default=5, help="runs of the set-up and adaptations, the least kept")
     args = ap.parse_args(argv)
     cad = ca.load_cad(args.cad)
     m = mesh_surface(cad, vertices=args.vertices)
@@ -45,17 +47,22 @@ def main(argv=None):
     t0 = time.perf_counter()
     ad = Adapter(cad, m.grid)
     t_first = time.perf_counter() - t0                # the process's first: compiled kernels loaded
-    t0 = time.perf_counter()
-    ad = Adapter(cad, m.grid)
-    t_setup = time.perf_counter() - t0
     bump, amp = paper_bump(cad)
-    t0 = time.perf_counter()
-    ad.adapt(bump, check=False)
-    t_first_adapt = time.perf_counter() - t0             # the springs factorised on the way
-    t0 = time.perf_counter()
-    ad.adapt(bump, check=False)
-    t_one = time.perf_counter() - t0
-    t_check = min(ad.adapt(bump).report["timings_s"]["check"] for _ in range(3))
+    # The least of --repeat runs of each (a fresh Adapter each run, so the
+    # first adaptation is a first every time): single runs on the shared
+    # cores of this machine moved by up to 1.6x.
+    t_setup = t_first_adapt = t_one = t_check = np.inf
+    for _ in range(args.repeat):
+        t0 = time.perf_counter()
+        ad = Adapter(cad, m.grid)
+        t_setup = min(t_setup, time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        ad.adapt(bump, check=False)
+        t_first_adapt = min(t_first_adapt, time.perf_counter() - t0)    # the springs factorised on the way
+        t0 = time.perf_counter()
+        ad.adapt(bump, check=False)
+        t_one = min(t_one, time.perf_counter() - t0)
+        t_check = min(t_check, ad.adapt(bump).report["timings_s"]["check"])
 
     scales = np.linspace(0.1, 1.0, 10)
     t0 = time.perf_counter()

@@ -858,9 +858,11 @@ def _witness(cad, points, idx, comp_faces, witness, band, trimmed, slack):
     if witness is None:
         return w_d, w_face, w_uv
     faces, uv = witness[:2]
+    ours = set(np.asarray(comp_faces).tolist())
     for slot in range(faces.shape[1]):
-        ours = set(np.asarray(comp_faces).tolist())
-        for f, sel in groups(faces[idx, slot]):
+        # A point an earlier slot put exactly on its face has its smallest
+        # distance: a later slot could only tie it (and ties keep the first).
+        for f, sel in groups(np.where(w_d > 0.0, faces[idx, slot], -1)):
             if f not in ours:
                 continue
             face = cad.faces[f]
