@@ -304,3 +304,30 @@ def test_unchanged_vertices_keep_the_input_distance_a_fresh_measure_cannot_excee
     # The rest is measured: the moved vertices are not all at the input's distance.
     moved = setup.member & ~same[:, None]
     assert not np.array_equal(dist[moved], setup.input_cad_distance[moved])
+
+
+def test_the_check_counts_inverted_cells_among_the_moved_as_a_full_count(cad_model, nurbs_adapter):
+    # The check measures the orientation of the triangles the adaptation
+    # touched only (the others keep the input's sign): shaking the moved
+    # vertices hard, its count of inverted cells is the full count's.
+    from cadadapt.adaptation.check import check_surface
+    from cadadapt.demo import paper_bump
+    from cadadapt.grid.cells import normal_signs
+
+    cad = cad_model("f6_wingbody_coarse.step")
+    ad = nurbs_adapter(cad)
+    setup = ad.setup
+    res = ad.adapt(paper_bump(cad)[0])
+    a = res.surface.association
+    moved = np.flatnonzero(~(res.surface.points == setup.grid.points).all(axis=1))
+    assert 0 < len(moved) < 0.7 * setup.n_vertices
+    tri = setup.grid.triangles
+    edge = np.median(np.linalg.norm(setup.grid.points[tri[:, 0]] - setup.grid.points[tri[:, 1]], axis=1))
+    rng = np.random.default_rng(5)
+    pts = res.surface.points.copy()
+    pts[moved] += rng.normal(scale=edge, size=(len(moved), 3))
+    got = check_surface(setup, res.cad, pts, a.uv, {"max_residual": 0.0}, np.zeros(0, dtype=int),
+                        setup.junction.vertices, faces=a.faces)
+    full = int(np.sum(normal_signs(res.cad, pts, tri, a.faces, a.uv) * setup.orientation < 0))
+    assert full > 20
+    assert got.n_inverted == full

@@ -609,8 +609,15 @@ def check_surface(setup, dcad, points, uv, inter_info: dict, outside, moving, *,
     worst = float(max(excess[worst_i, worst_k], 0.0)) if excess.size else 0.0
     worst_limit = float(limit[worst_i]) if len(limit) else tol_cad
     gap, gap_over = _gap(setup, dcad, uv, moving, faces, tol_cad)
-    orient = normal_signs(dcad, points, setup.grid.triangles, faces, uv, known=_known_normals(setup, dcad, faces, uv))
-    n_inverted = int(np.sum(orient * setup.orientation < 0))
+    # A triangle whose corners are the input's bit for bit (points, slots,
+    # (u, v)) on a face the deformation left has the input's sign: only the
+    # others are measured.
+    known, normals, face_of = _known_normals(setup, dcad, faces, uv)
+    p0, tri = setup.grid.points, setup.grid.triangles
+    still = (points[:, 0] == p0[:, 0]) & (points[:, 1] == p0[:, 1]) & (points[:, 2] == p0[:, 2])
+    todo = np.flatnonzero(~(known & still[tri[:, 0]] & still[tri[:, 1]] & still[tri[:, 2]]))
+    orient = normal_signs(dcad, points, tri[todo], faces, uv, known=(known[todo], normals[todo], face_of[todo]))
+    n_inverted = int(np.sum(orient * setup.orientation[todo] < 0))
     n_covered, crossing = _covered(setup, dcad, uv, faces, points)
     q_after = setup.grid.quality(points)
     reasons, notes = [], []
