@@ -362,9 +362,12 @@ class Setup:
         others the face may be -1 or not the nearest.
     offset : (N, 3) float
         Each vertex minus the point its (u, v) give on the undeformed CAD
-        (:func:`~cadadapt.adaptation.slots.positions`): zero for a grid
-        cadadapt meshed, the float32 rounding of an STL grid, a file's gap
-        at an edge. A vertex all of whose faces a deformation leaves as they
+        (:func:`~cadadapt.adaptation.slots.positions`): the float32
+        rounding of an STL grid, a file's gap at an edge, and for a grid
+        cadadapt meshed zero at most vertices, but not at an edge vertex
+        whose (u, v) are its faces' common point along the edge from it
+        (7.7e-6 L at the ONERA M6's wing tip, where two faces meet at a
+        shallow angle). A vertex all of whose faces a deformation leaves as they
         were keeps it (:meth:`offsets`), so it keeps its own accuracy and a
         zero deformation gives the input back exactly.
     apart : (N,) bool

@@ -56,14 +56,16 @@ def uv_on_face(faces: np.ndarray, uv: np.ndarray, face: int, idx=None) -> np.nda
     ----------
     faces : (N, K) int
         Slots of face indices.
-    uv : (N, K, 2) float
+    uv : (N, K, 2) float, or (N, K, 2, ...)
+        Per-slot values: (u, v), or anything slot-shaped (the derivatives'
+        tangents carry a trailing axis of design variables).
     face : int
     idx : (n,) int, optional
         Vertices (default: all).
 
     Returns
     -------
-    (n, 2) float
+    (n, 2) float, or (n, 2, ...) with ``uv``'s trailing axes
     """
     idx = np.arange(len(faces)) if idx is None else np.asarray(idx)
     if idx.dtype == bool:
