@@ -114,16 +114,17 @@ def _threads() -> int:
                       8))
 
 
-def _run(fn, m: int, work: int, *args) -> None:
-    """``fn(*args, start, stop, ...)`` over rows [0, m), in as many chunks
-    as there are threads when the work (m n) is worth it."""
+def _run(fn, m: int, work: int, *args, outs: int = 1) -> None:
+    """``fn(*args[:-outs], start, stop, *args[-outs:])`` over rows [0, m),
+    in as many chunks as there are threads when the work (m n) is worth it."""
     nt = _threads() if work >= _PARALLEL_WORK else 1
+    head, tail = args[:-outs], args[-outs:]
     if nt == 1 or m < 2 * nt:
-        fn(*args[:-1], 0, m, args[-1])
+        fn(*head, 0, m, *tail)
         return
     bounds = np.linspace(0, m, nt + 1).astype(np.int64)
     with ThreadPoolExecutor(nt) as pool:
-        jobs = [pool.submit(fn, *args[:-1], int(a), int(b), args[-1]) for a, b in zip(bounds[:-1], bounds[1:])]
+        jobs = [pool.submit(fn, *head, int(a), int(b), *tail) for a, b in zip(bounds[:-1], bounds[1:])]
         for j in jobs:
             j.result()
 
@@ -251,19 +252,6 @@ def _wendland_rows(x, c, orig, keys, starts, lo, inv_h, dims, support, fill, sta
             indptr[i + 1] = k
 
 
-def _rows_parallel(fn, m, args, outs) -> None:
-    """``fn(*args, start, stop, *outs)`` over rows [0, m) on the threads."""
-    nt = _threads() if m >= 20_000 else 1
-    if nt == 1:
-        fn(*args, 0, m, *outs)
-        return
-    bounds = np.linspace(0, m, nt + 1).astype(np.int64)
-    with ThreadPoolExecutor(nt) as pool:
-        jobs = [pool.submit(fn, *args, int(a), int(b), *outs) for a, b in zip(bounds[:-1], bounds[1:])]
-        for j in jobs:
-            j.result()
-
-
 def wendland_csr(x, centres, support: float):
     """The Wendland C2 matrix phi(|x_i - c_j|) (zero at and beyond
     ``support``; exactly symmetric when ``x`` is ``centres``) as CSR arrays.
@@ -298,9 +286,11 @@ def wendland_csr(x, centres, support: float):
     keys, starts = np.unique(cell[order], return_index=True)
     starts = np.r_[starts, n].astype(np.int64)
     args = (x, centres[order], order, keys, starts, lo, inv_h, dims, float(support))
-    _rows_parallel(_wendland_rows, m, args + (False,), (indptr, np.zeros(0, np.int32), np.zeros(0)))
+    # A row visits about a hundred centres: on the threads from 20,000 rows.
+    work = 100 * m
+    _run(_wendland_rows, m, work, *args, False, indptr, np.zeros(0, np.int32), np.zeros(0), outs=3)
     np.cumsum(indptr, out=indptr)
     indices = np.empty(indptr[-1], dtype=np.int32 if indptr[-1] < 2 ** 31 else np.int64)
     data = np.empty(indptr[-1])
-    _rows_parallel(_wendland_rows, m, args + (True,), (indptr, indices, data))
+    _run(_wendland_rows, m, work, *args, True, indptr, indices, data, outs=3)
     return indptr, indices, data
