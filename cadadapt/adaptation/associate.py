@@ -738,9 +738,10 @@ def component_distances(cad, points, tree: SeedTree, components, member, band, *
     beyond : (N,) float, optional
         How far from each point a component is of no interest: faces whose
         samples show them farther than this (beyond their covering radius,
-        and band where their trimming does not stand) are not projected onto, so a component that far off comes
-        out inf, or at some distance above ``beyond`` (which of its faces is
-        then nearest is not known). Default: every distance exact.
+        and band where their trimming does not stand) are not projected
+        onto, so a component that far off comes out inf, or at some
+        distance above ``beyond`` (which of its faces is then nearest is not
+        known). Default: every distance exact.
 
     Returns
     -------
@@ -776,11 +777,10 @@ def component_distances(cad, points, tree: SeedTree, components, member, band, *
                 continue
         pid, cf, cuv, dsample = tree.candidates(points[idx], margin=band, faces=comp_faces, return_distance=True)
         if beyond is not None:
-            # The same bound as for the faces below that cannot be nearer:
-            # a face's points are within twice the covering radius of its
-            # nearest sample.
-            # On a face whose trimming stands, a foot beyond it is measured
-            # to the boundary, never nearer than the face: no band then.
+            # The same bound as for the faces below that cannot be nearer
+            # (a face's points are within twice the covering radius of its
+            # nearest sample); no band on a face whose trimming stands, where
+            # a foot beyond it is measured to the boundary, never nearer.
             near = dsample - 2.0 * tree.radius[cf] <= beyond[idx[pid]] + np.where(trimmed[cf], slack, band[cf])
             pid, cf, cuv, dsample = pid[near], cf[near], cuv[near], dsample[near]
         # First the most likely face of each point (the earlier call's, else

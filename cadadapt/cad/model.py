@@ -427,7 +427,7 @@ class Face:
         metric = np.asarray(metric, dtype=float)
         if len(cand):
             scale = np.maximum(metric[cand], 1e-300)
-            sag_len = 2.0 * sag * scale.max(axis=1)
+            sag_len = 2.0 * sag * np.maximum(scale[:, 0], scale[:, 1])
             odd, dist = _even_odd(uv[cand], loops, scale, band=2.0 * sag_len)
             near[cand] = dist <= sag_len
             clear[cand] = odd & ~near[cand]
