@@ -229,7 +229,8 @@ def test_a_vertex_moved_off_a_sharp_edge_is_measured_off(case, name, mesh):
         f"{measured[worst] / setup.cad.size:.2e} L, OCCT {reference[worst] / setup.cad.size:.2e} L")
 
 
-@pytest.mark.parametrize("name, mesh", CASES + [pytest.param("f6_wingbody_coarse.step", None, id="f6")])
+@pytest.mark.parametrize("name, mesh", CASES + [pytest.param("f6_wingbody_coarse.step", None, id="f6",
+                                                             marks=pytest.mark.slow)])
 def test_the_set_up_measures_other_components_only_where_they_may_be_members(case, nurbs_adapter, cad_model,
                                                                              name, mesh):
     # The set-up measures a component the association does not name only
@@ -280,7 +281,7 @@ def test_unchanged_vertices_keep_the_input_distance_a_fresh_measure_cannot_excee
     from cadadapt.demo import paper_bump
 
     cad = cad_model("f6_wingbody_coarse.step")
-    ad = nurbs_adapter(cad)
+    ad = nurbs_adapter(cad, 4000)
     setup = ad.setup
     L = cad.size
     res = ad.adapt(paper_bump(cad)[0])
@@ -315,7 +316,7 @@ def test_the_check_counts_inverted_cells_among_the_moved_as_a_full_count(cad_mod
     from cadadapt.grid.cells import normal_signs
 
     cad = cad_model("f6_wingbody_coarse.step")
-    ad = nurbs_adapter(cad)
+    ad = nurbs_adapter(cad, 4000)
     setup = ad.setup
     res = ad.adapt(paper_bump(cad)[0])
     a = res.surface.association
